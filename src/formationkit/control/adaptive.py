@@ -18,7 +18,7 @@ Corollary 4.4.1: every agent tracks p_i*, so the formation moves as a whole.
 
 from __future__ import annotations
 
-from typing import Annotated, ClassVar
+from typing import Annotated, Literal
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -60,12 +60,15 @@ class AdaptiveVirtualLeaderLaw(Law):
         ``(N, m, m+1)`` initial estimates (checked: inside the projection set, nonsingular).
     """
 
-    has_reset: ClassVar[bool] = True
-
     references: object
     observer: TrackingObserver
     adaptation: ParameterEstimator
     order: int = eqx.field(static=True)
+
+    @property
+    def has_reset(self) -> bool:
+        """Covariance resetting jumps after each step; without it the loop is a smooth ODE."""
+        return self.adaptation.resets
 
     def __init__(
         self,
@@ -139,8 +142,10 @@ class Params(BaseModel):
     ``c``: [c_0, ..., c_{r-1}] of (4.15) (section 4.5: c0 = 25, c1 = 15); the observer
     (4.19) gets the controller's poles times ``observer_speedup``; ``filter_bandwidth``
     is lambda_filt of (4.8); ``mu``, ``P0`` the resetting level and initial covariance
-    of (4.9); ``M1``, ``M2`` the projection bounds of (4.10) (diagonal signs from
-    ``beta_hat0``); ``offsets`` the r_iv* of (3.2) (default: shape minus the leader's place).
+    of (4.9), ``resetting`` the reset target (``"mu"`` the thesis's rule, ``"P0"``, or
+    ``"none"``: a smooth loop the adaptive solver can run); ``M1``, ``M2`` the
+    projection bounds of (4.10) (diagonal signs from ``beta_hat0``); ``offsets`` the
+    r_iv* of (3.2) (default: shape minus the leader's place).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -150,6 +155,7 @@ class Params(BaseModel):
     filter_bandwidth: Positive = 5.0
     mu: Positive = 3.0
     P0: Positive = 10.0
+    resetting: Literal["mu", "P0", "none"] = "mu"
     alpha_hat0: list[Finite]
     beta_hat0: list[list[Finite]]
     M1: list[Positive]
@@ -183,7 +189,9 @@ def build_loop(spec, motion, params: Params, initial, plant=None):
     if beta_hat0.shape != (m, m) or len(params.alpha_hat0) != m:
         raise FormationError(f"law.beta_hat0: need an ({m}, {m}) matrix and {m} alpha_hat0 entries")
     projection = BetaRowSet(np.sign(np.diag(beta_hat0)), params.M1, params.M2)
-    estimator = LeastSquares(mu=params.mu, P0=params.P0, projection=projection)
+    estimator = LeastSquares(
+        mu=params.mu, P0=params.P0, projection=projection, reset_to=params.resetting
+    )
     theta0 = np.broadcast_to(
         np.concatenate([np.asarray(params.alpha_hat0)[:, None], beta_hat0], 1), (n, m, m + 1)
     )

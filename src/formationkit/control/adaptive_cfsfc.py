@@ -12,7 +12,7 @@ its own position and input only.
 
 from __future__ import annotations
 
-from typing import Annotated, ClassVar
+from typing import Annotated, Literal
 
 import equinox as eqx
 import numpy as np
@@ -42,11 +42,14 @@ class AdaptiveCFSFCLaw(Law):
         ``(N, m, m+1)`` initial estimates (the leader's row is kept but unused: u_1 = 0).
     """
 
-    has_reset: ClassVar[bool] = True
-
     cfsfc: CFSFCLaw
     adaptation: ParameterEstimator
     leader: int = eqx.field(static=True)
+
+    @property
+    def has_reset(self) -> bool:
+        """Covariance resetting jumps after each step; without it the loop is a smooth ODE."""
+        return self.adaptation.resets
 
     def __init__(self, cfsfc: CFSFCLaw, estimator, filter_bandwidth, theta_hat0):
         self.n_agents = cfsfc.n_agents
@@ -91,7 +94,8 @@ class Params(BaseModel):
     """Design values of adaptive CFSFC (section 4.4.2); the thesis gives none beyond (3.5).
 
     ``flocking_gain``, ``shape_gain``, ``flocking_edges`` as for CFSFC (3.4)-(3.5);
-    ``filter_bandwidth`` lambda_filt of (4.8); ``mu``, ``P0`` of (4.9); ``alpha_hat0``,
+    ``filter_bandwidth`` lambda_filt of (4.8); ``mu``, ``P0``, ``resetting`` (as for the
+    adaptive virtual-leader law) of (4.9); ``alpha_hat0``,
     ``beta_hat0`` every follower's initial estimates; ``M1``, ``M2`` the bounds of (4.10).
     """
 
@@ -103,6 +107,7 @@ class Params(BaseModel):
     filter_bandwidth: _Positive = 5.0
     mu: _Positive = 3.0
     P0: _Positive = 10.0
+    resetting: Literal["mu", "P0", "none"] = "mu"
     alpha_hat0: list[_Finite]
     beta_hat0: list[list[_Finite]]
     M1: list[_Positive]
@@ -152,7 +157,9 @@ def build_loop(spec, motion, params: Params, initial, plant=None):
     theta0 = np.repeat(follower[None], n, axis=0)
     theta0[leader - 1] = np.concatenate([np.zeros((m, 1)), np.eye(m)], axis=1)
     projection = BetaRowSet(np.sign(np.diag(beta_hat0)), params.M1, params.M2)
-    estimator = LeastSquares(mu=params.mu, P0=params.P0, projection=projection)
+    estimator = LeastSquares(
+        mu=params.mu, P0=params.P0, projection=projection, reset_to=params.resetting
+    )
     law = AdaptiveCFSFCLaw(law_cfsfc, estimator, params.filter_bandwidth, theta0)
     alpha = [list(plant.alpha) if plant.alpha is not None else [0.0] * m for _ in range(n)]
     alpha[leader - 1] = [0.0] * m

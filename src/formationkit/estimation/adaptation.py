@@ -50,6 +50,11 @@ class ParameterEstimator(eqx.Module):
             )
         self.theta_hat0 = theta
 
+    @property
+    def resets(self) -> bool:
+        """True when the estimator resets its covariance after each step (a jump)."""
+        return self.estimator.resets
+
     def init(self, p0) -> dict:
         """Initial state; the p filter starts at rest on p(0), exact for agents starting at rest."""
         n, m = p0.shape

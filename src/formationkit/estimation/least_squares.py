@@ -21,7 +21,7 @@ import numpy as np
 from formationkit.errors import FormationError
 from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet
 
-RESET_TARGETS = ("mu", "P0")
+RESET_TARGETS = ("mu", "P0", "none")
 
 
 class LeastSquares(eqx.Module):
@@ -34,8 +34,10 @@ class LeastSquares(eqx.Module):
     Covariance resetting (4.9): :meth:`reset`, applied after each integration
     step, sets ``P`` to ``mu I`` (``reset_to="mu"``, the thesis's rule) or to
     ``P0`` (``reset_to="P0"``, the usual rule of [82]) wherever
-    ``lambda_min(P) < mu``. This keeps ``P >= mu I`` at the step ends only:
-    within a step ``P`` can fall below ``mu I`` by one step's decrease.
+    ``lambda_min(P) < mu``; ``reset_to="none"`` turns resetting off, which
+    leaves a smooth ODE that an adaptive solver can integrate. Resetting keeps
+    ``P >= mu I`` at the step ends only: within a step ``P`` can fall below
+    ``mu I`` by one step's decrease.
     :meth:`reset` also symmetrises ``P`` and projects ``theta_hat`` onto the
     projection set, so that discrete steps cannot leave it.
 
@@ -53,7 +55,7 @@ class LeastSquares(eqx.Module):
         :class:`BetaRowSet` acting on ``beta_hat = theta_hat[..., 1:]``
         (the set S of (4.10), keeping ``beta_hat`` nonsingular).
     reset_to:
-        ``"mu"`` or ``"P0"``.
+        ``"mu"``, ``"P0"`` or ``"none"``.
     """
 
     mu: jax.Array
@@ -85,7 +87,9 @@ class LeastSquares(eqx.Module):
                 f"estimator.P0: must be a scalar or a square matrix, got shape {p0.shape}"
             )
         if reset_to not in RESET_TARGETS:
-            raise FormationError(f"estimator.reset_to: must be 'mu' or 'P0', got {reset_to!r}")
+            raise FormationError(
+                f"estimator.reset_to: must be 'mu', 'P0' or 'none', got {reset_to!r}"
+            )
         if reset_to == "P0" and lam_min < mu_a:
             raise FormationError(
                 f"estimator.P0: lambda_min(P0) = {lam_min:.3g} < mu = {float(mu_a)} "
@@ -100,6 +104,11 @@ class LeastSquares(eqx.Module):
         self.P0 = jnp.asarray(p0)
         self.projection = projection
         self.reset_to = reset_to
+
+    @property
+    def resets(self) -> bool:
+        """True when covariance resetting is on (a jump after each step)."""
+        return self.reset_to != "none"
 
     # ---------------------------------------------------------------- state
     def initial_covariance(self, theta_hat):
@@ -201,8 +210,11 @@ class LeastSquares(eqx.Module):
         """Covariance resetting and projection of the state, after a step.
 
         Where ``lambda_min(P) < mu``, ``P`` becomes ``mu I`` or ``P0`` (``reset_to``);
-        ``theta_hat`` is projected onto the set.
+        ``theta_hat`` is projected onto the set. With ``reset_to="none"`` only
+        the projection is applied.
         """
+        if not self.resets:
+            return self._project(theta_hat), P
         P = 0.5 * (P + jnp.swapaxes(P, -1, -2))
         n = P.shape[-1]
         lam_min = jnp.linalg.eigvalsh(P)[..., 0]

@@ -208,7 +208,8 @@ def simulate(
 def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
     if loop.law.has_reset:
         raise FormationError(
-            "method: 'adaptive' cannot apply the law's resets after each step; use 'rk4'"
+            "method: 'adaptive' cannot apply the law's resets after each step; use 'rk4' "
+            "(an adaptive law runs without them with law.resetting = 'none')"
         )
     if loop.sensor.noisy:
         raise FormationError("method: 'adaptive' needs a noise-free sensor; use 'rk4' with noise")
