@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import signal
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.control.adaptive import AdaptiveVirtualLeaderLaw
@@ -31,8 +32,8 @@ P_V = ["5.05 + 0.3*t - 0.05*cos(2*t)", "8.8 - 3.8*cos(0.5*t)", "1 - cos(0.5*t)"]
 PROJECTION = BetaRowSet(np.ones(3), [0.7, 1.2, 0.6], [0.34, 0.55, 0.28])
 
 
-def build(alpha, theta_hat0, mu=3.0, p0=10.0, projection=PROJECTION):
-    pv = Reference.from_strings(P_V)
+def build(alpha, theta_hat0, mu=3.0, p0=10.0, projection=PROJECTION, leader=P_V):
+    pv = Reference.from_strings(leader)
     offsets = P_START - np.asarray(pv(0.0))  # the start is the desired configuration
     references = stack([virtual_leader(pv, o) for o in offsets])
     sensor = Sensor(3, [], own_position=True, relative_position=False, distance=False)
@@ -60,6 +61,52 @@ def test_each_agent_reads_only_itself_command_and_estimator():
     assert report["dependencies"] == {1: [1], 2: [2], 3: [3]}
 
 
+def excitation(ds, lam=5.0):
+    """lambda_min of the mean of phi phi^T / psi^2 over the second half of the run, per agent.
+
+    phi = F[[1, u^T]^T] (4.8) is rebuilt from the recorded inputs with scipy's lsim of
+    lambda^2 / (s + lambda)^2, independently of formationkit's filters; a positive value
+    is the persistent excitation of Lemma 4.3.1 (iv) over that window.
+    """
+    t, u = ds["time"].values, ds["control"].values
+    filt = signal.lti([lam**2], [1.0, 2 * lam, lam**2])
+    late = t >= t[-1] / 2
+    levels = []
+    for i in range(u.shape[1]):
+        w = np.concatenate([np.ones((t.size, 1)), u[:, i, :]], axis=1)
+        phi = np.stack([signal.lsim(filt, w[:, k], t)[1] for k in range(w.shape[1])], axis=1)
+        psi2 = 1.0 + np.sum(phi**2, axis=1)
+        gram = np.mean(phi[late, :, None] * phi[late, None, :] / psi2[late, None, None], axis=0)
+        levels.append(np.linalg.eigvalsh(gram)[0])
+    return np.array(levels)
+
+
+def theta_star(alpha):
+    return np.broadcast_to(np.concatenate([np.asarray(alpha)[:, None], BETA], axis=1), (3, 3, 4))
+
+
+@pytest.mark.slow
+def test_lemma_4_3_1_iv_a_persistently_exciting_reference_makes_theta_hat_converge():
+    # Three sinusoids of distinct frequencies per axis make [1, u^T] rich in four
+    # directions; the thesis's p_v* moves y and z at the same frequency (not PE).
+    rich = [
+        "5 + 2*sin(0.7*t) + sin(1.9*t)",
+        "5 + 2*cos(1.1*t) + sin(2.3*t)",
+        "2*sin(1.3*t) + cos(0.5*t)",
+    ]
+    alpha = [0.1, 0.2, 0.2]
+    loop, state = build([str(a) for a in alpha], thesis_estimates(), leader=rich)
+    ds = simulate(loop, state, 120.0, 0.002, save_dt=0.05).to_dataset()
+    assert np.all(excitation(ds) > 0.05)  # measured 0.074
+    error = np.abs(ds["theta_hat"].values - theta_star(alpha)).max(axis=(1, 2, 3))
+    t = ds["time"].values
+    # measured: 0.2 at t = 0, 4.1e-3 at 20 s, 1.2e-5 at 50 s, 2.3e-10 at 120 s
+    assert error[0] == pytest.approx(0.2)
+    assert error[-1] < 1e-7
+    assert error[t >= 60].max() < 1e-3 * error[0]
+    assert ds["tracking_error"].values[-1].max() < 1e-8
+
+
 def test_with_the_true_parameters_certainty_equivalence_tracks_exactly():
     alpha = np.array([0.1, 0.2, 0.2])
     theta_star = np.concatenate([alpha[:, None], BETA], axis=1)
@@ -83,6 +130,10 @@ def test_theorem_4_3_1_tracking_errors_and_prediction_error_go_to_zero():
     assert t[below[-1] + 1] < 200.0
     assert pred[t >= 200].max() < 0.1 * pred[(t > 0) & (t <= 60)].max()
     assert pred[-1] < 1e-3
+    # theta_hat need not converge: the thesis's p_v* is not persistently exciting
+    assert np.all(excitation(ds) < 1e-6)  # measured 1.0e-10
+    theta_gap = np.abs(ds["theta_hat"].values[-1] - theta_star([0.1, 0.2, 0.2])).max()
+    assert theta_gap > 0.05  # measured 0.092
     # projection: beta_hat stays in S at every record, |det| above the Ostrowski bound
     beta_hat = ds["theta_hat"].values[..., 1:]
     assert np.all(np.asarray(PROJECTION.contains(beta_hat)))
