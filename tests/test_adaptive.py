@@ -32,7 +32,17 @@ P_V = ["5.05 + 0.3*t - 0.05*cos(2*t)", "8.8 - 3.8*cos(0.5*t)", "1 - cos(0.5*t)"]
 PROJECTION = BetaRowSet(np.ones(3), [0.7, 1.2, 0.6], [0.34, 0.55, 0.28])
 
 
-def build(alpha, theta_hat0, mu=3.0, p0=10.0, projection=PROJECTION, leader=P_V):
+def build(
+    alpha,
+    theta_hat0,
+    mu=3.0,
+    p0=10.0,
+    projection=PROJECTION,
+    leader=P_V,
+    observer=None,
+    beta=BETA,
+    reset_to="mu",
+):
     pv = Reference.from_strings(leader)
     offsets = P_START - np.asarray(pv(0.0))  # the start is the desired configuration
     references = stack([virtual_leader(pv, o) for o in offsets])
@@ -41,12 +51,12 @@ def build(alpha, theta_hat0, mu=3.0, p0=10.0, projection=PROJECTION, leader=P_V)
         sensor,
         references,
         2,
-        TrackingObserver([25.0, 15.0]),  # c0 = 25, c1 = 15 (section 4.5)
-        LeastSquares(mu=mu, P0=p0, projection=projection),
+        observer or TrackingObserver([25.0, 15.0]),  # c0 = 25, c1 = 15 (section 4.5)
+        LeastSquares(mu=mu, P0=p0, projection=projection, reset_to=reset_to),
         5.0,
         np.broadcast_to(theta_hat0, (3, 3, 4)),
     )
-    plant = Brunovsky(3, order=2, dim=3, alpha=alpha, beta=BETA)
+    plant = Brunovsky(3, order=2, dim=3, alpha=alpha, beta=beta)
     loop = ClosedLoop(plant, sensor, law, reference=references, tracked_agents=(1, 2, 3))
     return loop, loop.initial_state(plant.initial_state(P_START))
 

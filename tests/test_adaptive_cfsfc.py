@@ -31,7 +31,15 @@ PROJECTION = BetaRowSet(np.ones(2), [0.7, 1.0], [0.55, 0.6])
 THESIS_ALPHA = ["0.1*cos(0.05*t)", "0.2*cos(0.01*t)"]
 
 
-def build(alpha, beta_hat0=((0.75, 0.45), (0.02, 1.2))):
+def build(
+    alpha,
+    beta_hat0=((0.75, 0.45), (0.02, 1.2)),
+    alpha_hat0=(0.15, 0.27),
+    beta=BETA,
+    estimator=None,
+    shape_gain=4.0,
+    flocking_gain=1.0,
+):
     sensing = sorted(
         set(FLOCK) | {(i, j) for i, j in SHAPE_EDGES} | {(j, i) for i, j in SHAPE_EDGES}
     )
@@ -44,17 +52,23 @@ def build(alpha, beta_hat0=((0.75, 0.45), (0.02, 1.2))):
         distance=False,
         neighbour_velocity=True,
     )
-    cfsfc = CFSFCLaw(sensor, FLOCK, SHAPE_EDGES, [3.0, 3.0, 3.0])
-    follower = np.concatenate([np.array([[0.15], [0.27]]), np.asarray(beta_hat0)], axis=1)
-    leader = np.concatenate([np.zeros((2, 1)), np.eye(2)], axis=1)  # unused: u_1 = 0
+    cfsfc = CFSFCLaw(
+        sensor,
+        FLOCK,
+        SHAPE_EDGES,
+        [3.0, 3.0, 3.0],
+        flocking_gain=flocking_gain,
+        shape_gain=shape_gain,
+    )
+    follower = np.concatenate([np.asarray(alpha_hat0)[:, None], np.asarray(beta_hat0)], axis=1)
     law = AdaptiveCFSFCLaw(
         cfsfc,
-        LeastSquares(mu=3.0, P0=10.0, projection=PROJECTION),
+        estimator or LeastSquares(mu=3.0, P0=10.0, projection=PROJECTION),
         5.0,
-        np.stack([leader, follower, follower]),
+        np.stack([follower, follower, follower]),  # the leader's is unused: u_1 = 0,
     )
     plant = Brunovsky(
-        3, order=2, dim=2, alpha=[["0", "0"], alpha, alpha], beta=np.stack([np.eye(2), BETA, BETA])
+        3, order=2, dim=2, alpha=[["0", "0"], alpha, alpha], beta=np.stack([np.eye(2), beta, beta])
     )
     loop = ClosedLoop(
         plant,

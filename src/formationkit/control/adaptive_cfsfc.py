@@ -154,8 +154,9 @@ def build_loop(spec, motion, params: Params, initial, plant=None):
         raise FormationError(f"law.beta_hat0: need an ({m}, {m}) matrix and {m} alpha_hat0 entries")
     leader = law_cfsfc.leader
     follower = np.concatenate([np.asarray(params.alpha_hat0)[:, None], beta_hat0], axis=1)
+    # The leader's estimator runs but is unused (u_1 = 0); it starts where the
+    # followers' do, so that it starts inside the projection set as theirs does.
     theta0 = np.repeat(follower[None], n, axis=0)
-    theta0[leader - 1] = np.concatenate([np.zeros((m, 1)), np.eye(m)], axis=1)
     projection = BetaRowSet(np.sign(np.diag(beta_hat0)), params.M1, params.M2)
     estimator = LeastSquares(
         mu=params.mu, P0=params.P0, projection=projection, reset_to=params.resetting

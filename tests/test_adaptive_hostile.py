@@ -1,0 +1,140 @@
+"""Projection (4.10) under hostile conditions: beta_hat stays in S and nonsingular at every step.
+
+Remark 4.3.2 of the thesis rests on the projection keeping beta_hat in the set S,
+whose matrices are strictly diagonally dominant and so nonsingular. The thesis
+shows one case; here hypothesis draws the whole adaptive virtual-leader loop of
+section 4.4.1 (three agents, r = 2, m = 3) with
+
+* projection bounds M1, M2 anywhere with (m - 1) M2 < M1, and diagonal signs of
+  either kind;
+* beta_hat(0) on the boundary of S (the diagonal at M1, off-diagonal entries at
+  +-M2) or anywhere inside, and alpha_hat(0) up to +-20;
+* a true beta satisfying Assumption 4.2.1 but possibly outside S, so that the
+  least squares pushes beta_hat against the boundary;
+* controller poles up to 20 /s, observer poles up to 10 times faster, P0 up to
+  1000 and mu up to P0, both reset rules.
+
+Every step is recorded (save_dt = dt = 0.001 s, RK4 stays inside its stability
+region for these rates) and every recorded beta_hat must lie in S with
+|det beta_hat| at or above the Ostrowski bound prod_j (M_j1 - (m - 1) M_j2).
+The adaptive CFSFC loop (4.23) gets the same treatment with large shape gains.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import formationkit  # noqa: F401  (float64)
+from formationkit.estimation import BetaRowSet, TrackingObserver
+from formationkit.estimation.observer import controller_gain_from_poles, observer_gain_from_poles
+from formationkit.sim import simulate
+from tests import test_adaptive as vl
+from tests import test_adaptive_cfsfc as cf
+
+DT = 0.001
+SETTINGS = settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
+)
+
+
+@st.composite
+def beta_set_and_estimate(draw, m):
+    """A set S of (4.10) and a beta_hat(0) in it, often on its boundary."""
+    signs = np.array(draw(st.lists(st.sampled_from([-1.0, 1.0]), min_size=m, max_size=m)))
+    M1 = np.array(draw(st.lists(st.floats(0.3, 2.0), min_size=m, max_size=m)))
+    share = np.array(draw(st.lists(st.floats(0.0, 0.95), min_size=m, max_size=m)))
+    M2 = share * M1 / (m - 1)
+    beta_hat = np.zeros((m, m))
+    for j in range(m):
+        on_edge = draw(st.booleans())
+        extra = 0.0 if on_edge else draw(st.floats(0.0, 2.0))
+        beta_hat[j, j] = signs[j] * (M1[j] + extra)
+        for k in range(m):
+            if k != j:
+                edge = draw(st.sampled_from([-1.0, 1.0, None]))
+                beta_hat[j, k] = M2[j] * (edge if edge is not None else draw(st.floats(-1, 1)))
+    return BetaRowSet(signs, M1, M2), beta_hat
+
+
+@st.composite
+def true_beta(draw, signs):
+    """A beta with the given diagonal signs, strictly dominant by rows (Assumption 4.2.1)."""
+    m = signs.size
+    beta = np.zeros((m, m))
+    for j in range(m):
+        beta[j, j] = signs[j] * draw(st.floats(0.2, 5.0))
+        off = np.array(draw(st.lists(st.floats(-1, 1), min_size=m - 1, max_size=m - 1)))
+        scale = draw(st.floats(0.0, 0.9)) * abs(beta[j, j]) / max(np.abs(off).sum(), 1e-9)
+        beta[j, [k for k in range(m) if k != j]] = off * scale
+    return beta
+
+
+def assert_in_set_at_every_step(ds, projection):
+    beta_hat = ds["theta_hat"].values[..., 1:]
+    assert np.all(np.isfinite(beta_hat))
+    assert np.all(np.asarray(projection.contains(beta_hat)))
+    det = np.abs(np.linalg.det(beta_hat))
+    assert det.min() >= float(projection.det_bound()) * (1 - 1e-12)
+    np.testing.assert_allclose(np.abs(ds["det_beta_hat"].values), det, rtol=1e-10)
+
+
+@SETTINGS
+@given(data=st.data())
+def test_virtual_leader_loop_keeps_beta_hat_in_s_at_every_step(data):
+    projection, beta_hat0 = data.draw(beta_set_and_estimate(3))
+    beta = data.draw(true_beta(np.asarray(projection.signs)))
+    alpha_hat0 = np.array(data.draw(st.lists(st.floats(-20, 20), min_size=3, max_size=3)))
+    poles = -np.array(data.draw(st.lists(st.floats(1.0, 20.0), min_size=2, max_size=2)))
+    speedup = data.draw(st.floats(1.5, 10.0))
+    P0 = data.draw(st.floats(0.1, 1000.0))
+    mu = data.draw(st.floats(0.01, 1.0)) * P0
+    observer = TrackingObserver(
+        controller_gain_from_poles(poles), observer_gain_from_poles(speedup * poles)
+    )
+    theta0 = np.concatenate([alpha_hat0[:, None], beta_hat0], axis=1)
+    loop, state = vl.build(
+        ["0.1", "0.2", "0.2"],
+        theta0,
+        mu=mu,
+        p0=P0,
+        projection=projection,
+        observer=observer,
+        beta=beta,
+        reset_to=data.draw(st.sampled_from(["mu", "P0"])),
+    )
+    ds = simulate(loop, state, 2.0, DT, save_dt=DT).to_dataset()
+    assert_in_set_at_every_step(ds, projection)
+
+
+@SETTINGS
+@given(data=st.data())
+def test_adaptive_cfsfc_loop_keeps_beta_hat_in_s_at_every_step(data):
+    from formationkit.estimation import LeastSquares
+
+    projection, beta_hat0 = data.draw(beta_set_and_estimate(2))
+    beta = data.draw(true_beta(np.asarray(projection.signs)))
+    alpha_hat0 = np.array(data.draw(st.lists(st.floats(-20, 20), min_size=2, max_size=2)))
+    P0 = data.draw(st.floats(0.1, 1000.0))
+    estimator = LeastSquares(
+        mu=data.draw(st.floats(0.01, 1.0)) * P0,
+        P0=P0,
+        projection=BetaRowSet(
+            np.broadcast_to(projection.signs, (3, 2)),
+            np.broadcast_to(projection.M1, (3, 2)),
+            np.broadcast_to(projection.M2, (3, 2)),
+        ),
+        reset_to=data.draw(st.sampled_from(["mu", "P0"])),
+    )
+    loop, state = cf.build(
+        cf.THESIS_ALPHA,
+        beta_hat0=beta_hat0,
+        alpha_hat0=alpha_hat0,
+        beta=beta,
+        estimator=estimator,
+        shape_gain=data.draw(st.floats(1.0, 20.0)),
+        flocking_gain=data.draw(st.floats(0.5, 10.0)),
+    )
+    ds = simulate(loop, state, 2.0, DT, save_dt=DT).to_dataset()
+    assert_in_set_at_every_step(ds, projection)
