@@ -76,7 +76,7 @@ def test_with_the_thesis_resetting_the_shipped_step_is_converged_to_first_order(
 def test_the_adaptive_solver_refuses_the_resetting_law_and_accepts_the_smooth_one():
     from formationkit.errors import FormationError
 
-    with pytest.raises(FormationError, match="resets"):
+    with pytest.raises(FormationError, match="simulation.method"):
         run("fig4.5", "simulation.duration=0.2", "simulation.method=adaptive")
     ds = run(
         "fig4.5",

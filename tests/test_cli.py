@@ -218,3 +218,19 @@ def test_console_script_end_to_end(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip() == f"formationkit: {bad}: law.gains[2]: must be > 0, got -1"
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["run", "--bogus"], ["No such option", "--bogus"]),
+        (["run"], ["Missing argument"]),
+        (["nocmd"], ["No such command"]),
+    ],
+)
+def test_usage_errors_exit_2_without_a_traceback(args, words, monkeypatch, capsys):
+    code, _, stderr = cli(monkeypatch, capsys, *args)
+    assert code == 2, stderr
+    assert "Traceback" not in stderr
+    for word in words:
+        assert word in stderr

@@ -188,10 +188,12 @@ def main() -> None:
         sys.exit(err.exit_code)
     except typer.Abort:
         sys.exit(1)
-    except Exception as err:  # click usage errors
-        import click
-
-        if isinstance(err, click.exceptions.ClickException):
+    except Exception as err:
+        # Usage errors (unknown option, missing argument) are click's ClickException,
+        # which newer typer releases vendor: recognised by its interface, not its module.
+        if callable(getattr(err, "show", None)) and isinstance(
+            getattr(err, "exit_code", None), int
+        ):
             err.show()
             sys.exit(err.exit_code)
         raise

@@ -163,21 +163,72 @@ class Params(BaseModel):
     offsets: list[list[Finite]] | None = None
 
 
+PLANT_FIELDS = {"alpha": "plant.alpha", "beta": "plant.beta", "order": "plant.order"}
+"""Scenario names of the Brunovsky plant's fields, for its error messages."""
+
+
+def estimator_from_params(params, beta) -> tuple[LeastSquares, np.ndarray]:
+    """The least squares (4.9)-(4.11) with the set S (4.10) and ``[alpha_hat0, beta_hat0]``.
+
+    ``params`` carries ``alpha_hat0``, ``beta_hat0``, ``M1``, ``M2``, ``mu``, ``P0``,
+    ``resetting`` (as the two adaptive laws' Params do); ``beta`` is the plant's
+    true beta, whose diagonal signs S must share (Assumption 4.2.1: they are
+    known). Returns the estimator and the ``(m, m+1)`` initial row block.
+
+    Raises
+    ------
+    FormationError
+        Naming the scenario field: ``law.beta_hat0`` of the wrong shape, with a
+        zero diagonal entry or one whose sign differs from beta's, outside S or
+        singular; ``law.M1``/``law.M2`` bounds that contradict each other.
+    """
+    from formationkit.control.setup import fields_renamed
+    from formationkit.estimation.projection import BetaRowSet
+
+    beta = np.asarray(beta, float)
+    m = beta.shape[0]
+    rows = params.beta_hat0
+    if len(rows) != m or any(len(row) != m for row in rows) or len(params.alpha_hat0) != m:
+        raise FormationError(f"law.beta_hat0: need an ({m}, {m}) matrix and {m} alpha_hat0 entries")
+    beta_hat0 = np.asarray(rows, float)
+    signs = np.sign(np.diag(beta_hat0))
+    wrong = np.flatnonzero(signs != np.sign(np.diag(beta)))
+    if wrong.size:
+        j = int(wrong[0])
+        raise FormationError(
+            f"law.beta_hat0: diagonal entry [{j + 1}, {j + 1}] = {beta_hat0[j, j]:g} must have "
+            f"the known sign of plant.beta[{j + 1}, {j + 1}] = {beta[j, j]:g} (Assumption 4.2.1)"
+        )
+    theta_row0 = np.concatenate([np.asarray(params.alpha_hat0, float)[:, None], beta_hat0], 1)
+    renamed = {
+        "beta_set.M1": "law.M1",
+        "beta_set.M2": "law.M2",
+        "estimator.theta_hat0": "law.beta_hat0",
+    }
+    with fields_renamed(renamed):
+        projection = BetaRowSet(signs, params.M1, params.M2)
+        estimator = LeastSquares(
+            mu=params.mu, P0=params.P0, projection=projection, reset_to=params.resetting
+        )
+        estimator.init(theta_row0[None])
+    return estimator, theta_row0
+
+
 def build_loop(spec, motion, params: Params, initial, plant=None):
     """The adaptive virtual-leader loop on ``spec`` for the scenario's Brunovsky ``plant`` table.
 
     Every agent starts with the same estimates ``[alpha_hat0, beta_hat0]`` and at
     rest; it tracks p_i*(t) = p_v*(t) + r_iv* (3.2), p_v* = ``motion.reference``.
     """
-    from formationkit.control.setup import formation_loop
+    from formationkit.control.setup import fields_renamed, formation_loop
     from formationkit.dynamics.brunovsky import Brunovsky
-    from formationkit.estimation.projection import BetaRowSet
     from formationkit.references import stack, virtual_leader
 
     if plant is None or plant.model != "brunovsky" or plant.beta is None:
         raise FormationError("plant.beta: the adaptive law needs a brunovsky plant with its beta")
     n, m, r = spec.n, spec.dim, plant.order
-    agents = Brunovsky(n, order=r, dim=m, alpha=plant.alpha, beta=np.asarray(plant.beta, float))
+    with fields_renamed(PLANT_FIELDS):
+        agents = Brunovsky(n, order=r, dim=m, alpha=plant.alpha, beta=np.asarray(plant.beta, float))
     if len(params.c) != r:
         raise FormationError(
             f"law.c: need r = {r} coefficients c_0..c_{r - 1}, got {len(params.c)}"
@@ -185,16 +236,8 @@ def build_loop(spec, motion, params: Params, initial, plant=None):
     controller = TrackingObserver(params.c)
     ctrl_poles = controller.poles()[0]
     observer = TrackingObserver.from_poles(ctrl_poles, params.observer_speedup * ctrl_poles)
-    beta_hat0 = np.asarray(params.beta_hat0, float)
-    if beta_hat0.shape != (m, m) or len(params.alpha_hat0) != m:
-        raise FormationError(f"law.beta_hat0: need an ({m}, {m}) matrix and {m} alpha_hat0 entries")
-    projection = BetaRowSet(np.sign(np.diag(beta_hat0)), params.M1, params.M2)
-    estimator = LeastSquares(
-        mu=params.mu, P0=params.P0, projection=projection, reset_to=params.resetting
-    )
-    theta0 = np.broadcast_to(
-        np.concatenate([np.asarray(params.alpha_hat0)[:, None], beta_hat0], 1), (n, m, m + 1)
-    )
+    estimator, theta_row0 = estimator_from_params(params, plant.beta)
+    theta0 = np.broadcast_to(theta_row0, (n, m, m + 1))
     if params.offsets is not None:
         offsets = np.asarray(params.offsets, float)
         if offsets.shape != (n, m):

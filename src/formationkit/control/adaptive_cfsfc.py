@@ -21,7 +21,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from formationkit.control.cfsfc import CFSFCLaw
 from formationkit.errors import FormationError
 from formationkit.estimation.adaptation import ParameterEstimator
-from formationkit.estimation.least_squares import LeastSquares
 from formationkit.sensing import Measurements
 from formationkit.sim.system import Law
 
@@ -122,15 +121,17 @@ def build_loop(spec, motion, params: Params, initial, plant=None):
     the leader's velocity are those of :func:`formationkit.control.cfsfc.build_loop`.
     """
     from formationkit.control import cfsfc
-    from formationkit.control.setup import formation_loop
+    from formationkit.control.adaptive import PLANT_FIELDS, estimator_from_params
+    from formationkit.control.setup import fields_renamed, formation_loop
     from formationkit.dynamics.brunovsky import Brunovsky
-    from formationkit.estimation.projection import BetaRowSet
     from formationkit.sensing import Sensor
 
     if plant is None or plant.model != "brunovsky" or plant.beta is None:
         raise FormationError("plant.beta: adaptive CFSFC needs a brunovsky plant with its beta")
     if plant.order != 2:
         raise FormationError(f"plant.order: adaptive CFSFC is for r = 2, got {plant.order}")
+    with fields_renamed(PLANT_FIELDS):  # the followers' shared alpha, beta against (4.22)
+        Brunovsky(1, order=2, dim=spec.dim, alpha=plant.alpha, beta=np.asarray(plant.beta, float))
     base = cfsfc.Params(
         flocking_gain=params.flocking_gain,
         shape_gain=params.shape_gain,
@@ -149,18 +150,11 @@ def build_loop(spec, motion, params: Params, initial, plant=None):
         neighbour_velocity=True,
     )
     law_cfsfc = base_loop.law  # its edge indices follow old.edges, the same order as sensor's
-    beta_hat0 = np.asarray(params.beta_hat0, float)
-    if beta_hat0.shape != (m, m) or len(params.alpha_hat0) != m:
-        raise FormationError(f"law.beta_hat0: need an ({m}, {m}) matrix and {m} alpha_hat0 entries")
     leader = law_cfsfc.leader
-    follower = np.concatenate([np.asarray(params.alpha_hat0)[:, None], beta_hat0], axis=1)
+    estimator, follower = estimator_from_params(params, plant.beta)
     # The leader's estimator runs but is unused (u_1 = 0); it starts where the
     # followers' do, so that it starts inside the projection set as theirs does.
     theta0 = np.repeat(follower[None], n, axis=0)
-    projection = BetaRowSet(np.sign(np.diag(beta_hat0)), params.M1, params.M2)
-    estimator = LeastSquares(
-        mu=params.mu, P0=params.P0, projection=projection, reset_to=params.resetting
-    )
     law = AdaptiveCFSFCLaw(law_cfsfc, estimator, params.filter_bandwidth, theta0)
     alpha = [list(plant.alpha) if plant.alpha is not None else [0.0] * m for _ in range(n)]
     alpha[leader - 1] = [0.0] * m

@@ -12,6 +12,7 @@ law the same way on the same formation.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import equinox as eqx
@@ -137,3 +138,20 @@ def formation_loop(spec: FormationSpec, plant, sensor, law, reference, tracked_a
         reference=reference,
         tracked_agents=tuple(tracked_agents),
     )
+
+
+@contextmanager
+def fields_renamed(mapping: dict[str, str]):
+    """Re-raise a component's ``FormationError('name: detail')`` under the scenario's field name.
+
+    A law's ``build_loop`` wraps the components it builds from scenario values
+    so that, e.g., ``beta_set.M2: ...`` reaches the user as ``law.M2: ...``.
+    """
+    try:
+        yield
+    except FormationError as err:
+        name, sep, detail = str(err).partition(": ")
+        base, bracket, index = name.partition("[")  # "alpha[2]" -> "plant.alpha[2]"
+        if sep and base in mapping:
+            raise FormationError(f"{mapping[base]}{bracket}{index}: {detail}") from None
+        raise

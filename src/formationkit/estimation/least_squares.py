@@ -138,13 +138,10 @@ class LeastSquares(eqx.Module):
         beta = th[..., 1:]
         proj = self.projection
         if proj is not None:
-            inside = np.asarray(proj.contains(beta if isinstance(proj, BetaRowSet) else th))
+            target = beta if isinstance(proj, BetaRowSet) else th
+            inside = np.asarray(proj.contains(target))
             if not np.all(inside):
-                k = int(np.flatnonzero(~inside.ravel())[0])
-                what = "beta_hat(0)" if isinstance(proj, BetaRowSet) else "theta_hat(0)"
-                raise FormationError(
-                    f"estimator.theta_hat0: {what} lies outside the projection set (entry {k})"
-                )
+                raise FormationError(f"estimator.theta_hat0: {_outside(proj, target, inside)}")
         sv = np.linalg.svd(beta, compute_uv=False)
         smin, smax = sv[..., -1], sv[..., 0]
         singular = smin <= 1e-12 * np.maximum(smax, 1.0)
@@ -224,3 +221,21 @@ class LeastSquares(eqx.Module):
         target = jnp.broadcast_to(target, P.shape)
         P = jnp.where((lam_min < self.mu)[..., None, None], target, P)  # eq. (4.9): P(t_r+) = mu I
         return self._project(theta_hat), P
+
+
+def _outside(proj, target, inside) -> str:
+    """Which entry of an initial estimate lies outside the projection set, and its bounds."""
+    batch = np.unravel_index(int(np.flatnonzero(~inside.ravel())[0]), inside.shape)
+    if len(batch) == 1:
+        where = f" of agent {batch[0] + 1}"
+    else:
+        where = f" at batch index {tuple(int(i) + 1 for i in batch)}" if batch else ""
+    if isinstance(proj, BetaRowSet):
+        lower, upper = (np.broadcast_to(np.asarray(b), target.shape)[batch] for b in proj.bounds())
+        row = target[batch]
+        j, k = np.argwhere((row < lower) | (row > upper))[0]
+        return (
+            f"beta_hat(0){where}: entry [{j + 1}, {k + 1}] = {row[j, k]:.6g} is outside "
+            f"[{lower[j, k]:.6g}, {upper[j, k]:.6g}], the bounds of the set S (4.10)"
+        )
+    return f"theta_hat(0){where} lies outside the projection set"

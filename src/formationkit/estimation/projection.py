@@ -201,7 +201,8 @@ class BetaRowSet(eqx.Module):
             s, m1, m2 = np.broadcast_arrays(s, m1, m2)
         except ValueError:
             raise FormationError(
-                f"beta_set.M1: shapes {np.shape(M1)}, {np.shape(M2)} do not fit signs {s.shape}"
+                f"beta_set.M1: M1 of shape {np.shape(M1)} and M2 of shape {np.shape(M2)} "
+                f"must both fit the {s.shape[-1]} rows of beta"
             ) from None
         m = s.shape[-1]
         bad = (m - 1) * m2 >= m1

@@ -178,6 +178,16 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
         raise ScenarioError(err.detail, source=source, field=err.field) from None
     except FormationError as err:
         raise _as_scenario_error(err, source, "law") from None
+    if sim.method == "adaptive" and loop.law.has_reset:
+        raise ScenarioError(
+            f"law {sc.law.name!r} jumps after each step, which the adaptive solver "
+            "cannot apply: use 'rk4'"
+            + (
+                " or set law.resetting = 'none'" if "resetting" in type(params).model_fields else ""
+            ),
+            source=source,
+            field="simulation.method",
+        )
     if sc.sensing.edges is not None or any(v > 0 for v in sc.sensing.noise.model_dump().values()):
         loop = _with_sensing(loop, sc, n, source)
     run_kwargs = dict(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -231,12 +231,15 @@ def _check_key(path: list[str], key: str, source: str) -> None:
             raise ScenarioError(
                 f"--set {key}: unknown key", source=source, field=".".join(path[: depth + 1])
             )
-        annotation = fields[part].annotation
-        model = (
-            annotation
-            if isinstance(annotation, type) and issubclass(annotation, BaseModel)
-            else None
-        )
+        model = _sub_model(fields[part].annotation)
+
+
+def _sub_model(annotation):
+    """The pydantic model of a field typed ``M`` or ``M | None``, else ``None``."""
+    for candidate in (annotation, *get_args(annotation)):
+        if isinstance(candidate, type) and issubclass(candidate, BaseModel):
+            return candidate
+    return None
 
 
 def _deep_copy(data):
