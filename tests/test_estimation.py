@@ -521,6 +521,12 @@ def test_ls_reset_to_P0_and_mu():
     np.testing.assert_array_equal(P, 0.1 * jnp.eye(3))
     _, P = LeastSquares(mu=0.001, P0=P0).reset(th, low)  # above mu: untouched
     np.testing.assert_array_equal(P, low)
+    # resetting off: P is untouched however small; theta_hat is still projected
+    off = LeastSquares(mu=0.1, P0=P0, projection=BoxSet(-0.1, 0.1), reset_to="none")
+    assert not off.resets and LeastSquares().resets
+    theta, P = off.reset(th, low)
+    np.testing.assert_array_equal(P, low)
+    np.testing.assert_array_equal(theta, np.clip(th, -0.1, 0.1))
 
 
 def test_ls_is_vectorised_over_agents():
