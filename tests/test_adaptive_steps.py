@@ -10,9 +10,12 @@ Two checks justify it, over the first 20 s (the transient, where the estimates m
   fig4.2, 3.6e-9 in fig4.5).
 * With the thesis's resetting rule (P = mu I whenever lambda_min(P) < mu, applied
   at the end of every step, where it fires on nearly every step) the result
-  depends on dt at first order only: the reset is a jump at the step ends. The
-  shipped dt = 0.002 is within 2e-4 of dt = 0.0005 in every position (measured:
-  3.1e-6 in fig4.2, 1.1e-4 in fig4.5), well below the errors the figures show.
+  converges only at first order: the reset is a jump at the step ends. In fig4.2
+  the gap between runs at dt and dt / 2 halves with each halving (8.8e-6, 4.2e-6,
+  2.1e-6, 1.0e-6 from dt = 0.008); in fig4.5 it falls irregularly (2.3e-4, 1.1e-4,
+  4.5e-5, 7.8e-5). The shipped dt = 0.002 is within 2e-4 of dt = 0.0005 in every
+  position (measured: 3.1e-6 in fig4.2, 1.1e-4 in fig4.5), far below the
+  distances the figures show.
 """
 
 from __future__ import annotations
