@@ -156,7 +156,7 @@ def test_bad_input():
     with pytest.raises(FormationError, match="theta_hat0"):
         singular = np.concatenate([ALPHA_HAT0[:, None], np.zeros((3, 3))], axis=1)
         build(["0.1", "0.2", "0.2"], singular, projection=None)
-    with pytest.raises(FormationError, match="outside the projection set"):
+    with pytest.raises(FormationError, match=r"agent 1: entry \[1, 1\] = 0.5 is outside \[0.7"):
         outside = thesis_estimates().copy()
         outside[0, 1] = 0.5  # beta_hat_11 = 0.5 < M_1,1 = 0.7
         build(["0.1", "0.2", "0.2"], outside)

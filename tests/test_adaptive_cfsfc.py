@@ -119,7 +119,9 @@ def test_proposition_4_4_1_velocities_to_v_c_and_distances_to_d_star(alpha, v_fi
 
 
 def test_bad_input():
-    with pytest.raises(FormationError, match="outside the projection set"):
+    with pytest.raises(
+        FormationError, match=r"agent 1: entry \[1, 1\] = 0.5 is outside \[0.7, inf\]"
+    ):
         build(THESIS_ALPHA, beta_hat0=((0.5, 0.45), (0.02, 1.2)))  # beta_hat_11 < M_1,1 = 0.7
 
 
@@ -130,6 +132,23 @@ def test_fig45_scenario_runs_and_its_claims_hold(tmp_path):
 
     result = run_scenario("fig4.5", tmp_path / "out")
     assert (tmp_path / "out" / "velocities.png").stat().st_size > 1000
+    assert (tmp_path / "out" / "formation_totals.png").stat().st_size > 1000
+    # the Fig. 4.6 totals against positions and velocities directly
+    from formationkit.plotting.figures import formation_totals
+
+    ds = result.dataset
+    p, v = ds["position"].values, ds["velocity"].values
+    pairs = [(1, 0), (2, 0), (2, 1)]
+    distance = sum(np.abs(np.linalg.norm(p[:, i] - p[:, j], axis=-1) - 3.0) for i, j in pairs)
+    speed = sum(np.linalg.norm(v[:, i] - v[:, j], axis=-1) for i, j in [(0, 1), (0, 2), (1, 2)])
+    totals = formation_totals(ds)
+    np.testing.assert_allclose(totals[0], distance, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(totals[1], speed, rtol=1e-9, atol=1e-12)
+    assert totals[0][-1] < 1e-3 and totals[1][-1] < 2e-3  # Fig. 4.6: both go to zero
+    assert ds["uses_estimate"].isel(time=0).values.tolist() == [0.0, 1.0, 1.0]
+    assert ds.attrs["min_abs_det_beta_hat"] == pytest.approx(
+        np.abs(ds["det_beta_hat"].values[:, 1:]).min()
+    )
     claims = check_claims("fig4.5", result.dataset, 10.0)
     assert [c.holds for c in claims] == [True, True, True]
     # the same run as the test above with the thesis's alpha: the scenario is that example

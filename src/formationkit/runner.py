@@ -35,7 +35,8 @@ def run_scenario(
     trajectory = simulate(built.loop, built.state0, **built.run_kwargs, attrs=attrs)
     ds = trajectory.to_dataset()
     if "det_beta_hat" in ds:  # Remark 4.3.2: the projection keeps beta_hat nonsingular
-        ds.attrs["min_abs_det_beta_hat"] = float(abs(ds["det_beta_hat"]).min())
+        used = ds["uses_estimate"].isel(time=0).values > 0
+        ds.attrs["min_abs_det_beta_hat"] = float(abs(ds["det_beta_hat"].isel(agent=used)).min())
     result = RunResult(scenario, ds)
     if out_dir is not None:
         out = Path(out_dir)

@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -75,7 +76,8 @@ class AdaptiveCFSFCLaw(Law):
         return self.adaptation.reset(z)
 
     def record(self, t, y, z):
-        return {**self.cfsfc.record(t, y, {}), **self.adaptation.record(z, y.own_position)}
+        used = jnp.ones(self.n_agents).at[self.leader - 1].set(0.0)  # u_1 = 0
+        return {**self.cfsfc.record(t, y, {}), **self.adaptation.record(z, y.own_position, used)}
 
     def record_dims(self):
         return {**self.cfsfc.record_dims(), **self.adaptation.record_dims()}

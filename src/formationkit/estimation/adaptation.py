@@ -90,13 +90,20 @@ class ParameterEstimator(eqx.Module):
         theta, P = self.estimator.reset(z["theta_hat"], z["P"])
         return {**z, "theta_hat": theta, "P": P}
 
-    def record(self, z, p) -> dict:
-        """``prediction_error`` z - z_hat = -theta_tilde^T phi, ``theta_hat`` and det beta_hat."""
+    def record(self, z, p, uses_estimate=None) -> dict:
+        """``prediction_error`` z - z_hat = -theta_tilde^T phi, ``theta_hat``, det beta_hat.
+
+        ``uses_estimate`` (``(N,)``, default all ones) marks the agents whose input
+        (4.6) applies the estimates; figures and the smallest |det beta_hat| of a
+        result leave the others out (the adaptive CFSFC leader, u_1 = 0).
+        """
         zz, phi = self.model(z, p)
+        n = p.shape[0]
         return {
             "prediction_error": zz - self.estimator.estimate(z["theta_hat"], phi),
             "theta_hat": z["theta_hat"],
             "det_beta_hat": jnp.linalg.det(z["theta_hat"][..., 1:]),
+            "uses_estimate": jnp.ones(n) if uses_estimate is None else uses_estimate,
         }
 
     @staticmethod
@@ -105,4 +112,5 @@ class ParameterEstimator(eqx.Module):
             "prediction_error": ("agent", "axis"),
             "theta_hat": ("agent", "axis", "parameter"),
             "det_beta_hat": ("agent",),
+            "uses_estimate": ("agent",),
         }

@@ -6,7 +6,9 @@ instants (thesis Fig. 3.6); ``plot_zeta`` the lumped state zeta over time
 ``plot_tracking_error`` ||p_i - p_i*|| per tracked agent (and a sliding-mode
 law's sliding variables); ``plot_velocity_error`` ||v_i - v_1|| per follower;
 ``plot_velocities`` the velocity components; ``plot_speeds`` ||v_i|| per agent,
-or the speed terms s_1, s_2 and f_12 of the speed-profile laws (3.35)-(3.39).
+or the speed terms s_1, s_2 and f_12 of the speed-profile laws (3.35)-(3.39);
+``plot_prediction_error`` theta_tilde^T phi of the adaptive laws (Fig. 4.4);
+``plot_formation_totals`` the total distance error and speed difference (Fig. 4.6).
 """
 
 from __future__ import annotations
@@ -114,9 +116,55 @@ def plot_distance_error(ds, title: str | None = None):
     return fig
 
 
+def formation_totals(ds) -> tuple[np.ndarray, np.ndarray]:
+    """``(sum_edges |d_ij - d_ij*|, sum_{i<j} ||v_i - v_j||)`` over time: the totals of Fig. 4.6.
+
+    The thesis's caption writes |sum_{i != j} (v_i - v_j)|, which is 0 for any
+    velocities (the terms cancel in pairs); the sum of the norms is used instead.
+    """
+    distance = np.abs(ds["distance_error"].values).sum(axis=1)
+    v = ds["velocity"].values  # (T, N, dim)
+    i, j = np.triu_indices(v.shape[1], k=1)
+    speed = np.linalg.norm(v[:, i, :] - v[:, j, :], axis=-1).sum(axis=1)
+    return distance, speed
+
+
+def plot_formation_totals(ds, title: str | None = None):
+    """Total distance error and total speed difference over time, log axes (thesis Fig. 4.6)."""
+    plt = _plt()
+    distance, speed = formation_totals(ds)
+    t = ds["time"].values
+    fig, axes = plt.subplots(2, 1, figsize=(9, 5.2), sharex=True)
+    labels = [
+        r"$\sum_{(i,j)} |d_{ij} - d_{ij}^*|$",
+        r"$\sum_{i<j} \|v_i - v_j\|$",
+    ]
+    for ax, values, label in zip(axes, (distance, speed), labels, strict=True):
+        ax.semilogy(t, _positive(values), lw=1.0)
+        _log_floor(ax, values)
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_title(title or "Total distance error and total speed difference (log scale)")
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    return fig
+
+
 def _positive(x, floor: float = 1e-16):
     """``x`` floored for a log axis (exact zeros would vanish from the plot)."""
     return np.maximum(np.asarray(x, dtype=float), floor)
+
+
+def _log_floor(ax, values) -> None:
+    """Start a log axis near the 1st percentile of ``values`` > 0, not at an initial exact zero.
+
+    A run that starts on its reference has error 0 (floored to 1e-16) at t = 0
+    only; letting that single point set the axis would squash the rest.
+    """
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v) & (v > 1e-15)]
+    if v.size:
+        ax.set_ylim(bottom=10.0 ** np.floor(np.log10(np.percentile(v, 1.0))))
 
 
 def plot_tracking_error(ds, title: str | None = None):
@@ -136,6 +184,7 @@ def plot_tracking_error(ds, title: str | None = None):
     err = ds["tracking_error"].values
     for k, agent in enumerate(ds["tracked_agent"].values):
         axes[0].semilogy(t, _positive(err[:, k]), lw=1.0, label=rf"$A_{{{int(agent)}}}$")
+    _log_floor(axes[0], err)
     axes[0].set_ylabel(r"$\|p_i - p_i^*\|$")
     axes[0].set_title(title or "Tracking errors of the tracked agents (log scale)")
     if sliding:
@@ -236,15 +285,16 @@ def plot_speeds(ds, title: str | None = None):
 def plot_prediction_error(ds, title: str | None = None):
     """|theta_tilde^T phi| per channel over time, one panel per agent (thesis Fig. 4.4)."""
     plt = _plt()
+    if "uses_estimate" in ds:  # leave out agents whose input ignores the estimates
+        ds = ds.isel(agent=ds["uses_estimate"].isel(time=0).values > 0)
     err = np.abs(ds["prediction_error"].values)  # (T, N, m)
     agents = [int(a) for a in ds["agent"].values]
     fig, axes = plt.subplots(len(agents), 1, figsize=(9, 2.2 * len(agents)), sharex=True)
     axes = np.atleast_1d(axes)
     for k, ax in enumerate(axes):
         for j, name in enumerate(ds["axis"].values):
-            ax.semilogy(
-                ds["time"].values, np.maximum(err[:, k, j], 1e-16), lw=1.0, label=f"channel {name}"
-            )
+            ax.semilogy(ds["time"].values, _positive(err[:, k, j]), lw=1.0, label=f"channel {name}")
+        _log_floor(ax, err[:, k])
         ax.set_ylabel(rf"$|\tilde\theta^\top\phi|$, $A_{agents[k]}$")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8, loc="upper right", ncol=3)
@@ -266,6 +316,7 @@ FIGURES = {
     "velocities": plot_velocities,
     "speeds": plot_speeds,
     "prediction_error": plot_prediction_error,
+    "formation_totals": plot_formation_totals,
 }
 
 

@@ -105,6 +105,7 @@ class Outputs(_Strict):
             "velocities",
             "speeds",
             "prediction_error",
+            "formation_totals",
         ]
     ] = []
     transient: NonNegative = 10.0
