@@ -603,7 +603,11 @@ def test_ls_bad_inputs():
     with pytest.raises(FormationError, match=r"^estimator\.theta_hat0: beta_hat\(0\) is singular"):
         LeastSquares().init(jnp.array([[0.0, 1.0, 2.0], [0.0, 2.0, 4.0]]))
     S = BetaRowSet([1.0, 1.0], [0.5, 0.5], [0.4, 0.4])
-    with pytest.raises(FormationError, match=r"^estimator\.theta_hat0: beta_hat\(0\) lies outside"):
+    with pytest.raises(
+        FormationError,
+        match=r"^estimator\.theta_hat0: beta_hat\(0\): entry \[1, 2\] = 0.45 is outside "
+        r"\[-0.4, 0.4\]",
+    ):
         LeastSquares(projection=S).init(THETA0)  # beta_hat_21 = 0.02 fine, beta_hat_12 = 0.45 > 0.4
     with pytest.raises(FormationError, match=r"^estimator\.theta_hat0: shape"):
         LeastSquares().init(jnp.zeros((2, 2)))
