@@ -180,7 +180,13 @@ def test_fig42_scenario_runs_and_reports_its_claims(tmp_path):
 
     result = run_scenario("fig4.2", tmp_path / "out")
     names = sorted(p.name for p in result.files)
-    assert names == ["paths.png", "prediction_error.png", "result.nc", "tracking_error.png"]
+    assert names == [
+        "parameter_error.png",
+        "paths.png",
+        "prediction_error.png",
+        "result.nc",
+        "tracking_error.png",
+    ]
     ds = result.dataset
     assert ds["theta_hat"].dims == ("time", "agent", "axis", "parameter")
     assert list(ds["axis"].values) == ["x", "y", "z"]
@@ -194,3 +200,31 @@ def test_fig42_scenario_runs_and_reports_its_claims(tmp_path):
     assert ds.attrs["min_abs_det_beta_hat"] > float(PROJECTION.det_bound())
     track = ds["tracking_error"].values
     assert 1e-4 < track[-1].max() < 1e-2
+    # theta* is the plant's truth: alpha_i(t) of section 4.5 in closed form, and beta
+    t = ds["time"].values
+    theta_star = ds["theta_star"].values  # (T, N, m, m + 1)
+    alpha = np.stack([0.1 * np.cos(0.1 * t), 0.2 * np.cos(0.05 * t), 0.2 * np.cos(0.05 * t)], 1)
+    np.testing.assert_allclose(theta_star[..., 0], np.broadcast_to(alpha[:, None], (t.size, 3, 3)))
+    np.testing.assert_array_equal(theta_star[..., 1:], np.broadcast_to(BETA, (t.size, 3, 3, 3)))
+    gap = np.abs(ds["theta_hat"].values - theta_star).max(axis=(2, 3))
+    np.testing.assert_allclose(ds["parameter_error"].values, gap)
+
+
+@pytest.mark.slow
+def test_ch4_pe_scenario_shows_lemma_4_3_1_iv_in_the_report(tmp_path):
+    from formationkit.analysis import check_claims
+    from formationkit.runner import run_scenario
+
+    result = run_scenario("ch4-pe", tmp_path / "out")
+    ds = result.dataset
+    assert (tmp_path / "out" / "parameter_error.png").stat().st_size > 1000
+    theta_star = np.concatenate([[[0.1], [0.2], [0.2]], BETA], axis=1)
+    np.testing.assert_array_equal(
+        ds["theta_star"].values[-1], np.broadcast_to(theta_star, (3, 3, 4))
+    )
+    claims = check_claims("ch4-pe", ds, 10.0)
+    assert [c.holds for c in claims] == [True, True, True]
+    # the same run as the test with the rich reference above, from the scenario file
+    final = np.abs(ds["theta_hat"].values[-1] - theta_star).max()
+    assert final < 1e-7  # measured 2.3e-10
+    assert np.all(excitation(ds) > 0.05)

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from formationkit.scenarios import load_scenario, resolve
 from formationkit.scenarios.build import build
 from formationkit.sim import save_dataset, simulate
@@ -21,6 +23,25 @@ class RunResult:
     scenario: object
     dataset: object
     files: list[Path] = field(default_factory=list)
+
+
+def with_true_parameters(ds, plant):
+    """``ds`` with ``theta_star`` = [alpha_i(t), beta_i] of the Brunovsky ``plant`` (4.22).
+
+    Also ``parameter_error`` = max over entries of abs(theta_hat - theta_star) per
+    agent and time: the quantity Lemma 4.3.1 (iv) sends to zero under persistent
+    excitation. The truth comes from the plant, never from the law.
+    """
+    import jax
+
+    times = ds["time"].values
+    alpha = np.asarray(jax.vmap(plant.alpha)(jax.numpy.asarray(times)))  # (T, N, m)
+    beta = np.broadcast_to(np.asarray(plant.beta), (times.size, *np.shape(plant.beta)))
+    theta_star = np.concatenate([alpha[..., None], beta], axis=-1)
+    dims = ds["theta_hat"].dims
+    ds = ds.assign(theta_star=(dims, theta_star))
+    error = np.abs(ds["theta_hat"].values - theta_star).max(axis=(-2, -1))
+    return ds.assign(parameter_error=(dims[:2], error))
 
 
 def run_scenario(
@@ -37,6 +58,8 @@ def run_scenario(
     if "det_beta_hat" in ds:  # Remark 4.3.2: the projection keeps beta_hat nonsingular
         used = ds["uses_estimate"].isel(time=0).values > 0
         ds.attrs["min_abs_det_beta_hat"] = float(abs(ds["det_beta_hat"].isel(agent=used)).min())
+    if "theta_hat" in ds and hasattr(built.loop.plant, "alpha"):
+        ds = with_true_parameters(ds, built.loop.plant)
     result = RunResult(scenario, ds)
     if out_dir is not None:
         out = Path(out_dir)

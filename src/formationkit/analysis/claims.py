@@ -352,7 +352,9 @@ CLAIMS: dict[str, Callable] = {
 def _register_chapter4() -> None:
     from formationkit.analysis import claims_ch4
 
-    CLAIMS.update({"fig4.2": claims_ch4.fig42, "fig4.5": claims_ch4.fig45})
+    CLAIMS.update(
+        {"fig4.2": claims_ch4.fig42, "fig4.5": claims_ch4.fig45, "ch4-pe": claims_ch4.ch4_pe}
+    )
 
 
 _register_chapter4()

@@ -1,4 +1,4 @@
-"""The claims of thesis chapter 4 (Theorem 4.3.1, Proposition 4.4.1) as checks on results."""
+"""Thesis chapter 4 claims (Theorem 4.3.1, Lemma 4.3.1, Proposition 4.4.1) checked on results."""
 
 from __future__ import annotations
 
@@ -7,19 +7,34 @@ import numpy as np
 from formationkit.analysis.claims import Claim, _scenario, settle_time
 
 
-def fig42(ds, transient: float) -> list[Claim]:
+def _projection(ds, params, agents=slice(None)) -> tuple[bool, float]:
+    """Whether beta_hat lay in S (4.10) at every record, and the smallest abs(det beta_hat)."""
     from formationkit.estimation.projection import BetaRowSet
 
+    beta_hat = ds["theta_hat"].values[:, agents, :, 1:]
+    signs = np.sign(np.diag(np.asarray(params.beta_hat0, float)))
+    inside = bool(np.all(np.asarray(BetaRowSet(signs, params.M1, params.M2).contains(beta_hat))))
+    return inside, float(np.abs(ds["det_beta_hat"].values[:, agents]).min())
+
+
+def _projection_claim(name, ds, params, agents=slice(None)) -> Claim:
+    inside, min_det = _projection(ds, params, agents)
+    return Claim(
+        name,
+        "Lemma 4.3.1 (ii), Remark 4.3.2, (4.10)",
+        "projection keeps beta_hat in S, hence nonsingular, at every step",
+        f"beta_hat in S at every record: {inside}; min abs(det beta_hat) = {min_det:.4g}",
+        bool(inside and min_det > 0),
+    )
+
+
+def fig42(ds, transient: float) -> list[Claim]:
     _, params = _scenario(ds)
     t = ds["time"].values
     track = ds["tracking_error"].values.max(axis=1)
     pred = np.abs(ds["prediction_error"].values).max(axis=(1, 2))
     last = t >= t[-1] - 10.0
     early = (t > 0) & (t <= 10.0)
-    beta_hat = ds["theta_hat"].values[..., 1:]
-    signs = np.sign(np.diag(np.asarray(params.beta_hat0, float)))
-    inside = bool(np.all(np.asarray(BetaRowSet(signs, params.M1, params.M2).contains(beta_hat))))
-    min_det = float(np.abs(ds["det_beta_hat"].values).min())
     return [
         Claim(
             "fig4.2",
@@ -39,26 +54,41 @@ def fig42(ds, transient: float) -> list[Claim]:
             f"{pred[last].max():.3g} over the last 10 s",
             bool(pred[last].max() < 1e-4),
         ),
+        _projection_claim("fig4.2", ds, params),
+    ]
+
+
+def ch4_pe(ds, transient: float) -> list[Claim]:
+    _, params = _scenario(ds)
+    t = ds["time"].values
+    track = ds["tracking_error"].values.max(axis=1)
+    theta_err = ds["parameter_error"].values.max(axis=1)
+    return [
         Claim(
-            "fig4.2",
-            "Lemma 4.3.1 (ii), Remark 4.3.2, (4.10)",
-            "projection keeps beta_hat in S, hence nonsingular, at every step",
-            f"beta_hat in S at every record: {inside}; min abs(det beta_hat) = {min_det:.4g}",
-            bool(inside and min_det > 0),
+            "ch4-pe",
+            "Thm 4.3.1",
+            "every agent tracks p_i* asymptotically (alpha_i constant)",
+            f"max norm(p_i - p_i*): {track[-1]:.3g} at t = {t[-1]:g} s; below 1e-3 from "
+            f"t = {settle_time(t, track, 1e-3):.4g} s",
+            bool(track[-1] < 1e-4),
         ),
+        Claim(
+            "ch4-pe",
+            "Lemma 4.3.1 (iv)",
+            "with phi / psi persistently exciting, theta_hat -> theta* (the true alpha, beta)",
+            f"max abs(theta_hat - theta*): {theta_err[0]:.3g} at t = 0, {theta_err[-1]:.3g} at "
+            f"t = {t[-1]:g} s; below 1e-3 from t = {settle_time(t, theta_err, 1e-3):.4g} s",
+            bool(theta_err[-1] < 1e-4),
+        ),
+        _projection_claim("ch4-pe", ds, params),
     ]
 
 
 def fig45(ds, transient: float) -> list[Claim]:
-    from formationkit.estimation.projection import BetaRowSet
-
     _, params = _scenario(ds)
     t = ds["time"].values
     v_err = ds["velocity_error"].values[:, 1:].max(axis=1)  # followers' norm(v_i - v_1)
     d_err = np.abs(ds["distance_error"].values).max(axis=1)
-    beta_hat = ds["theta_hat"].values[:, 1:, :, 1:]
-    signs = np.sign(np.diag(np.asarray(params.beta_hat0, float)))
-    inside = bool(np.all(np.asarray(BetaRowSet(signs, params.M1, params.M2).contains(beta_hat))))
     return [
         Claim(
             "fig4.5",
@@ -76,12 +106,5 @@ def fig45(ds, transient: float) -> list[Claim]:
             f"below 1e-3 from t = {settle_time(t, d_err, 1e-3):.4g} s",
             bool(d_err[-1] < 1e-3),
         ),
-        Claim(
-            "fig4.5",
-            "Lemma 4.3.1 (ii), (4.10)",
-            "projection keeps every follower's beta_hat in S, hence nonsingular",
-            f"beta_hat in S at every record: {inside}; min abs(det beta_hat) = "
-            f"{float(np.abs(ds['det_beta_hat'].values[:, 1:]).min()):.4g}",
-            inside,
-        ),
+        _projection_claim("fig4.5", ds, params, agents=ds["uses_estimate"].values[0] > 0),
     ]

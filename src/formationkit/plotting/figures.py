@@ -8,7 +8,8 @@ law's sliding variables); ``plot_velocity_error`` ||v_i - v_1|| per follower;
 ``plot_velocities`` the velocity components; ``plot_speeds`` ||v_i|| per agent,
 or the speed terms s_1, s_2 and f_12 of the speed-profile laws (3.35)-(3.39);
 ``plot_prediction_error`` theta_tilde^T phi of the adaptive laws (Fig. 4.4);
-``plot_formation_totals`` the total distance error and speed difference (Fig. 4.6).
+``plot_formation_totals`` the total distance error and speed difference (Fig. 4.6);
+``plot_parameter_error`` max abs(theta_hat - theta*) per agent (Lemma 4.3.1 (iv)).
 """
 
 from __future__ import annotations
@@ -307,6 +308,25 @@ def plot_prediction_error(ds, title: str | None = None):
     return fig
 
 
+def plot_parameter_error(ds, title: str | None = None):
+    """max abs(theta_hat - theta*) per agent over time, log axis (Lemma 4.3.1 (iv))."""
+    plt = _plt()
+    if "uses_estimate" in ds:
+        ds = ds.isel(agent=ds["uses_estimate"].isel(time=0).values > 0)
+    err = ds["parameter_error"].values  # (T, N)
+    fig, ax = plt.subplots(figsize=(9, 3.4))
+    for k, agent in enumerate(ds["agent"].values):
+        ax.semilogy(ds["time"].values, _positive(err[:, k]), lw=1.0, label=rf"$A_{{{int(agent)}}}$")
+    _log_floor(ax, err)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\max |\hat\theta - \theta^*|$")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8, ncol=5)
+    ax.set_title(title or "Parameter estimation errors (log scale)")
+    fig.tight_layout()
+    return fig
+
+
 FIGURES = {
     "paths": plot_paths,
     "zeta": plot_zeta,
@@ -317,6 +337,7 @@ FIGURES = {
     "speeds": plot_speeds,
     "prediction_error": plot_prediction_error,
     "formation_totals": plot_formation_totals,
+    "parameter_error": plot_parameter_error,
 }
 
 

@@ -106,6 +106,7 @@ class Outputs(_Strict):
             "speeds",
             "prediction_error",
             "formation_totals",
+            "parameter_error",
         ]
     ] = []
     transient: NonNegative = 10.0
