@@ -194,6 +194,7 @@ def test_fig42_scenario_runs_and_reports_its_claims(tmp_path):
     # with the thesis's slowly varying alpha_i(t) the errors stay near 1e-3 over 60 s:
     # the two convergence claims are reported as not holding (a finding), projection holds
     assert [c.holds for c in claims] == [False, False, True]
+    assert "not below 0.001 at the end" in claims[0].measured
     assert ds.attrs["min_abs_det_beta_hat"] == pytest.approx(
         np.abs(ds["det_beta_hat"].values).min()
     )

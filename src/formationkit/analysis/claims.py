@@ -85,6 +85,14 @@ def settle_time(t, err, level: float) -> float:
     return float("inf") if above[-1] == len(t) - 1 else float(t[above[-1] + 1])
 
 
+def below_from(t, err, level: float) -> str:
+    """``"below <level> from t = <settle> s"``, or ``"not below <level> at the end"``."""
+    settle = settle_time(t, err, level)
+    if np.isinf(settle):
+        return f"not below {level:g} at the end"
+    return f"below {level:g} from t = {settle:.4g} s"
+
+
 def _norms(text: str) -> str:
     """``||x||`` written ``norm(x)``: the report is a Markdown table."""
     return re.sub(r"\|\|([^|]+)\|\|", r"norm(\1)", text)
@@ -166,16 +174,16 @@ def _cfsfc(ds, transient: float) -> list[Claim]:
             name,
             where,
             "the followers' velocities converge to the leader's v_1",
-            f"max norm(v_i - v_1): {ve[0]:.3g} at t = 0, {ve[-1]:.2e} at the end; below "
-            f"{level:g} from t = {settle_time(t, ve, level):.4g} s",
+            f"max norm(v_i - v_1): {ve[0]:.3g} at t = 0, {ve[-1]:.2e} at the end; "
+            f"{below_from(t, ve, level)}",
             bool(ve[steady].max() < level and ve[-1] < ve[steady][0]),
         ),
         Claim(
             name,
             where,
             "every distance of the shape graph converges to d_ij*",
-            f"max abs(d_ij - d_ij*): {de[0]:.3g} at t = 0, {de[-1]:.2e} at the end; below "
-            f"{level:g} from t = {settle_time(t, de, level):.4g} s; final d_ij = "
+            f"max abs(d_ij - d_ij*): {de[0]:.3g} at t = 0, {de[-1]:.2e} at the end; "
+            f"{below_from(t, de, level)}; final d_ij = "
             f"{_fmt(d_final)} against d_ij* = {_fmt(d_star)} from the shape",
             bool(de[steady].max() < level and de[-1] < de[steady][0]),
         ),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.analysis.claims import Claim, _scenario, settle_time
+from formationkit.analysis.claims import Claim, _scenario, below_from
 
 
 def _projection(ds, params, agents=slice(None)) -> tuple[bool, float]:
@@ -41,8 +41,8 @@ def fig42(ds, transient: float) -> list[Claim]:
             "Thm 4.3.1, Cor. 4.4.1, Sec. 4.5",
             "every agent tracks p_i* asymptotically despite the uncertainty (tracks perfectly)",
             f"max over agents of norm(p_i - p_i*): {track[-1]:.3g} at t = {t[-1]:g} s, "
-            f"max over the last 10 s {track[last].max():.3g}, below 1e-3 from "
-            f"t = {settle_time(t, track, 1e-3):.4g} s (alpha_i(t) varies slowly; the theorem "
+            f"max over the last 10 s {track[last].max():.3g}, "
+            f"{below_from(t, track, 1e-3)} (alpha_i(t) varies slowly; the theorem "
             "treats it as piecewise constant)",
             bool(track[last].max() < 1e-4),
         ),
@@ -68,8 +68,8 @@ def ch4_pe(ds, transient: float) -> list[Claim]:
             "ch4-pe",
             "Thm 4.3.1",
             "every agent tracks p_i* asymptotically (alpha_i constant)",
-            f"max norm(p_i - p_i*): {track[-1]:.3g} at t = {t[-1]:g} s; below 1e-3 from "
-            f"t = {settle_time(t, track, 1e-3):.4g} s",
+            f"max norm(p_i - p_i*): {track[-1]:.3g} at t = {t[-1]:g} s; "
+            f"{below_from(t, track, 1e-3)}",
             bool(track[-1] < 1e-4),
         ),
         Claim(
@@ -77,7 +77,7 @@ def ch4_pe(ds, transient: float) -> list[Claim]:
             "Lemma 4.3.1 (iv)",
             "with phi / psi persistently exciting, theta_hat -> theta* (the true alpha, beta)",
             f"max abs(theta_hat - theta*): {theta_err[0]:.3g} at t = 0, {theta_err[-1]:.3g} at "
-            f"t = {t[-1]:g} s; below 1e-3 from t = {settle_time(t, theta_err, 1e-3):.4g} s",
+            f"t = {t[-1]:g} s; {below_from(t, theta_err, 1e-3)}",
             bool(theta_err[-1] < 1e-4),
         ),
         _projection_claim("ch4-pe", ds, params),
@@ -95,7 +95,7 @@ def fig45(ds, transient: float) -> list[Claim]:
             "Prop. 4.4.1, Figs 4.6-4.7",
             "the followers' velocities converge to v_c despite the uncertainty",
             f"max norm(v_i - v_c): {v_err.max():.3g} over the run, {v_err[-1]:.3g} at t = "
-            f"{t[-1]:g} s; below 1e-3 from t = {settle_time(t, v_err, 1e-3):.4g} s",
+            f"{t[-1]:g} s; {below_from(t, v_err, 1e-3)}",
             bool(v_err[-1] < 1e-3),
         ),
         Claim(
@@ -103,7 +103,7 @@ def fig45(ds, transient: float) -> list[Claim]:
             "Prop. 4.4.1, Fig. 4.6",
             "the desired shape is acquired: every d_ij -> d_ij* = 3",
             f"max abs(d_ij - d_ij*): {d_err.max():.3g} over the run, {d_err[-1]:.3g} at the end; "
-            f"below 1e-3 from t = {settle_time(t, d_err, 1e-3):.4g} s",
+            f"{below_from(t, d_err, 1e-3)}",
             bool(d_err[-1] < 1e-3),
         ),
         _projection_claim("fig4.5", ds, params, agents=ds["uses_estimate"].values[0] > 0),
