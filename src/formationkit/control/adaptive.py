@@ -33,7 +33,25 @@ from formationkit.sensing import Measurements, Sensor
 from formationkit.sim.system import Law
 
 
-class AdaptiveVirtualLeaderLaw(Law):
+class AdaptiveLaw(Law):
+    """A certainty-equivalence law of chapter 4 built on a per-agent :class:`ParameterEstimator`.
+
+    After each step it applies the estimator's covariance resetting and projection
+    (4.9)-(4.10); it jumps (``has_reset``) unless resetting is off.
+    """
+
+    adaptation: ParameterEstimator
+
+    @property
+    def has_reset(self) -> bool:
+        """Covariance resetting jumps after each step; without it the loop is a smooth ODE."""
+        return self.adaptation.resets
+
+    def reset(self, t, y, z):
+        return self.adaptation.reset(z)  # covariance resetting (4.9), projection (4.10)
+
+
+class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
     """Adaptive virtual-leader law of section 4.4.1: (4.6), (4.8)-(4.11), (4.15), (4.19) per agent.
 
     Internal state per agent: ``theta_hat`` ``(N, m, m+1)`` (row j =
@@ -62,13 +80,7 @@ class AdaptiveVirtualLeaderLaw(Law):
 
     references: object
     observer: TrackingObserver
-    adaptation: ParameterEstimator
     order: int = eqx.field(static=True)
-
-    @property
-    def has_reset(self) -> bool:
-        """Covariance resetting jumps after each step; without it the loop is a smooth ODE."""
-        return self.adaptation.resets
 
     def __init__(
         self,
@@ -117,9 +129,6 @@ class AdaptiveVirtualLeaderLaw(Law):
             **self.adaptation.rate(z, p, u),
             "E_hat": self.observer.rate(z["E_hat"], e, nu, self._derivatives(t)),  # eq. (4.19)
         }
-
-    def reset(self, t, y, z):
-        return self.adaptation.reset(z)  # covariance resetting, projection
 
     def record(self, t, y, z):
         return self.adaptation.record(z, y.own_position)

@@ -19,14 +19,14 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from formationkit.control.adaptive import AdaptiveLaw
 from formationkit.control.cfsfc import CFSFCLaw
 from formationkit.errors import FormationError
 from formationkit.estimation.adaptation import ParameterEstimator
 from formationkit.sensing import Measurements
-from formationkit.sim.system import Law
 
 
-class AdaptiveCFSFCLaw(Law):
+class AdaptiveCFSFCLaw(AdaptiveLaw):
     """Adaptive CFSFC law (4.23) with (4.6), (4.8)-(4.11): CFSFC nu_i, certainty-equivalence u_i.
 
     Parameters
@@ -43,13 +43,7 @@ class AdaptiveCFSFCLaw(Law):
     """
 
     cfsfc: CFSFCLaw
-    adaptation: ParameterEstimator
     leader: int = eqx.field(static=True)
-
-    @property
-    def has_reset(self) -> bool:
-        """Covariance resetting jumps after each step; without it the loop is a smooth ODE."""
-        return self.adaptation.resets
 
     def __init__(self, cfsfc: CFSFCLaw, estimator, filter_bandwidth, theta_hat0):
         self.n_agents = cfsfc.n_agents
@@ -71,9 +65,6 @@ class AdaptiveCFSFCLaw(Law):
 
     def rate(self, t, y, z):
         return self.adaptation.rate(z, y.own_position, self.command(t, y, z))
-
-    def reset(self, t, y, z):
-        return self.adaptation.reset(z)
 
     def record(self, t, y, z):
         used = jnp.ones(self.n_agents).at[self.leader - 1].set(0.0)  # u_1 = 0
