@@ -13,7 +13,7 @@ import numpy as np
 
 from formationkit.scenarios import load_scenario, resolve
 from formationkit.scenarios.build import build
-from formationkit.sim import save_dataset, simulate
+from formationkit.sim import estimating_agents, save_dataset, simulate
 
 
 @dataclass
@@ -56,8 +56,8 @@ def run_scenario(
     trajectory = simulate(built.loop, built.state0, **built.run_kwargs, attrs=attrs)
     ds = trajectory.to_dataset()
     if "det_beta_hat" in ds:  # Remark 4.3.2: the projection keeps beta_hat nonsingular
-        used = ds["uses_estimate"].isel(time=0).values > 0
-        ds.attrs["min_abs_det_beta_hat"] = float(abs(ds["det_beta_hat"].isel(agent=used)).min())
+        det = estimating_agents(ds)["det_beta_hat"]
+        ds.attrs["min_abs_det_beta_hat"] = float(abs(det).min())
     if "theta_hat" in ds and hasattr(built.loop.plant, "alpha"):
         ds = with_true_parameters(ds, built.loop.plant)
     result = RunResult(scenario, ds)

@@ -7,18 +7,23 @@ import numpy as np
 from formationkit.analysis.claims import Claim, _scenario, below_from
 
 
-def _projection(ds, params, agents=slice(None)) -> tuple[bool, float]:
-    """Whether beta_hat lay in S (4.10) at every record, and the smallest abs(det beta_hat)."""
-    from formationkit.estimation.projection import BetaRowSet
+def _projection(ds, params) -> tuple[bool, float]:
+    """Whether beta_hat lay in S (4.10) at every record, and the smallest abs(det beta_hat).
 
-    beta_hat = ds["theta_hat"].values[:, agents, :, 1:]
+    Over the agents whose input applies the estimates (not the adaptive CFSFC leader).
+    """
+    from formationkit.estimation.projection import BetaRowSet
+    from formationkit.sim import estimating_agents
+
+    ds = estimating_agents(ds)
+    beta_hat = ds["theta_hat"].values[..., 1:]
     signs = np.sign(np.diag(np.asarray(params.beta_hat0, float)))
     inside = bool(np.all(np.asarray(BetaRowSet(signs, params.M1, params.M2).contains(beta_hat))))
-    return inside, float(np.abs(ds["det_beta_hat"].values[:, agents]).min())
+    return inside, float(np.abs(ds["det_beta_hat"].values).min())
 
 
-def _projection_claim(name, ds, params, agents=slice(None)) -> Claim:
-    inside, min_det = _projection(ds, params, agents)
+def _projection_claim(name, ds, params) -> Claim:
+    inside, min_det = _projection(ds, params)
     return Claim(
         name,
         "Lemma 4.3.1 (ii), Remark 4.3.2, (4.10)",
@@ -106,5 +111,5 @@ def fig45(ds, transient: float) -> list[Claim]:
             f"{below_from(t, d_err, 1e-3)}",
             bool(d_err[-1] < 1e-3),
         ),
-        _projection_claim("fig4.5", ds, params, agents=ds["uses_estimate"].values[0] > 0),
+        _projection_claim("fig4.5", ds, params),
     ]

@@ -145,22 +145,19 @@ Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class Params(BaseModel):
-    """Design values of the adaptive virtual-leader law (section 4.4.1); the thesis gives c only.
+class EstimatorParams(BaseModel):
+    """Design values of the per-agent estimator (4.8)-(4.11), shared by both adaptive laws.
 
-    ``c``: [c_0, ..., c_{r-1}] of (4.15) (section 4.5: c0 = 25, c1 = 15); the observer
-    (4.19) gets the controller's poles times ``observer_speedup``; ``filter_bandwidth``
-    is lambda_filt of (4.8); ``mu``, ``P0`` the resetting level and initial covariance
-    of (4.9), ``resetting`` the reset target (``"mu"`` the thesis's rule, ``"P0"``, or
-    ``"none"``: a smooth loop the adaptive solver can run); ``M1``, ``M2`` the
-    projection bounds of (4.10) (diagonal signs from ``beta_hat0``); ``offsets`` the
-    r_iv* of (3.2) (default: shape minus the leader's place).
+    ``filter_bandwidth`` is lambda_filt of (4.8); ``mu``, ``P0`` the resetting level and
+    initial covariance of (4.9), ``resetting`` the reset target (``"mu"`` the thesis's
+    rule, ``"P0"``, or ``"none"``: a smooth loop the adaptive solver can run);
+    ``alpha_hat0``, ``beta_hat0`` the initial estimates; ``M1``, ``M2`` the projection
+    bounds of (4.10) (diagonal signs from ``beta_hat0``). The thesis gives none but
+    the estimates.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    c: list[Positive] = Field(min_length=1)
-    observer_speedup: Annotated[float, Field(gt=1, allow_inf_nan=False)] = 5.0
     filter_bandwidth: Positive = 5.0
     mu: Positive = 3.0
     P0: Positive = 10.0
@@ -169,6 +166,19 @@ class Params(BaseModel):
     beta_hat0: list[list[Finite]]
     M1: list[Positive]
     M2: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]]
+
+
+class Params(EstimatorParams):
+    """Design values of the adaptive virtual-leader law (section 4.4.1); the thesis gives c only.
+
+    ``c``: [c_0, ..., c_{r-1}] of (4.15) (section 4.5: c0 = 25, c1 = 15); the observer
+    (4.19) gets the controller's poles times ``observer_speedup``; ``offsets`` the r_iv*
+    of (3.2) (default: shape minus the leader's place); the estimator's fields are
+    those of :class:`EstimatorParams`.
+    """
+
+    c: list[Positive] = Field(min_length=1)
+    observer_speedup: Annotated[float, Field(gt=1, allow_inf_nan=False)] = 5.0
     offsets: list[list[Finite]] | None = None
 
 
@@ -176,11 +186,10 @@ PLANT_FIELDS = {"alpha": "plant.alpha", "beta": "plant.beta", "order": "plant.or
 """Scenario names of the Brunovsky plant's fields, for its error messages."""
 
 
-def estimator_from_params(params, beta) -> tuple[LeastSquares, np.ndarray]:
+def estimator_from_params(params: EstimatorParams, beta) -> tuple[LeastSquares, np.ndarray]:
     """The least squares (4.9)-(4.11) with the set S (4.10) and ``[alpha_hat0, beta_hat0]``.
 
-    ``params`` carries ``alpha_hat0``, ``beta_hat0``, ``M1``, ``M2``, ``mu``, ``P0``,
-    ``resetting`` (as the two adaptive laws' Params do); ``beta`` is the plant's
+    ``beta`` is the plant's
     true beta, whose diagonal signs S must share (Assumption 4.2.1: they are
     known). Returns the estimator and the ``(m, m+1)`` initial row block.
 

@@ -12,14 +12,14 @@ its own position and input only.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from formationkit.control.adaptive import AdaptiveLaw
+from formationkit.control.adaptive import AdaptiveLaw, EstimatorParams
 from formationkit.control.cfsfc import CFSFCLaw
 from formationkit.errors import FormationError
 from formationkit.estimation.adaptation import ParameterEstimator
@@ -79,31 +79,20 @@ PLANT_FROM_SCENARIO = True
 """build_loop takes the scenario's [plant] table: the followers' true alpha_i(t), beta_i (r = 2)."""
 
 _Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-_Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class Params(BaseModel):
+class Params(EstimatorParams):
     """Design values of adaptive CFSFC (section 4.4.2); the thesis gives none beyond (3.5).
 
     ``flocking_gain``, ``shape_gain``, ``flocking_edges`` as for CFSFC (3.4)-(3.5);
-    ``filter_bandwidth`` lambda_filt of (4.8); ``mu``, ``P0``, ``resetting`` (as for the
-    adaptive virtual-leader law) of (4.9); ``alpha_hat0``,
-    ``beta_hat0`` every follower's initial estimates; ``M1``, ``M2`` the bounds of (4.10).
+    the estimator's fields are those of
+    :class:`~formationkit.control.adaptive.EstimatorParams` (``alpha_hat0``,
+    ``beta_hat0``: every follower's initial estimates).
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
     flocking_gain: _Positive = 1.0
     shape_gain: _Positive = 4.0
     flocking_edges: list[tuple[int, int]] | None = None
-    filter_bandwidth: _Positive = 5.0
-    mu: _Positive = 3.0
-    P0: _Positive = 10.0
-    resetting: Literal["mu", "P0", "none"] = "mu"
-    alpha_hat0: list[_Finite]
-    beta_hat0: list[list[_Finite]]
-    M1: list[_Positive]
-    M2: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]]
 
 
 def build_loop(spec, motion, params: Params, initial, plant=None):

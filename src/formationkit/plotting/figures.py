@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from formationkit.atomic import atomic_target
+from formationkit.sim.trajectory import estimating_agents
 
 
 def _plt():
@@ -286,8 +287,7 @@ def plot_speeds(ds, title: str | None = None):
 def plot_prediction_error(ds, title: str | None = None):
     """|theta_tilde^T phi| per channel over time, one panel per agent (thesis Fig. 4.4)."""
     plt = _plt()
-    if "uses_estimate" in ds:  # leave out agents whose input ignores the estimates
-        ds = ds.isel(agent=ds["uses_estimate"].isel(time=0).values > 0)
+    ds = estimating_agents(ds)  # leave out agents whose input ignores the estimates
     err = np.abs(ds["prediction_error"].values)  # (T, N, m)
     agents = [int(a) for a in ds["agent"].values]
     fig, axes = plt.subplots(len(agents), 1, figsize=(9, 2.2 * len(agents)), sharex=True)
@@ -311,8 +311,7 @@ def plot_prediction_error(ds, title: str | None = None):
 def plot_parameter_error(ds, title: str | None = None):
     """max abs(theta_hat - theta*) per agent over time, log axis (Lemma 4.3.1 (iv))."""
     plt = _plt()
-    if "uses_estimate" in ds:
-        ds = ds.isel(agent=ds["uses_estimate"].isel(time=0).values > 0)
+    ds = estimating_agents(ds)
     err = ds["parameter_error"].values  # (T, N)
     fig, ax = plt.subplots(figsize=(9, 3.4))
     for k, agent in enumerate(ds["agent"].values):

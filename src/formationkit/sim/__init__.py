@@ -2,13 +2,14 @@
 
 from formationkit.sim.integrate import fixed_step, simulate, simulate_batch
 from formationkit.sim.system import ClosedLoop, Law, check_locality
-from formationkit.sim.trajectory import Trajectory, load_dataset, save_dataset
+from formationkit.sim.trajectory import Trajectory, estimating_agents, load_dataset, save_dataset
 
 __all__ = [
     "ClosedLoop",
     "Law",
     "Trajectory",
     "check_locality",
+    "estimating_agents",
     "fixed_step",
     "load_dataset",
     "save_dataset",

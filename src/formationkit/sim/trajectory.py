@@ -93,6 +93,17 @@ def _netcdf_attrs(attrs: dict) -> dict:
     return out
 
 
+def estimating_agents(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` restricted to the agents whose input applies their estimates.
+
+    An adaptive law records ``uses_estimate`` (1 or 0 per agent, constant over
+    time); results without it are returned whole.
+    """
+    if "uses_estimate" not in ds:
+        return ds
+    return ds.isel(agent=ds["uses_estimate"].isel(time=0).values > 0)
+
+
 def save_dataset(ds: xr.Dataset, path: str | os.PathLike) -> Path:
     """Write ``ds`` to NetCDF at ``path`` atomically (temporary name in its folder, then rename)."""
     with atomic_target(path) as tmp:
