@@ -83,24 +83,30 @@ def plot_paths(ds, snapshots: int = 4, title: str | None = None):
     return fig
 
 
-def plot_zeta(ds, title: str | None = None):
-    """Components of the lumped state zeta (3.12) over time, one panel per axis."""
+def _component_panels(ds, name: str, symbol: str, title: str, legend_loc: str):
+    """One panel per axis with the component of ``ds[name]`` ``(T, N, dim)`` of every agent."""
     plt = _plt()
-    zeta = ds["zeta"].values  # (T, N, dim)
+    values = ds[name].values
     t = ds["time"].values
-    axes_names = [str(a) for a in ds["axis"].values]
-    fig, axes = plt.subplots(len(axes_names), 1, figsize=(9, 2.6 * len(axes_names)), sharex=True)
+    names = [str(a) for a in ds["axis"].values]
+    fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.6 * len(names)), sharex=True)
     axes = np.atleast_1d(axes)
     for d, ax in enumerate(axes):
         for k, agent in enumerate(ds["agent"].values):
-            ax.plot(t, zeta[:, k, d], lw=1.0, label=rf"$\zeta_{{{int(agent)},{axes_names[d]}}}$")
-        ax.set_ylabel(rf"$\zeta_{{i,{axes_names[d]}}}$")
+            ax.plot(t, values[:, k, d], lw=1.0, label=rf"${symbol}_{{{int(agent)},{names[d]}}}$")
+        ax.set_ylabel(rf"${symbol}_{{i,{names[d]}}}$")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8, ncol=5)
+        ax.legend(loc=legend_loc, fontsize=8, ncol=5)
     axes[-1].set_xlabel("t [s]")
-    axes[0].set_title(title or r"Lumped state $\zeta$ under $u = K\zeta$")
+    axes[0].set_title(title)
     fig.tight_layout()
     return fig
+
+
+def plot_zeta(ds, title: str | None = None):
+    """Components of the lumped state zeta (3.12) over time, one panel per axis."""
+    default = r"Lumped state $\zeta$ under $u = K\zeta$"
+    return _component_panels(ds, "zeta", r"\zeta", title or default, "upper right")
 
 
 def plot_distance_error(ds, title: str | None = None):
@@ -227,22 +233,7 @@ def plot_velocity_error(ds, title: str | None = None, level: float = 1e-3):
 
 def plot_velocities(ds, title: str | None = None):
     """Velocity components of every agent over time, one panel per axis."""
-    plt = _plt()
-    v = ds["velocity"].values  # (T, N, dim)
-    t = ds["time"].values
-    names = [str(a) for a in ds["axis"].values]
-    fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.6 * len(names)), sharex=True)
-    axes = np.atleast_1d(axes)
-    for d, ax in enumerate(axes):
-        for k, agent in enumerate(ds["agent"].values):
-            ax.plot(t, v[:, k, d], lw=1.0, label=rf"$v_{{{int(agent)},{names[d]}}}$")
-        ax.set_ylabel(rf"$v_{{i,{names[d]}}}$")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="lower right", fontsize=8, ncol=5)
-    axes[-1].set_xlabel("t [s]")
-    axes[0].set_title(title or "Velocity components")
-    fig.tight_layout()
-    return fig
+    return _component_panels(ds, "velocity", "v", title or "Velocity components", "lower right")
 
 
 def plot_speeds(ds, title: str | None = None):
