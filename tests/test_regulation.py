@@ -203,7 +203,8 @@ def test_locality_check_catches_a_law_reading_a_non_neighbour():
 
     class Spy(RegulationLaw):
         def command(self, t, y, z):
-            return super().command(t, y, z).at[4].add(y.own_position[0])  # agent 5 reads agent 1
+            # agent 5 reads agent 1's own position (a row the law declares, for the leader)
+            return super().command(t, y, z).at[4].add(y.take("own_position", 0))
 
     from formationkit.dynamics import SingleIntegrator
     from formationkit.sim import ClosedLoop

@@ -482,9 +482,9 @@ def test_run_jaxpr_scans_over_steps():
         loop = linear_loop(n)
         s0 = start(loop, np.zeros((n, 2)))
         jaxpr = jax.make_jaxpr(
-            lambda s, k, lp=loop, a=n_save, b=per_save: integrate_module._run_fixed(
+            lambda s, k, lp=loop, a=n_save, b=per_save: integrate_module._scan_fixed(
                 lp, s, k, 0.0, 0.01, a, b, "rk4"
-            )
+            )[0][0]  # the packed records (the layout beside them is static)
         )(s0, jax.random.PRNGKey(0))
         sizes[n, n_save, per_save] = count_eqns(jaxpr.jaxpr)
         assert sorted(scan_lengths(jaxpr.jaxpr)) == sorted([n_save, per_save])

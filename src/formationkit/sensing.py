@@ -22,9 +22,40 @@ import numpy as np
 
 from formationkit.errors import FormationError
 
+AGENT_KINDS = ("own_position", "own_velocity")
+"""Measurement kinds with one row per agent."""
+EDGE_KINDS = ("relative_position", "distance", "neighbour_velocity")
+"""Measurement kinds with one row per sensing edge."""
+
+Reads = tuple[tuple[str, "tuple[int, ...] | None"], ...]
+"""A normalised reading plan: (kind, sorted rows read or ``None`` for every row), in kind order."""
+
+
+def _rows_of(array, index: np.ndarray):
+    """``array[index]`` for a static integer index: a slice when it is a contiguous run."""
+    if index.ndim == 0:
+        return array[int(index)]
+    run = index.ndim == 1 and index.size and index[0] >= 0
+    if run and np.array_equal(index, np.arange(index[0], index[-1] + 1)):
+        return array[int(index[0]) : int(index[-1]) + 1]
+    return array[jnp.asarray(index, dtype=jnp.int32)]
+
+
+def _static_index(index, kind: str) -> np.ndarray:
+    try:
+        idx = np.asarray(index)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        raise FormationError(
+            f"measurements.take({kind!r}): the rows must be static (ints or NumPy arrays), "
+            "not traced values"
+        ) from None
+    if idx.size and not np.issubdtype(idx.dtype, np.integer):
+        raise FormationError(f"measurements.take({kind!r}): rows must be integers, got {idx.dtype}")
+    return idx.astype(np.int64)
+
 
 class Measurements(eqx.Module):
-    """One sample of every enabled measurement; disabled ones are ``None``.
+    """One sample of the measurements a law reads; kinds it does not read are ``None``.
 
     Attributes
     ----------
@@ -36,13 +67,65 @@ class Measurements(eqx.Module):
         ``(E,)`` ``d_ij``.
     neighbour_velocity:
         ``(E, dim)`` ``v_j`` for sensing edge ``(i, j)``.
+
+    When the law declares that it reads only some rows of a kind
+    (:meth:`formationkit.sim.Law.reads`), only those rows are measured: they
+    are read with :meth:`take`, and the whole-array attribute of that kind
+    refuses (it would not hold the sensor's layout).
     """
 
-    own_position: jax.Array | None = None
-    own_velocity: jax.Array | None = None
-    relative_position: jax.Array | None = None
-    distance: jax.Array | None = None
-    neighbour_velocity: jax.Array | None = None
+    values: dict
+    partial: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
+
+    def __init__(self, values: dict | None = None, partial=(), **kinds):
+        merged = dict(values or {})
+        merged.update({k: v for k, v in kinds.items() if v is not None})
+        unknown = sorted(set(merged) - set(Sensor.KINDS))
+        if unknown:
+            raise FormationError(
+                f"measurements: unknown kind {unknown[0]!r}, expected one of {Sensor.KINDS}"
+            )
+        self.values = merged
+        self.partial = tuple(partial)
+
+    def _whole(self, kind: str):
+        if kind in dict(self.partial):
+            raise FormationError(
+                f"measurements.{kind}: only the rows the law declared in reads() were measured; "
+                f"read them with take({kind!r}, rows)"
+            )
+        return self.values.get(kind)
+
+    own_position = property(lambda self: self._whole("own_position"))
+    own_velocity = property(lambda self: self._whole("own_velocity"))
+    relative_position = property(lambda self: self._whole("relative_position"))
+    distance = property(lambda self: self._whole("distance"))
+    neighbour_velocity = property(lambda self: self._whole("neighbour_velocity"))
+
+    def take(self, kind: str, rows):
+        """Rows ``rows`` of measurement ``kind``, as ``array[rows]`` on the sensor's layout.
+
+        ``rows`` are sensing-edge positions for edge kinds and zero-based agents
+        for own kinds: a static int or integer array of any shape (a scalar
+        gives one row). Raises FormationError at trace time for a kind that is
+        not measured or a row the law did not declare in
+        :meth:`formationkit.sim.Law.reads`.
+        """
+        value = self.values.get(kind)
+        if value is None:
+            raise FormationError(f"measurements.take: {kind!r} is not measured")
+        idx = _static_index(rows, kind)
+        kept = dict(self.partial).get(kind)
+        if kept is not None:
+            position = {row: k for k, row in enumerate(kept)}
+            missing = [int(r) for r in idx.ravel() if int(r) not in position]
+            if missing:
+                raise FormationError(
+                    f"measurements.take: row {missing[0]} of {kind} is read but not declared in "
+                    f"the law's reads() (declared rows: {list(kept)[:10]}...)"
+                )
+            idx = np.vectorize(position.__getitem__, otypes=[np.int64])(idx) if idx.size else idx
+        return _rows_of(value, idx)
 
 
 def _edge_tuple(edges: Iterable, n_agents: int) -> tuple[tuple[int, int], ...]:
@@ -85,7 +168,8 @@ class Sensor(eqx.Module):
         Which measurements to produce.
     noise:
         Standard deviation of the Gaussian noise on each measurement kind, keyed
-        by the names above (missing keys mean noise-free).
+        by the names above (missing keys and zeros mean noise-free). Only the
+        kinds with a non-zero deviation are kept in ``noise_std``.
     """
 
     n_agents: int = eqx.field(static=True)
@@ -129,7 +213,16 @@ class Sensor(eqx.Module):
                 ok = False
             if not ok:
                 raise FormationError(f"noise.{name}: must be a finite number >= 0, got {std!r}")
-        self.noise_std = {k: jnp.asarray(float(noise.get(k, 0.0))) for k in self.kinds}
+        unmeasured = sorted(k for k, std in noise.items() if std > 0 and k not in self.kinds)
+        if unmeasured:
+            raise FormationError(
+                f"noise.{unmeasured[0]}: the sensor does not measure {unmeasured[0]}"
+            )
+        # Only kinds with a non-zero standard deviation carry one: which kinds are noisy is a
+        # static fact of the sensor, so the compiled step of a noise-free loop draws nothing.
+        self.noise_std = {
+            k: jnp.asarray(float(noise[k])) for k in self.kinds if float(noise.get(k, 0.0)) > 0
+        }
 
     @property
     def source(self) -> np.ndarray:
@@ -154,36 +247,121 @@ class Sensor(eqx.Module):
 
     @property
     def noisy(self) -> bool:
-        """True if any noise standard deviation is non-zero (checked eagerly)."""
-        return any(float(v) != 0.0 for v in self.noise_std.values())
+        """True if any measurement kind has a non-zero noise standard deviation (a static fact)."""
+        return bool(self.noise_std)
 
-    def measure(self, t, x: dict, key) -> Measurements:
-        """Sample every enabled measurement of the plant state ``x`` at time ``t``."""
-        position = x["position"]
-        velocity = x.get("velocity")
-        src, dst = jnp.asarray(self.source), jnp.asarray(self.target)
-        clean: dict[str, jax.Array] = {}
-        if "own_position" in self.kinds:
-            clean["own_position"] = position
-        if "own_velocity" in self.kinds:
-            clean["own_velocity"] = _require(velocity, "own_velocity")
-        if "relative_position" in self.kinds:
-            clean["relative_position"] = position[src] - position[dst]  # r_ij = p_i - p_j
-        if "distance" in self.kinds:
-            clean["distance"] = jnp.linalg.norm(position[src] - position[dst], axis=-1)
-        if "neighbour_velocity" in self.kinds:
-            clean["neighbour_velocity"] = _require(velocity, "neighbour_velocity")[dst]
-        # One standard-normal draw for every measured entry, cut into the kinds in order: the
-        # samples stay independent, and a compiled step holds one generator per measurement
-        # instead of one per kind (the generator dominates XLA compile time).
-        sizes = [int(np.prod(value.shape, dtype=int)) for value in clean.values()]
+    def noise_free(self) -> Sensor:
+        """The same sensor with every noise standard deviation removed."""
+        return eqx.tree_at(lambda s: s.noise_std, self, {})
+
+    def plan(self, reads: dict | None = None) -> Reads:
+        """Normalise a law's declared reads (:meth:`formationkit.sim.Law.reads`) for this sensor.
+
+        ``reads`` maps kinds to the rows read (sensing-edge positions, or
+        zero-based agents for own kinds; ``None``: every row); kinds left out
+        are not measured. ``None`` reads every row of every enabled kind.
+        Returns ``((kind, sorted rows or None), ...)`` in kind order; rows that
+        cover every row become ``None``. FormationError names the kind of a
+        kind the sensor does not measure or a row out of range.
+        """
+        if reads is None:
+            return tuple((kind, None) for kind in self.kinds)
+        unknown = sorted(set(reads) - set(self.KINDS))
+        if unknown:
+            raise FormationError(
+                f"reads.{unknown[0]}: unknown measurement, expected one of {self.KINDS}"
+            )
+        out = []
+        for kind in self.KINDS:
+            if kind not in reads:
+                continue
+            if kind not in self.kinds:
+                raise FormationError(f"reads.{kind}: the sensor does not measure {kind}")
+            limit = self.n_agents if kind in AGENT_KINDS else len(self.edges)
+            if reads[kind] is None:
+                out.append((kind, None))
+                continue
+            rows = np.unique(np.asarray(reads[kind], dtype=np.int64).ravel())
+            if rows.size and (rows[0] < 0 or rows[-1] >= limit):
+                bad = int(rows[0] if rows[0] < 0 else rows[-1])
+                raise FormationError(f"reads.{kind}: row {bad} is not one of 0..{limit - 1}")
+            full = rows.size == limit
+            out.append((kind, None if full else tuple(int(r) for r in rows)))
+        return tuple(out)
+
+    def noise_shapes(self, dim: int, plan: Reads | None = None) -> dict[str, tuple[int, ...]]:
+        """Shape of the noise sample of each noisy kind ``plan`` reads, for ``dim``-D positions."""
+        plan = dict(self.plan() if plan is None else plan)
+        shapes = {}
+        for name in self.noise_std:
+            if name not in plan:
+                continue
+            rows = plan[name]
+            n_rows = self.n_agents if name in AGENT_KINDS else len(self.edges)
+            n_rows = n_rows if rows is None else len(rows)
+            shapes[name] = (n_rows,) if name == "distance" else (n_rows, dim)
+        return shapes
+
+    def draw_noise(self, key, dim: int, plan: Reads | None = None) -> dict[str, jax.Array]:
+        """Standard deviation times a standard-normal sample for every noisy entry read.
+
+        Only the rows ``plan`` reads (default: every row) get a sample, and
+        ``{}`` comes back when none is noisy. One draw covers every noisy entry,
+        cut into the kinds in order: the samples are independent, and a compiled
+        step holds one generator however many kinds are noisy. The simulator
+        draws once per step and holds the sample through the step's stages
+        (zero-order hold).
+        """
+        shapes = self.noise_shapes(dim, plan)
+        if not shapes:
+            return {}
+        sizes = [int(np.prod(shape, dtype=int)) for shape in shapes.values()]
         flat = jax.random.normal(key, (sum(sizes),))
         offsets = np.cumsum([0, *sizes])
-        noisy = {
-            name: value + self.noise_std[name] * flat[a:b].reshape(value.shape)
-            for (name, value), a, b in zip(clean.items(), offsets[:-1], offsets[1:], strict=True)
+        return {
+            name: self.noise_std[name] * flat[a:b].reshape(shape)
+            for (name, shape), a, b in zip(shapes.items(), offsets[:-1], offsets[1:], strict=True)
         }
-        return Measurements(**noisy)
+
+    def observe(self, t, x: dict, noise: dict | None = None, plan: Reads | None = None):
+        """The measurements ``plan`` reads (default: all) of plant state ``x``, plus ``noise``.
+
+        ``noise`` maps noisy kinds to samples of :meth:`draw_noise` drawn with
+        the same plan (``None`` or ``{}``: noise-free). Rows a plan leaves out are
+        not computed: the result holds only the rows read (:meth:`Measurements.take`).
+        """
+        plan = self.plan() if plan is None else plan
+        position = x["position"]
+        velocity = x.get("velocity")
+        src, dst = self.source, self.target
+        out: dict[str, jax.Array] = {}
+        for kind, rows in plan:
+            index = None if rows is None else np.asarray(rows, dtype=np.int64)
+            if kind in AGENT_KINDS:
+                value = position if kind == "own_position" else _require(velocity, kind)
+                out[kind] = value if index is None else _rows_of(value, index)
+                continue
+            s, d = (src, dst) if index is None else (src[index], dst[index])
+            if kind == "neighbour_velocity":
+                out[kind] = _rows_of(_require(velocity, kind), d)
+                continue
+            relative = _rows_of(position, s) - _rows_of(position, d)  # r_ij = p_i - p_j
+            if kind == "relative_position":
+                out[kind] = relative
+            else:
+                out[kind] = jnp.linalg.norm(relative, axis=-1)
+        for name, sample in (noise or {}).items():
+            out[name] = out[name] + sample
+        partial = tuple((kind, rows) for kind, rows in plan if rows is not None)
+        return Measurements(out, partial)
+
+    def measure(self, t, x: dict, key, plan: Reads | None = None) -> Measurements:
+        """Sample the measurements ``plan`` reads (default: all) of plant state ``x`` at time ``t``.
+
+        The noise comes from ``key`` (:meth:`draw_noise`); a noise-free sensor ignores it.
+        """
+        noise = self.draw_noise(key, x["position"].shape[-1], plan)
+        return self.observe(t, x, noise, plan)
 
 
 def _require(value, name):

@@ -104,6 +104,10 @@ class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
             self.n_agents, order, estimator, filter_bandwidth, theta_hat0
         )
 
+    def reads(self):
+        """Every agent's own position, nothing along the edges."""
+        return {"own_position": None}
+
     def init(self, y0: Measurements):
         p0 = y0.own_position
         n, m = p0.shape

@@ -53,6 +53,10 @@ class AdaptiveCFSFCLaw(AdaptiveLaw):
             self.n_agents, 2, estimator, filter_bandwidth, theta_hat0
         )
 
+    def reads(self):
+        """What CFSFC reads, and every agent's own position for its estimator."""
+        return {**self.cfsfc.reads(), "own_position": None}
+
     def init(self, y0: Measurements):
         if y0.own_position is None:
             raise FormationError("sensor: the adaptive CFSFC law needs own_position")

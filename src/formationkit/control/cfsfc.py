@@ -248,14 +248,23 @@ class CFSFCLaw(Law):
         self.desired_sq = jnp.asarray(dstar**2)
         self.sources = tuple(int(s) for s in sensor.source)
 
+    def reads(self):
+        """Own velocities, neighbour velocities on flocking edges, relative positions on shape
+        edges."""
+        return {
+            "own_velocity": None,  # all: the recorded velocity error compares with the leader's
+            "neighbour_velocity": list(self.flock_idx),
+            "relative_position": list(self.shape_idx),
+        }
+
     def command(self, t, y: Measurements, z):
         src = np.asarray(self.sources)
         fl, sh = np.asarray(self.flock_idx, dtype=int), np.asarray(self.shape_idx, dtype=int)
         n = self.n_agents
         # velocity alignment along each agent's flocking edges: own velocity minus the neighbour's
-        mismatch = y.own_velocity[src[fl]] - y.neighbour_velocity[fl]
+        mismatch = y.take("own_velocity", src[fl]) - y.take("neighbour_velocity", fl)
         align = jax.ops.segment_sum(mismatch, src[fl], num_segments=n)
-        r = y.relative_position[sh]  # r_ij = p_i - p_j along agent i's shape edges
+        r = y.take("relative_position", sh)  # r_ij = p_i - p_j along agent i's shape edges
         dstar_sq = self.desired_sq[np.asarray(self.shape_of, dtype=int)]
         push = jax.ops.segment_sum(
             (dstar_sq - jnp.sum(r**2, axis=-1))[:, None] * r, src[sh], num_segments=n

@@ -190,11 +190,17 @@ class HierarchicalLaw(Law):
         self.radii = jnp.asarray(np.reshape(np.asarray(radii, dtype=float), (len(agents), 2)))
         self.feedforward = bool(feedforward)
 
+    def reads(self):
+        """Own positions (the leader's for control, all for the recorded desired positions);
+        the relative positions of the first follower's and each ordinary follower's edges."""
+        edges = [self.ff_edge, *np.asarray(self.ordinary_edges, dtype=int).ravel().tolist()]
+        return {"own_position": None, "relative_position": edges}
+
     def init(self, y0: Measurements):
         z = {"waypoint": jnp.zeros(())}
         if self.feedforward:
             z["odometry"] = jnp.zeros(2)
-            z["leader_filter"] = -y0.relative_position[self.ff_edge]  # vhat_1(0) = 0
+            z["leader_filter"] = -y0.take("relative_position", self.ff_edge)  # vhat_1(0) = 0
         return z
 
     def deltas(self, y: Measurements, z):
@@ -202,9 +208,10 @@ class HierarchicalLaw(Law):
         k = z["waypoint"].astype(jnp.int32)
         delta = jnp.zeros((self.n_agents, 2))
         delta = delta.at[self.leader].set(self.targets[k] - y.own_position[self.leader])
-        delta = delta.at[self.first].set(self.r21_star - y.relative_position[self.ff_edge])
+        delta = delta.at[self.first].set(self.r21_star - y.take("relative_position", self.ff_edge))
         if self.ordinary:
-            centres = -y.relative_position[jnp.asarray(self.ordinary_edges)]  # p_j - p_i, (M, 2, 2)
+            # p_j - p_i, (M, 2, 2)
+            centres = -y.take("relative_position", np.asarray(self.ordinary_edges))
             point, _ = circle_target(
                 centres[:, 0], self.radii[:, 0], centres[:, 1], self.radii[:, 1]
             )
@@ -214,7 +221,7 @@ class HierarchicalLaw(Law):
     def leader_velocity_estimate(self, y: Measurements, z):
         """The FF's estimate vhat_1 = lambda (s_2 - r_21 - q) (feed-forward variant only)."""
         return self.bandwidth * (
-            z["odometry"] - y.relative_position[self.ff_edge] - z["leader_filter"]
+            z["odometry"] - y.take("relative_position", self.ff_edge) - z["leader_filter"]
         )
 
     def command(self, t, y, z):

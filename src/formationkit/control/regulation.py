@@ -141,6 +141,11 @@ def regulation_state_space(edges, gains=None, dim: int = 2, closed_loop: bool = 
     return control.ss(bk, e, c, np.zeros((c.shape[0], dim)))
 
 
+def _with_row(rows, index: int, row):
+    """``rows`` with ``row`` inserted at position ``index`` (static): (M, d) -> (M + 1, d)."""
+    return jnp.concatenate([rows[:index], row[None], rows[index:]], axis=0)
+
+
 def _positive_gains(gains) -> np.ndarray:
     k = np.asarray(gains, dtype=float).reshape(-1)
     for idx, value in enumerate(k):
@@ -220,16 +225,28 @@ class RegulationLaw(Law):
         self.reference = reference
         self.leader_feedforward = bool(leader_feedforward)
 
+    def followers(self) -> np.ndarray:
+        """Zero-based followers, in label order."""
+        return np.array([i for i in range(self.n_agents) if i != self.leader], dtype=np.int64)
+
+    def reads(self):
+        """The leader's own position; each follower's relative position to its chain leader."""
+        edges = np.asarray(self.edge_of)[self.followers()]
+        return {"own_position": [self.leader], "relative_position": edges}
+
     def zeta(self, t, y: Measurements):
         """The lumped state (3.13), (3.16)-(3.17), ``(N, dim)``, from each agent's own readings."""
-        follower_zeta = -y.relative_position[jnp.asarray(self.edge_of)] - self.desired_relative
-        leader_zeta = y.own_position[self.leader] - self.reference(t)  # eq. (3.13)
-        return follower_zeta.at[self.leader].set(leader_zeta)
+        followers = self.followers()
+        r_ij = y.take("relative_position", np.asarray(self.edge_of)[followers])
+        follower_zeta = -r_ij - self.desired_relative[followers]  # zeta_i = r_ji - r_ji*
+        leader_zeta = y.take("own_position", self.leader) - self.reference(t)  # eq. (3.13)
+        return _with_row(follower_zeta, self.leader, leader_zeta)
 
     def command(self, t, y, z):
         zeta = self.zeta(t, y)
-        sign = jnp.ones(self.n_agents).at[self.leader].set(-1.0)
-        u = (sign * self.gains)[:, None] * zeta  # eq. (3.24): u = K zeta
+        sign = np.ones((self.n_agents, 1))
+        sign[self.leader] = -1.0  # K = diag(-k_1 I, k_2 I, ..., k_N I), eq. (3.25)
+        u = sign * self.gains[:, None] * zeta  # eq. (3.24): u = K zeta
         if self.leader_feedforward:
             u = u.at[self.leader].add(self.reference.velocity(t))
         return u

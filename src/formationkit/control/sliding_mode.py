@@ -156,12 +156,13 @@ class SlidingModeLaw(Law):
         flip = bool(literal_thesis_sign)
         self.follower_sign = tuple(1.0 if (flip and m > 1) else -1.0 for m in out_degree)
 
+    def reads(self):
+        """The leader's own position; each follower's relative positions on its constraint edges."""
+        return {"own_position": [self.leader], "relative_position": list(self.edge_index)}
+
     def error(self, t, y: Measurements):
         """e_i = sum_j (r_ij - r_ij*) over follower i's constraint edges, ``(N, dim)``; leader 0."""
-        rel = (
-            y.relative_position[jnp.asarray(self.edge_index, dtype=jnp.int32)]
-            - self.desired_relative
-        )
+        rel = y.take("relative_position", np.asarray(self.edge_index)) - self.desired_relative
         return jax.ops.segment_sum(  # eqs. (3.9), (3.11)
             rel, jnp.asarray(self.edge_agent, dtype=jnp.int32), num_segments=self.n_agents
         )
@@ -176,7 +177,7 @@ class SlidingModeLaw(Law):
         e = self.error(t, y)
         sign = jnp.asarray(self.follower_sign)[:, None]
         u = sign * (self.alpha * e + self.beta * self.switch(e))  # eqs. (3.8), (3.10)
-        p1 = y.own_position[self.leader]
+        p1 = y.take("own_position", self.leader)
         leader = self.reference.velocity(t) + self.leader_gain * (self.reference(t) - p1)
         return u.at[self.leader].set(leader)  # p_1' = f_1(t) = p_1*'(t) (+ k_1 correction)
 

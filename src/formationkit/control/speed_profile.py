@@ -117,13 +117,17 @@ class SpeedProfileLaw(Law):
         self.vbar_1, self.alpha_2 = jnp.asarray(float(vbar_1)), jnp.asarray(float(alpha_2))
         self.sigma, self.eps_f = jnp.asarray(float(sigma)), jnp.asarray(float(eps_f))
 
+    def reads(self):
+        """The leader's own position; the relative positions of edges (1, 2) and (2, 1)."""
+        return {"own_position": [self.leader], "relative_position": [self.edge_12, self.edge_21]}
+
     def parts(self, y: Measurements) -> dict:
         """delta_1f, delta_12 (each agent's own), f_12 and the speeds s_1, s_2 of (3.37), (3.39)."""
-        delta_1f = y.own_position[self.leader] - self.goal
-        delta_12_leader = (
-            y.relative_position[self.edge_12] - self.r12_star
-        )  # eq. (3.38), leader's view
-        delta_12 = -y.relative_position[self.edge_21] - self.r12_star  # eq. (3.38), follower's view
+        delta_1f = y.take("own_position", self.leader) - self.goal
+        r_12 = y.take("relative_position", self.edge_12)
+        r_21 = y.take("relative_position", self.edge_21)
+        delta_12_leader = r_12 - self.r12_star  # eq. (3.38), leader's view
+        delta_12 = -r_21 - self.r12_star  # eq. (3.38), follower's view
         e_1, n_1f = safe_unit(-delta_1f)
         e_2, n_12 = safe_unit(delta_12)
         f_leader = backward_function(safe_unit(delta_12_leader)[1], self.sigma)

@@ -135,6 +135,10 @@ class VirtualLeaderLaw(Law):
         self.targets = targets
         self.feedforward = bool(feedforward)
 
+    def reads(self):
+        """Every agent's own position, nothing along the edges."""
+        return {"own_position": None}
+
     def error(self, t, y: Measurements):
         """Tracking errors e_i = p_i*(t) - p_i, ``(N, dim)``."""
         return self.targets(t) - y.own_position

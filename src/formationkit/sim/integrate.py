@@ -10,8 +10,6 @@ the agent, and returns nothing.
 
 from __future__ import annotations
 
-from functools import partial
-
 import diffrax
 import equinox as eqx
 import jax
@@ -34,19 +32,27 @@ def _axpy(a, x, y):
 
 
 def fixed_step(loop: ClosedLoop, method: str, t, state, key, dt):
-    """One Euler or classical RK4 step of ``loop`` from ``(t, state)``, then the law's reset."""
-    k1 = loop.rate(t, state, key)
+    """One Euler or classical RK4 step of ``loop`` from ``(t, state)``, then the law's reset.
+
+    The measurement noise is drawn once from ``key`` and held through the stages.
+    """
+    return _step_with(loop, method, t, state, loop.draw_noise(key), dt)
+
+
+def _step_with(loop: ClosedLoop, method: str, t, state, noise: dict, dt):
+    """:func:`fixed_step` under a given noise sample of :meth:`ClosedLoop.draw_noise`."""
+    k1 = loop.rate_with(t, state, noise)
     if method == "euler":
         new = _axpy(dt, k1, state)
     else:
-        k2 = loop.rate(t + dt / 2, _axpy(dt / 2, k1, state), key)
-        k3 = loop.rate(t + dt / 2, _axpy(dt / 2, k2, state), key)
-        k4 = loop.rate(t + dt, _axpy(dt, k3, state), key)
+        k2 = loop.rate_with(t + dt / 2, _axpy(dt / 2, k1, state), noise)
+        k3 = loop.rate_with(t + dt / 2, _axpy(dt / 2, k2, state), noise)
+        k4 = loop.rate_with(t + dt, _axpy(dt, k3, state), noise)
         incr = jax.tree_util.tree_map(
             lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, k1, k2, k3, k4
         )
         new = _axpy(dt, incr, state)
-    return loop.reset(t + dt, new, key)
+    return loop.reset_with(t + dt, new, noise)
 
 
 def _leaf_names(state) -> list[str]:
@@ -86,34 +92,106 @@ def _largest(state):
     return leaf, agents[leaf], peaks[leaf]
 
 
-@partial(eqx.filter_jit)
-def _run_fixed(loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str):
+def _all_finite(state):
+    """True if every entry of every leaf of ``state`` is finite."""
+    leaves = jax.tree_util.tree_leaves(state)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+
+
+def _step_noise(loop: ClosedLoop, key, k) -> dict:
+    """The noise of step ``k``: drawn from ``fold_in(key, k)``; nothing for a noise-free loop."""
+    return loop.draw_noise(jax.random.fold_in(key, k)) if loop.sensor.noisy else {}
+
+
+def _scan_fixed(loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str):
+    """The run as nested scans: records every ``steps_per_save`` steps, finiteness at records.
+
+    Returns the packed records and their layout (:func:`_unpack`), the final
+    state and the index of the first record interval after which the state was
+    not finite (-1 if none), which :func:`_locate_blow_up` replays step by step.
+    """
+
+    def one_step(state, k):
+        t = t0 + k * dt
+        return _step_with(loop, method, t, state, _step_noise(loop, key, k), dt), None
+
+    def one_save(carry, s):
+        state, bad_save = carry
+        ks = s * steps_per_save + jnp.arange(steps_per_save)
+        state, _ = jax.lax.scan(one_step, state, ks)
+        k_end = (s + 1) * steps_per_save
+        rec = loop.record_with(t0 + k_end * dt, state, _step_noise(loop, key, k_end))
+        bad_save = jnp.where((bad_save < 0) & ~_all_finite(state), s, bad_save)
+        return (state, bad_save), _pack(rec)
+
+    rec0 = loop.record_with(t0, state0, _step_noise(loop, key, 0))
+    # Every record is packed into one row: one stacked output per record time instead of one
+    # per recorded variable (measured faster, for small formations, than one buffer each).
+    (state, bad_save), rows = jax.lax.scan(one_save, (state0, jnp.array(-1)), jnp.arange(n_save))
+    rows = jnp.concatenate([_pack(rec0)[None], rows])
+    return (rows, _layout(rec0)), state, bad_save
+
+
+def _pack(rec: dict):
+    """The leaves of a record flattened into one float64 row."""
+    leaves = jax.tree_util.tree_leaves(rec)
+    return jnp.concatenate([jnp.ravel(leaf).astype(jnp.float64) for leaf in leaves])
+
+
+def _layout(rec: dict) -> tuple:
+    """What :func:`_unpack` needs to cut packed rows: (treedef, shapes, dtype names), all static."""
+    leaves, treedef = jax.tree_util.tree_flatten(rec)
+    return treedef, tuple(leaf.shape for leaf in leaves), tuple(str(leaf.dtype) for leaf in leaves)
+
+
+def _unpack(packed) -> dict:
+    """Records from ``(rows, layout)``: rows ``(..., T, P)`` cut into the recorded names (NumPy)."""
+    rows, (treedef, shapes, dtypes) = packed
+    rows = np.asarray(rows)
+    lead = rows.shape[:-1]
+    out, offset = [], 0
+    for shape, dtype in zip(shapes, dtypes, strict=True):
+        size = int(np.prod(shape, dtype=int))
+        part = rows[..., offset : offset + size].reshape(*lead, *shape)
+        out.append(part if dtype == "float64" else part.astype(dtype))
+        offset += size
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+_run_fixed = eqx.filter_jit(_scan_fixed)
+
+
+@eqx.filter_jit
+def _locate_blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save: int, method: str):
+    """Replay a run up to record interval ``bad_save``, then check its steps one by one.
+
+    The run checks finiteness at record times only; this names the first
+    non-finite step exactly. Returns (first non-finite leaf, its first
+    non-finite agent row, the number of the step after which it was found),
+    or -1s if the replay stays finite.
+    """
+
+    def advance(k, state):
+        return _step_with(loop, method, t0 + k * dt, state, _step_noise(loop, key, k), dt)
+
+    k0 = bad_save * steps_per_save
+    start = jax.lax.fori_loop(0, k0, advance, state0)
+
     def one_step(carry, k):
         state, bad_leaf, bad_agent, bad_step = carry
-        t = t0 + k * dt
-        new = fixed_step(loop, method, t, state, jax.random.fold_in(key, k), dt)
+        new = advance(k, state)
         leaf, agent = _first_bad(new)
         first = (bad_leaf < 0) & (leaf >= 0)
-        carry = (
+        return (
             new,
             jnp.where(first, leaf, bad_leaf),
             jnp.where(first, agent, bad_agent),
             jnp.where(first, k + 1, bad_step),
-        )
-        return carry, None
+        ), None
 
-    def one_save(carry, s):
-        ks = s * steps_per_save + jnp.arange(steps_per_save)
-        carry, _ = jax.lax.scan(one_step, carry, ks)
-        k_end = (s + 1) * steps_per_save
-        rec = loop.record(t0 + k_end * dt, carry[0], jax.random.fold_in(key, k_end))
-        return carry, rec
-
-    rec0 = loop.record(t0, state0, jax.random.fold_in(key, 0))
-    carry0 = (state0, jnp.array(-1), jnp.array(-1), jnp.array(-1))
-    carry, recs = jax.lax.scan(one_save, carry0, jnp.arange(n_save))
-    recs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), rec0, recs)
-    return recs, carry[0], carry[1:]
+    carry0 = (start, jnp.array(-1), jnp.array(-1), jnp.array(-1))
+    (_, leaf, agent, step), _ = jax.lax.scan(one_step, carry0, k0 + jnp.arange(steps_per_save))
+    return leaf, agent, step
 
 
 def time_grid(t0: float, t1: float, dt: float, save_dt: float | None) -> tuple[int, int]:
@@ -178,7 +256,8 @@ def simulate(
     if method not in METHODS:
         raise FormationError(f"method: must be one of {METHODS}, got {method!r}")
     n_save, steps_per_save = time_grid(float(t0), float(t1), float(dt), save_dt)
-    key = jax.random.PRNGKey(int(seed)) if key is None else key
+    if key is None and loop.sensor.noisy:  # a noise-free run needs no key
+        key = jax.random.PRNGKey(int(seed))
     names = _leaf_names(state0)
     if method == "adaptive":
         recs = _run_adaptive(
@@ -186,23 +265,39 @@ def simulate(
         )
         times = float(t0) + (float(t1) - float(t0)) * np.arange(n_save + 1) / n_save
     else:
-        recs, _, (bad_leaf, bad_agent, bad_step) = _run_fixed(
+        packed, _, bad_save = _run_fixed(
             loop, state0, key, float(t0), float(dt), n_save, steps_per_save, method
         )
-        if int(bad_leaf) >= 0:
-            t_bad = float(t0) + int(bad_step) * float(dt)
-            raise SimulationError(
-                f"simulation blew up at t = {t_bad:.6g}: {names[int(bad_leaf)]} of agent "
-                f"{int(bad_agent) + 1} is not finite (try a smaller dt or smaller gains)",
-                time=t_bad,
-                variable=names[int(bad_leaf)],
+        if int(bad_save) >= 0:
+            time, name, agent = _blow_up(
+                loop, state0, key, t0, dt, int(bad_save), steps_per_save, method, names
             )
+            raise SimulationError(
+                f"simulation blew up at t = {time:.6g}: {name} of agent {agent} is not finite "
+                "(try a smaller dt or smaller gains)",
+                time=time,
+                variable=name,
+            )
+        recs = _unpack(packed)
         times = float(t0) + float(dt) * steps_per_save * np.arange(n_save + 1)
     meta = {"integrator": method, "dt": float(dt), "seed": int(seed)}
     if method == "adaptive":
         meta.update(rtol=rtol, atol=atol, solver=solver)
     meta.update(attrs or {})
     return Trajectory.from_records(loop, times, recs, meta)
+
+
+def _blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save, method, names):
+    """(time, variable, 1-based agent) of the first non-finite step in interval ``bad_save``."""
+    leaf, agent, step = (
+        int(v)
+        for v in _locate_blow_up(
+            loop, state0, key, float(t0), float(dt), bad_save, steps_per_save, method
+        )
+    )
+    if leaf < 0:  # not reproduced step by step: name the end of the interval
+        leaf, agent, step = 0, 0, (bad_save + 1) * steps_per_save
+    return float(t0) + step * float(dt), names[leaf], agent + 1
 
 
 def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
@@ -324,23 +419,46 @@ def simulate_batch(
     batch = jax.tree_util.tree_leaves(states0)[0].shape[0]
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(batch)) if keys is None else keys
 
-    def one(lp, s0, k):
-        return _run_fixed(lp, s0, k, float(t0), float(dt), n_save, steps_per_save, method)
-
-    recs, _, (bad_leaf, bad_agent, bad_step) = eqx.filter_vmap(one, in_axes=(loop_axes, 0, 0))(
-        loop, states0, keys
+    packed, _, bad_save = _run_batch(
+        loop, states0, keys, float(t0), float(dt), n_save, steps_per_save, method, loop_axes
     )
-    bad_leaf = np.asarray(bad_leaf)
-    if np.any(bad_leaf >= 0):
-        run = int(np.argmax(bad_leaf >= 0))
-        t_bad = float(t0) + int(np.asarray(bad_step)[run]) * float(dt)
-        name = _leaf_names(jax.tree_util.tree_map(lambda a: a[0], states0))[int(bad_leaf[run])]
-        agent = int(np.asarray(bad_agent)[run]) + 1
+    bad_save = np.asarray(bad_save)
+    if np.any(bad_save >= 0):
+        run = int(np.argmax(bad_save >= 0))
+        one = jax.tree_util.tree_map(lambda a: a[run], states0)
+        one_loop = _select_run(loop, loop_axes, run)
+        names = _leaf_names(jax.tree_util.tree_map(lambda a: a[0], states0))
+        t_bad, name, agent = _blow_up(
+            one_loop, one, keys[run], t0, dt, int(bad_save[run]), steps_per_save, method, names
+        )
         raise SimulationError(
             f"run {run} blew up at t = {t_bad:.6g}: {name} of agent {agent} is not finite",
             time=t_bad,
             variable=name,
         )
-    out = {k: np.asarray(v) for k, v in recs.items()}
+    out = _unpack(packed)
     out["time"] = float(t0) + float(dt) * steps_per_save * np.arange(n_save + 1)
     return out
+
+
+@eqx.filter_jit
+def _run_batch(loop, states0, keys, t0, dt, n_save: int, steps_per_save: int, method, loop_axes):
+    """:func:`_scan_fixed` vmapped over runs, compiled once per shape and ``loop_axes``."""
+
+    def one(lp, s0, k):
+        return _scan_fixed(lp, s0, k, t0, dt, n_save, steps_per_save, method)
+
+    return eqx.filter_vmap(one, in_axes=(loop_axes, 0, 0))(loop, states0, keys)
+
+
+def _select_run(loop, loop_axes, run: int):
+    """The loop of one run of a batch: leaves batched by ``loop_axes`` indexed at ``run``."""
+    if loop_axes is None:
+        return loop
+    axes = jax.tree_util.tree_map(lambda _: None, loop) if loop_axes is None else loop_axes
+    return jax.tree_util.tree_map(
+        lambda axis, leaf: leaf if axis is None else jnp.take(leaf, run, axis=axis),
+        axes,
+        loop,
+        is_leaf=lambda v: v is None,
+    )

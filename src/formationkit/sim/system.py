@@ -26,6 +26,19 @@ class Law(eqx.Module):
     has_reset: ClassVar[bool] = False
     """Class flag: True for laws whose :meth:`reset` jumps (refused by the adaptive method)."""
 
+    def reads(self) -> dict | None:
+        """The measurements the law reads: ``{kind: rows}``, or ``None`` for all of them.
+
+        ``rows`` are the sensing-edge positions (edge kinds) or zero-based agents
+        (own kinds) read by :meth:`init`, :meth:`command`, :meth:`rate`,
+        :meth:`reset` and :meth:`record`, or ``None`` for every row; kinds left
+        out are not read. The sensor then computes, and draws noise for, only
+        these rows; the law reads them with :meth:`Measurements.take`, which
+        refuses an undeclared row at trace time, so a declaration cannot be
+        short. The default ``None`` measures every row of every enabled kind.
+        """
+        return None
+
     def init(self, y0: Measurements):
         """Internal state z0; ``{}`` for a static law."""
         return {}
@@ -92,6 +105,7 @@ class ClosedLoop(eqx.Module):
     tracked_agents: tuple[int, ...] = eqx.field(static=True, default=())
 
     def __check_init__(self):
+        self.plan()  # the law's declared reads are measurements this sensor makes
         n = {self.plant.n_agents, self.sensor.n_agents, self.law.n_agents}
         if len(n) != 1:
             raise FormationError(
@@ -118,27 +132,57 @@ class ClosedLoop(eqx.Module):
         """Agents (1-based) whose tracking error is recorded: ``tracked_agents``, or all."""
         return self.tracked_agents or tuple(range(1, self.n_agents + 1))
 
+    def plan(self):
+        """The sensor's reading plan for this law (:meth:`Sensor.plan` of :meth:`Law.reads`)."""
+        return self.sensor.plan(self.law.reads())
+
+    def observe(self, t, x: dict, noise: dict | None = None) -> Measurements:
+        """What the law reads of plant state ``x`` under a noise sample of :meth:`draw_noise`."""
+        return self.sensor.observe(t, x, noise, self.plan())
+
     def initial_state(self, x0: dict, key=None):
-        """``(x0, z0)`` with the law's internal state initialised from noise-free measurements."""
-        key = jax.random.PRNGKey(0) if key is None else key
-        y0 = _noise_free(self.sensor).measure(0.0, x0, key)
-        return (x0, self.law.init(y0))
+        """``(x0, z0)`` with the law's internal state initialised from noise-free measurements.
+
+        ``key`` is accepted for backward compatibility and unused: the measurement is noise-free.
+        """
+        return (x0, self.law.init(self.observe(0.0, x0)))
+
+    def draw_noise(self, key) -> dict:
+        """One step's measurement noise (:meth:`Sensor.draw_noise`); ``{}`` if noise-free."""
+        return self.sensor.draw_noise(key, self.plant.dim, self.plan())
 
     def rate(self, t, state, key):
         """``(dx/dt, dz/dt)`` with the measurement noise drawn from ``key``."""
+        return self.rate_with(t, state, self.draw_noise(key))
+
+    def rate_with(self, t, state, noise: dict):
+        """``(dx/dt, dz/dt)`` under a given noise sample of :meth:`draw_noise`.
+
+        The fixed-step integrator draws the sample once per step and passes it
+        to every stage, so the noise is held within the step.
+        """
         x, z = state
-        y = self.sensor.measure(t, x, key)
+        y = self.observe(t, x, noise)
         u = self.law.command(t, y, z)
         return (self.plant.rate(t, x, u), self.law.rate(t, y, z))
 
     def reset(self, t, state, key):
+        """The law's jumps after a step, measuring with noise drawn from ``key``."""
+        return self.reset_with(t, state, self.draw_noise(key))
+
+    def reset_with(self, t, state, noise: dict):
+        """The law's jumps after a step under a given noise sample; the plant state is kept."""
         x, z = state
-        return (x, self.law.reset(t, self.sensor.measure(t, x, key), z))
+        return (x, self.law.reset(t, self.observe(t, x, noise), z))
 
     def record(self, t, state, key) -> dict:
         """Everything saved at a record time, by the result contract's names."""
+        return self.record_with(t, state, self.draw_noise(key))
+
+    def record_with(self, t, state, noise: dict) -> dict:
+        """:meth:`record` under a given noise sample of :meth:`draw_noise`."""
         x, z = state
-        y = self.sensor.measure(t, x, key)
+        y = self.observe(t, x, noise)
         out = {"position": self.plant.position(x), "control": self.law.command(t, y, z)}
         velocity = self.plant.velocity(x)
         if velocity is not None:
@@ -173,14 +217,15 @@ def _size(shape) -> int:
 
 
 def _noise_free(sensor: Sensor) -> Sensor:
-    """The same sensor with every noise standard deviation set to zero."""
-    return eqx.tree_at(lambda s: s.noise_std, sensor, {k: jnp.zeros(()) for k in sensor.noise_std})
+    """The same sensor with every noise standard deviation removed."""
+    return sensor.noise_free()
 
 
 def check_locality(loop: ClosedLoop, state, t: float = 0.0, atol: float = 1e-12) -> dict:
     """Prove a law distributed: agent i's command and state read agent j only if i senses j.
 
-    Differentiates, with ``jax.jacfwd`` through the noise-free sensor, the
+    Differentiates, with ``jax.jacfwd`` through the noise-free sensor (measuring the
+    rows the law declares in :meth:`Law.reads`, as the simulator does), the
     command ``u`` and the law's state rate ``dz/dt`` with respect to every
     per-agent plant variable (position, velocity, heading, ...) and every
     per-agent entry of the law's state ``z`` (leaves whose leading axis is the
@@ -199,8 +244,6 @@ def check_locality(loop: ClosedLoop, state, t: float = 0.0, atol: float = 1e-12)
         Naming the first agent whose command or internal state depends on an
         agent it cannot sense, or whose derivative is not finite.
     """
-    key = jax.random.PRNGKey(0)
-    sensor = _noise_free(loop.sensor)
     n = loop.n_agents
     leaves, treedef = jax.tree_util.tree_flatten(state)
     agent_idx = [k for k, leaf in enumerate(leaves) if jnp.ndim(leaf) and leaf.shape[0] == n]
@@ -210,7 +253,7 @@ def check_locality(loop: ClosedLoop, state, t: float = 0.0, atol: float = 1e-12)
         for k, leaf in zip(agent_idx, agent_leaves, strict=True):
             full[k] = leaf
         xx, zz = jax.tree_util.tree_unflatten(treedef, full)
-        y = sensor.measure(t, xx, key)
+        y = loop.observe(t, xx)  # noise-free, the rows the law declares
         rates = jax.tree_util.tree_leaves(loop.law.rate(t, y, zz))
         per_agent = [r for r in rates if jnp.ndim(r) and r.shape[0] == n]
         return [loop.law.command(t, y, zz), *per_agent]
