@@ -1,4 +1,4 @@
-"""The ``formationkit`` command: list, run, graph, reproduce.
+"""The ``formationkit`` command: list, run, graph, compare, sweep, reproduce.
 
 A user's mistake (a malformed scenario, an unknown ``--set`` key, a graph a law
 cannot use) prints one line on stderr and exits with status 2; a run that
@@ -161,6 +161,42 @@ def _comparison_formation(formation: str, agents: int, seed: int):
     except (FormationError, ValueError, TypeError) as err:
         raise ScenarioError(str(err), source=source, field="formation") from None
     return spec, f"{source} formation (N = {spec.n})"
+
+
+@app.command()
+def sweep(
+    file: Path = typer.Argument(..., help="Sweep file (TOML): a base scenario and what to vary."),
+    out: Path = typer.Option(..., "--out", help="Folder for sweep.zarr and summary.csv."),
+    workers: int = typer.Option(
+        -1, "--workers", help="Local worker processes (default: one per core; 0: in this process)."
+    ),
+    scheduler: str = typer.Option(
+        "", "--scheduler", help="Address of a Dask distributed scheduler to run the chunks on."
+    ),
+) -> None:
+    """Run (or resume) a sweep: OUT/sweep.zarr with one row per run, and OUT/summary.csv."""
+    import os
+
+    from rich.console import Console
+
+    from formationkit.sweep import run_sweep, summary_table
+
+    if workers < -1:
+        raise ScenarioError(f"must be >= 0, got {workers}", field="--workers")
+    outcome = run_sweep(
+        file,
+        out,
+        workers=(os.cpu_count() or 1) if workers == -1 else workers,
+        scheduler=scheduler or None,
+    )
+    console = Console()
+    console.print(summary_table(outcome.dataset))
+    skipped = f", {outcome.chunks_skipped} already done" if outcome.chunks_skipped else ""
+    console.print(
+        f"{outcome.plan.n_runs} runs in {len(outcome.plan.chunks)} chunks "
+        f"({outcome.chunks_run} run now{skipped}) in {outcome.seconds:.1f} s: "
+        f"{outcome.store}, {outcome.summary}"
+    )
 
 
 @app.command()

@@ -306,7 +306,8 @@ class Sensor(eqx.Module):
         """Standard deviation times a standard-normal sample for every noisy entry read.
 
         Only the rows ``plan`` reads (default: every row) get a sample, and
-        ``{}`` comes back when none is noisy. One draw covers every noisy entry,
+        ``{}`` comes back when none is noisy. Samples are float32 standard
+        normals (JAX's), scaled and added in float64. One draw covers every noisy entry,
         cut into the kinds in order: the samples are independent, and a compiled
         step holds one generator however many kinds are noisy. The simulator
         draws once per step and holds the sample through the step's stages
@@ -316,7 +317,10 @@ class Sensor(eqx.Module):
         if not shapes:
             return {}
         sizes = [int(np.prod(shape, dtype=int)) for shape in shapes.values()]
-        flat = jax.random.normal(key, (sum(sizes),))
+        # Standard normals drawn in float32 and added in float64: half the random bits and a
+        # far cheaper inverse error function than float64 (measured 5 against 11 ns a sample
+        # on this project's CPU); a sample keeps 24 bits and its tails reach |z| ~ 5.4.
+        flat = jax.random.normal(key, (sum(sizes),), jnp.float32).astype(jnp.float64)
         offsets = np.cumsum([0, *sizes])
         return {
             name: self.noise_std[name] * flat[a:b].reshape(shape)

@@ -207,23 +207,44 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "<scenario>"
         key = key.strip()
         if not sep or not key:
             raise ScenarioError(f"--set expects key=value, got {item!r}", source=source)
-        path = key.split(".")
-        _check_key(path, key, source)
         try:
             value = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw.strip()
-        node = out
-        for part in path[:-1]:
-            child = node.setdefault(part, {})
-            if not isinstance(child, dict):
-                raise ScenarioError(f"--set {key}: {part} is not a table", source=source)
-            node = child
-        node[path[-1]] = value
+        _set_in_place(out, key, value, source, "--set ")
     return out
 
 
-def _check_key(path: list[str], key: str, source: str) -> None:
+def set_field(data: dict, key: str, value: Any, source: str = "<scenario>") -> dict:
+    """A copy of the parsed scenario ``data`` with the dotted field ``key`` set to ``value``.
+
+    The Python counterpart of ``--set key=value`` (a sweep sets its values this
+    way): the key is checked against the schema, the value is not (``validate``
+    does that).
+    """
+    out = _deep_copy(data)
+    _set_in_place(out, key, value, source, "")
+    return out
+
+
+def _set_in_place(data: dict, key: str, value: Any, source: str, label: str) -> None:
+    path = key.split(".")
+    _check_key(path, key, source, label)
+    node = data
+    for part in path[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ScenarioError(f"{label}{key}: {part} is not a table", source=source)
+        node = child
+    node[path[-1]] = value
+
+
+def check_key(key: str, source: str = "<scenario>", label: str = "--set ") -> None:
+    """Refuse a dotted key that is not a field of the scenario schema, naming it."""
+    _check_key(key.split("."), key, source, label)
+
+
+def _check_key(path: list[str], key: str, source: str, label: str = "--set ") -> None:
     model: Any = Scenario
     for depth, part in enumerate(path):
         if model is not None and model.model_config.get("extra") == "allow":
@@ -231,7 +252,7 @@ def _check_key(path: list[str], key: str, source: str) -> None:
         fields = getattr(model, "model_fields", None)
         if fields is None or part not in fields:
             raise ScenarioError(
-                f"--set {key}: unknown key", source=source, field=".".join(path[: depth + 1])
+                f"{label}{key}: unknown key", source=source, field=".".join(path[: depth + 1])
             )
         model = _sub_model(fields[part].annotation)
 

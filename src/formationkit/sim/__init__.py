@@ -1,5 +1,6 @@
 """The closed-loop engine: ClosedLoop, integration and results."""
 
+from formationkit.sim.differentiable import simulate_records
 from formationkit.sim.integrate import fixed_step, simulate, simulate_batch
 from formationkit.sim.system import ClosedLoop, Law, check_locality
 from formationkit.sim.trajectory import Trajectory, estimating_agents, load_dataset, save_dataset
@@ -15,4 +16,5 @@ __all__ = [
     "save_dataset",
     "simulate",
     "simulate_batch",
+    "simulate_records",
 ]

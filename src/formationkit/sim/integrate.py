@@ -103,22 +103,47 @@ def _step_noise(loop: ClosedLoop, key, k) -> dict:
     return loop.draw_noise(jax.random.fold_in(key, k)) if loop.sensor.noisy else {}
 
 
-def _scan_fixed(loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str):
+PREDRAW_LIMIT = 1 << 18
+"""Most noise samples a run draws ahead for one record interval (2 MiB of float64)."""
+
+
+def _predraw(loop: ClosedLoop, steps_per_save: int) -> bool:
+    """Whether a record interval's noise is drawn in one call: noisy, and small enough."""
+    if not loop.sensor.noisy:
+        return False
+    shapes = loop.sensor.noise_shapes(loop.plant.dim, loop.plan()).values()
+    size = sum(int(np.prod(shape, dtype=int)) for shape in shapes)
+    return steps_per_save * size <= PREDRAW_LIMIT
+
+
+def _scan_fixed(
+    loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str, checkpoint=False
+):
     """The run as nested scans: records every ``steps_per_save`` steps, finiteness at records.
+
+    ``checkpoint`` wraps each record interval in :func:`jax.checkpoint`, so that
+    reverse mode keeps one state per record instead of the residuals of every
+    step (:func:`formationkit.sim.simulate_records`).
 
     Returns the packed records and their layout (:func:`_unpack`), the final
     state and the index of the first record interval after which the state was
     not finite (-1 if none), which :func:`_locate_blow_up` replays step by step.
     """
 
-    def one_step(state, k):
-        t = t0 + k * dt
-        return _step_with(loop, method, t, state, _step_noise(loop, key, k), dt), None
+    predraw = _predraw(loop, steps_per_save)
+
+    def one_step(state, xs):
+        k, noise = xs if predraw else (xs, _step_noise(loop, key, xs))
+        return _step_with(loop, method, t0 + k * dt, state, noise, dt), None
 
     def one_save(carry, s):
         state, bad_save = carry
         ks = s * steps_per_save + jnp.arange(steps_per_save)
-        state, _ = jax.lax.scan(one_step, state, ks)
+        # The noise of every step of the interval in one vectorised draw: the same per-step
+        # keys fold_in(key, k), so the same samples as one draw per step, at a fraction of
+        # the cost of drawing them one step at a time.
+        xs = (ks, jax.vmap(lambda k: _step_noise(loop, key, k))(ks)) if predraw else ks
+        state, _ = jax.lax.scan(one_step, state, xs)
         k_end = (s + 1) * steps_per_save
         rec = loop.record_with(t0 + k_end * dt, state, _step_noise(loop, key, k_end))
         bad_save = jnp.where((bad_save < 0) & ~_all_finite(state), s, bad_save)
@@ -127,7 +152,8 @@ def _scan_fixed(loop, state0, key, t0, dt, n_save: int, steps_per_save: int, met
     rec0 = loop.record_with(t0, state0, _step_noise(loop, key, 0))
     # Every record is packed into one row: one stacked output per record time instead of one
     # per recorded variable (measured faster, for small formations, than one buffer each).
-    (state, bad_save), rows = jax.lax.scan(one_save, (state0, jnp.array(-1)), jnp.arange(n_save))
+    body = jax.checkpoint(one_save, prevent_cse=False) if checkpoint else one_save
+    (state, bad_save), rows = jax.lax.scan(body, (state0, jnp.array(-1)), jnp.arange(n_save))
     rows = jnp.concatenate([_pack(rec0)[None], rows])
     return (rows, _layout(rec0)), state, bad_save
 
@@ -144,10 +170,13 @@ def _layout(rec: dict) -> tuple:
     return treedef, tuple(leaf.shape for leaf in leaves), tuple(str(leaf.dtype) for leaf in leaves)
 
 
-def _unpack(packed) -> dict:
-    """Records from ``(rows, layout)``: rows ``(..., T, P)`` cut into the recorded names (NumPy)."""
-    rows, (treedef, shapes, dtypes) = packed
-    rows = np.asarray(rows)
+def unpack_rows(rows, layout) -> dict:
+    """Cut packed record rows ``(..., T, P)`` into the recorded names.
+
+    Works on NumPy arrays (views, no copy) and on JAX arrays (traceable);
+    ``layout`` is the static ``(treedef, shapes, dtype names)`` of :func:`_layout`.
+    """
+    treedef, shapes, dtypes = layout
     lead = rows.shape[:-1]
     out, offset = [], 0
     for shape, dtype in zip(shapes, dtypes, strict=True):
@@ -156,6 +185,12 @@ def _unpack(packed) -> dict:
         out.append(part if dtype == "float64" else part.astype(dtype))
         offset += size
     return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _unpack(packed) -> dict:
+    """Records from ``(rows, layout)`` as NumPy arrays."""
+    rows, layout = packed
+    return unpack_rows(np.asarray(rows), layout)
 
 
 _run_fixed = eqx.filter_jit(_scan_fixed)

@@ -1,0 +1,265 @@
+"""Run a sweep: plan it, create or resume its store, execute its chunks, summarise.
+
+Chunks run in-process (``workers=0``), on local worker processes (the
+default, one per core), or on a Dask distributed cluster (``scheduler``):
+dask.distributed schedules them; the parent writes every result, so the
+store has one writer. At most ``2 x workers`` chunks are in flight, so memory
+stays bounded whatever the number of runs.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from formationkit.errors import ScenarioError
+from formationkit.sweep.execute import ChunkResult, ChunkTask, make_task, run_chunk
+from formationkit.sweep.plan import Plan, make_plan
+from formationkit.sweep.spec import load_sweep
+from formationkit.sweep.store import (
+    committed,
+    create_store,
+    open_store,
+    open_sweep,
+    write_chunk,
+    write_summary,
+)
+
+
+@dataclass
+class SweepOutcome:
+    """A finished sweep: its plan, the store's dataset and what this call computed."""
+
+    plan: Plan
+    dataset: object
+    store: Path
+    summary: Path
+    chunks_run: int
+    chunks_skipped: int
+    seconds: float
+
+
+def trajectory_layouts(plan: Plan) -> tuple[dict, int]:
+    """The store layout of each recorded trajectory, and the record stride."""
+    from formationkit.sim.trajectory import Trajectory
+
+    variables = plan.sweep.record.variables
+    if not variables:
+        return {}, 1
+    grids = {tuple(g.run_kwargs[k] for k in ("t1", "dt", "save_dt")) for g in plan.groups}
+    if len(grids) > 1:
+        raise ScenarioError(
+            "runs with different time grids cannot share trajectory arrays; "
+            "sweep simulation.duration, dt or save_dt without record.variables",
+            source=plan.source,
+            field="record.variables",
+        )
+    t1, dt, save_dt = grids.pop()
+    save_dt = dt if save_dt is None else save_dt
+    every = plan.sweep.record.every or save_dt
+    stride = round(every / save_dt)
+    if stride < 1 or abs(stride * save_dt - every) > 1e-9 * every:
+        raise ScenarioError(
+            f"must be a whole multiple of simulation.save_dt = {save_dt}, got {every}",
+            source=plan.source,
+            field="record.every",
+        )
+    g = plan.groups[0]
+    loop, state0 = g.loops[0], g.states0[0]
+    rec = jax.eval_shape(lambda: loop.record_with(0.0, state0, {}))
+    n_save = round(t1 / save_dt)
+    times = save_dt * np.arange(n_save + 1)[::stride]
+    coords = Trajectory.from_records(loop, times, {}, {}).coords
+    dims_of = loop.record_dims()
+    layouts = {}
+    for name in variables:
+        if name not in rec:
+            raise ScenarioError(
+                f"{name!r} is not recorded by this scenario (recorded: {', '.join(sorted(rec))})",
+                source=plan.source,
+                field="record.variables",
+            )
+        dims = ("time", *dims_of.get(name, tuple(f"{name}_dim{k}" for k in range(rec[name].ndim))))
+        layouts[name] = {
+            "dims": dims,
+            "shape": (len(times), *rec[name].shape),
+            "coords": {"time": times, **{d: coords[d] for d in dims[1:] if d in coords}},
+        }
+    return layouts, stride
+
+
+def _local(tasks: Iterable[ChunkTask], workers: int) -> Iterator[ChunkResult]:
+    if workers == 0:
+        for task in tasks:
+            yield run_chunk(task)
+        return
+    tasks = iter(tasks)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        pending = set()
+        for task in tasks:
+            pending.add(pool.submit(run_chunk, task))
+            if len(pending) >= 2 * workers:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield future.result()
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                yield future.result()
+
+
+def _dask(tasks: Iterable[ChunkTask], scheduler: str) -> Iterator[ChunkResult]:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:  # pragma: no cover - distributed is a dependency
+        raise ScenarioError("--scheduler needs dask.distributed installed") from None
+    try:
+        client = Client(scheduler, timeout=10)
+    except (OSError, TimeoutError) as err:
+        raise ScenarioError(
+            f"cannot reach the Dask scheduler: {err}", field="--scheduler"
+        ) from None
+    try:
+        limit = 2 * max(1, len(client.scheduler_info().get("workers", {})))
+        tasks = iter(tasks)
+        futures = as_completed()
+        for task in tasks:
+            futures.add(client.submit(run_chunk, task, pure=False))
+            if futures.count() >= limit:
+                yield next(futures).result()
+        for future in futures:
+            yield future.result()
+    finally:
+        client.close()
+
+
+def run_sweep(
+    path: str | Path,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    quiet: bool = False,
+) -> SweepOutcome:
+    """Run (or resume) the sweep file ``path`` into ``out/sweep.zarr`` and ``out/summary.csv``.
+
+    Parameters
+    ----------
+    workers:
+        Local worker processes (default: one per core; 0 runs chunks in this process).
+    scheduler:
+        Address of a Dask distributed scheduler; chunks run on its workers.
+    progress:
+        Called with (runs done, runs in all) after each chunk; default: a rich progress bar.
+
+    Raises
+    ------
+    ScenarioError
+        For a malformed sweep file or base scenario, a value a scenario refuses,
+        or a store started by a different sweep; nothing is written then.
+    """
+    started = time.perf_counter()
+    sweep, text, folder = load_sweep(path)
+    plan = make_plan(sweep, str(path), folder)
+    plan.extra["text"] = text
+    layouts, stride = trajectory_layouts(plan)
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if workers < 0:
+        raise ScenarioError(f"must be >= 0, got {workers}", field="--workers")
+    root = open_store(out, plan)
+    if root is None:
+        create_store(out, plan, layouts)
+        root = open_store(out, plan)
+    done = committed(root)
+    todo = [c for c in range(len(plan.chunks)) if not done[c]]
+    runs_total = plan.n_runs
+    runs_done = sum(b - a for (_, a, b), ok in zip(plan.chunks, done, strict=True) if ok)
+    tasks = (make_task(plan, c, tuple(layouts), stride) for c in todo)
+    results = _dask(tasks, scheduler) if scheduler else _local(tasks, workers)
+    report = progress or _rich_progress(runs_total, runs_done, quiet)
+    for result in results:
+        write_chunk(root, result)
+        runs_done += result.count
+        report(runs_done, runs_total)
+    if progress is None:
+        report(None, None)
+    ds = open_sweep(out)
+    summary = write_summary(out, ds)
+    return SweepOutcome(
+        plan, ds, Path(out) / "sweep.zarr", summary, len(todo), len(plan.chunks) - len(todo),
+        time.perf_counter() - started,
+    )  # fmt: skip
+
+
+def _rich_progress(total: int, done: int, quiet: bool):
+    """A rich progress bar on stderr (runs done, runs/s, ETA); closed by calling it with None."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True, quiet=quiet)
+    bar = Progress(
+        TextColumn("sweep"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("runs"),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=console,
+    )
+    task = bar.add_task("runs", total=total, completed=done, rate="")
+    bar.start()
+    first, start = done, time.perf_counter()
+
+    def report(now, _total):
+        if now is None:
+            bar.stop()
+            return
+        rate = (now - first) / max(time.perf_counter() - start, 1e-9)
+        bar.update(task, completed=now, rate=f"{rate:,.0f} runs/s")
+
+    return report
+
+
+def summary_table(ds):
+    """A rich table of the sweep: runs, failures, and each metric's spread over the runs."""
+    from rich.table import Table
+
+    from formationkit.sweep.execute import METRICS
+
+    failed = ds["failed"].values
+    name = ds.attrs.get("sweep_name", "")
+    table = Table(title=f"sweep {name}: {failed.size} runs, {int(failed.sum())} failed")
+    for column in ("metric", "min", "median", "mean", "max", "finite runs"):
+        table.add_column(column, justify="right" if column != "metric" else "left")
+    for name in METRICS:
+        values = ds[name].values[~failed]
+        finite = values[np.isfinite(values)]
+        if finite.size == 0:
+            continue
+        stats = (finite.min(), np.median(finite), finite.mean(), finite.max())
+        table.add_row(name, *(f"{v:.4g}" for v in stats), str(finite.size))
+    if failed.any():
+        where = ds["fail_variable"].values[failed]
+        names, counts = np.unique(where, return_counts=True)
+        for name, count in zip(names, counts, strict=True):
+            table.add_row(f"failed: {name}", "", "", "", "", str(count))
+    return table
