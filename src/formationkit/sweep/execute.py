@@ -198,6 +198,11 @@ def settling_times(times: np.ndarray, error: np.ndarray, level: float) -> np.nda
 
 def run_metrics(records: dict, times: np.ndarray, transient: float, tolerance: float, count: int):
     """The metrics of :data:`METRICS` of the first ``count`` runs of a chunk's records."""
+    with np.errstate(over="ignore", invalid="ignore"):  # runs that blew up give inf and NaN
+        return _metrics(records, times, transient, tolerance, count)
+
+
+def _metrics(records: dict, times: np.ndarray, transient: float, tolerance: float, count: int):
     out = {name: np.full(count, np.nan) for name in METRICS}
     late = times >= times[0] + transient - 1e-12
     if not late.any():
