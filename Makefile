@@ -2,13 +2,14 @@
 #   make reproduce   set up .venv, regenerate every built-in thesis experiment under results/
 #   make test        set up .venv, run the whole test suite (slow tests included)
 #   make quick       the fast loop: tests not marked slow, stop at the first failure
+#   make bench       install the bench extra (numba), run benchmarks/engine_benchmark.py
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RESULTS ?= results
 
-.PHONY: all reproduce test quick lint format clean
+.PHONY: all reproduce test quick bench lint format clean
 
 all: test
 
@@ -28,6 +29,10 @@ test: $(STAMP)
 
 quick: $(STAMP)
 	$(BIN)/python -m pytest -q -x -m "not slow"
+
+bench: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e ".[bench]"
+	$(BIN)/python benchmarks/engine_benchmark.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

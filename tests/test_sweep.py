@@ -71,7 +71,8 @@ def store_files(out: Path) -> dict[str, bytes]:
          r"vary.simulation.dt: range needs num"),
         ('name = "x"\nbase = "fig3.6"\n[vary]\n"law.gains" = { uniform = [2, 1] }\n',
          r"uniform needs low < high"),
-        ('name = "x"\nbase = "fig3.6"\n[vary]\n"simulation.dt" = { range = [0, 1], num = 3, log = true }\n',
+        ('name = "x"\nbase = "fig3.6"\n[vary]\n'
+         '"simulation.dt" = { range = [0, 1], num = 3, log = true }\n',
          r"a log range needs positive ends"),
         ('name = "x"\nbase = "fig3.6"\n[vary]\n"simulation.stepsize" = { values = [1] }\n',
          r"vary.simulation.stepsize: unknown key"),
