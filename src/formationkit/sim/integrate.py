@@ -103,49 +103,93 @@ def _step_noise(loop: ClosedLoop, key, k) -> dict:
     return loop.draw_noise(jax.random.fold_in(key, k)) if loop.sensor.noisy else {}
 
 
-PREDRAW_LIMIT = 1 << 18
-"""Most noise samples a run draws ahead for one record interval (2 MiB of float64)."""
+INTERVAL_DRAW_LIMIT = 1 << 18
+"""Most noise samples drawn ahead for one record interval (2 MiB of float64)."""
+RUN_DRAW_LIMIT = 1 << 21
+"""Most noise samples a single run draws ahead for all its steps (16 MiB of float64)."""
+NOISE_DRAWS = ("none", "step", "interval", "run")
 
 
-def _predraw(loop: ClosedLoop, steps_per_save: int) -> bool:
-    """Whether a record interval's noise is drawn in one call: noisy, and small enough."""
+def noise_draws(loop: ClosedLoop, n_save: int, steps_per_save: int, whole_run: bool) -> str:
+    """How a run draws its noise: not at all, per step, per record interval, or once for the run.
+
+    Every way draws step k's sample from ``fold_in(key, k)``, so all give the
+    same samples; drawing many steps in one vectorised call only costs less
+    (a draw has a fixed cost far above its per-sample cost on a CPU). A single
+    run (``whole_run``) draws all its steps at once when they fit in
+    :data:`RUN_DRAW_LIMIT`; a batch, whose runs are vmapped, one record interval
+    at a time (:data:`INTERVAL_DRAW_LIMIT`).
+    """
     if not loop.sensor.noisy:
-        return False
+        return "none"
     shapes = loop.sensor.noise_shapes(loop.plant.dim, loop.plan()).values()
     size = sum(int(np.prod(shape, dtype=int)) for shape in shapes)
-    return steps_per_save * size <= PREDRAW_LIMIT
+    if whole_run and (n_save * steps_per_save + 1) * size <= RUN_DRAW_LIMIT:
+        return "run"
+    if (steps_per_save + 1) * size <= INTERVAL_DRAW_LIMIT:
+        return "interval"
+    return "step"
+
+
+def _noise_of_steps(loop: ClosedLoop, key, ks) -> dict:
+    """The noise of the steps ``ks`` in one vectorised draw, leading axis the step."""
+    return jax.vmap(lambda k: _step_noise(loop, key, k))(ks)
 
 
 def _scan_fixed(
-    loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str, checkpoint=False
+    loop,
+    state0,
+    key,
+    t0,
+    dt,
+    n_save: int,
+    steps_per_save: int,
+    method: str,
+    checkpoint: bool = False,
+    draws: str = "interval",
 ):
     """The run as nested scans: records every ``steps_per_save`` steps, finiteness at records.
 
-    ``checkpoint`` wraps each record interval in :func:`jax.checkpoint`, so that
-    reverse mode keeps one state per record instead of the residuals of every
-    step (:func:`formationkit.sim.simulate_records`).
+    ``draws`` says how the noise is drawn (:func:`noise_draws`; a noise-free loop
+    draws none whatever it says). ``checkpoint`` wraps each record interval in
+    :func:`jax.checkpoint`, so that reverse mode keeps one state per record
+    instead of the residuals of every step (:func:`formationkit.sim.simulate_records`).
 
     Returns the packed records and their layout (:func:`_unpack`), the final
     state and the index of the first record interval after which the state was
     not finite (-1 if none), which :func:`_locate_blow_up` replays step by step.
     """
+    draws = "none" if not loop.sensor.noisy else draws
+    if draws == "run":  # step k's noise is row k; the last record reads row n_save * steps
+        all_noise = _noise_of_steps(loop, key, jnp.arange(n_save * steps_per_save + 1))
 
-    predraw = _predraw(loop, steps_per_save)
+    def block_of(s) -> dict | None:
+        """The noise of interval s's steps and of the record at its end, (steps + 1, ...)."""
+        first = s * steps_per_save
+        if draws == "run":
+            return jax.tree_util.tree_map(
+                lambda a: jax.lax.dynamic_slice_in_dim(a, first, steps_per_save + 1), all_noise
+            )
+        if draws == "interval":
+            return _noise_of_steps(loop, key, first + jnp.arange(steps_per_save + 1))
+        return None
 
     def one_step(state, xs):
-        k, noise = xs if predraw else (xs, _step_noise(loop, key, xs))
+        k, noise = xs if draws in ("run", "interval") else (xs, _step_noise(loop, key, xs))
         return _step_with(loop, method, t0 + k * dt, state, noise, dt), None
 
     def one_save(carry, s):
         state, bad_save = carry
         ks = s * steps_per_save + jnp.arange(steps_per_save)
-        # The noise of every step of the interval in one vectorised draw: the same per-step
-        # keys fold_in(key, k), so the same samples as one draw per step, at a fraction of
-        # the cost of drawing them one step at a time.
-        xs = (ks, jax.vmap(lambda k: _step_noise(loop, key, k))(ks)) if predraw else ks
+        block = block_of(s)
+        if block is None:
+            xs, record_noise = ks, _step_noise(loop, key, (s + 1) * steps_per_save)
+        else:
+            xs = (ks, jax.tree_util.tree_map(lambda a: a[:-1], block))
+            record_noise = jax.tree_util.tree_map(lambda a: a[-1], block)
         state, _ = jax.lax.scan(one_step, state, xs)
         k_end = (s + 1) * steps_per_save
-        rec = loop.record_with(t0 + k_end * dt, state, _step_noise(loop, key, k_end))
+        rec = loop.record_with(t0 + k_end * dt, state, record_noise)
         bad_save = jnp.where((bad_save < 0) & ~_all_finite(state), s, bad_save)
         return (state, bad_save), _pack(rec)
 
@@ -300,8 +344,9 @@ def simulate(
         )
         times = float(t0) + (float(t1) - float(t0)) * np.arange(n_save + 1) / n_save
     else:
+        draws = noise_draws(loop, n_save, steps_per_save, whole_run=True)
         packed, _, bad_save = _run_fixed(
-            loop, state0, key, float(t0), float(dt), n_save, steps_per_save, method
+            loop, state0, key, float(t0), float(dt), n_save, steps_per_save, method, False, draws
         )
         if int(bad_save) >= 0:
             time, name, agent = _blow_up(
@@ -481,7 +526,8 @@ def _run_batch(loop, states0, keys, t0, dt, n_save: int, steps_per_save: int, me
     """:func:`_scan_fixed` vmapped over runs, compiled once per shape and ``loop_axes``."""
 
     def one(lp, s0, k):
-        return _scan_fixed(lp, s0, k, t0, dt, n_save, steps_per_save, method)
+        draws = noise_draws(lp, n_save, steps_per_save, whole_run=False)
+        return _scan_fixed(lp, s0, k, t0, dt, n_save, steps_per_save, method, False, draws)
 
     return eqx.filter_vmap(one, in_axes=(loop_axes, 0, 0))(loop, states0, keys)
 
