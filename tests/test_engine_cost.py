@@ -24,7 +24,7 @@ from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, Law, check_locality, fixed_step, simulate
 from formationkit.sim import integrate as integrate_module
 
-RANDOM_PRIMITIVES = ("random_bits", "threefry2x32", "random_fold_in", "random_seed")
+RANDOM_PRIMITIVES = ("random_bits", "threefry2x32", "random_fold_in", "random_seed", "erf_inv")
 
 
 def equations(jaxpr) -> list:
@@ -112,11 +112,13 @@ def test_noisy_run_draws_once_per_step_for_the_rows_read():
         return fixed_step(loop, "rk4", 0.0, s, key, 0.01)
 
     jaxpr = jax.make_jaxpr(one_step)(s0)
-    bits = [e for e in equations(jaxpr.jaxpr) if e.primitive.name == "random_bits"]
+    hashes = [e for e in equations(jaxpr.jaxpr) if e.primitive.name == "threefry2x32"]
     # one draw for the four stages and the reset; the leader's own position and the N - 1
-    # relative positions the law reads, not the 2 (N - 1) edges nor the N own positions
-    assert len(bits) == 1
-    assert int(np.prod(bits[0].params["shape"])) == dim * (1 + (n - 1))
+    # relative positions the law reads, not the 2 (N - 1) edges nor the N own positions:
+    # two samples a hashed counter
+    assert len(hashes) == 1
+    counters = int(np.prod(hashes[0].invars[2].aval.shape))
+    assert counters == (dim * (1 + (n - 1)) + 1) // 2
     assert loop.sensor.noise_shapes(dim, loop.plan()) == {
         "own_position": (1, dim),
         "relative_position": (n - 1, dim),
@@ -308,7 +310,7 @@ def first_bad_step_by_hand(loop, s0, dt, method, max_steps):
     key = jax.random.PRNGKey(0)
     names = ["plant.position", "law.theta_hat"]
     for k in range(max_steps):
-        state = fixed_step(loop, method, k * dt, state, jax.random.fold_in(key, k), dt)
+        state = fixed_step(loop, method, k * dt, state, key, dt)  # noise-free: key unused
         leaves = [state[0]["position"], state[1]["theta_hat"]]
         for name, leaf in zip(names, leaves, strict=True):
             bad = ~np.all(np.isfinite(np.asarray(leaf)), axis=1)
@@ -373,3 +375,63 @@ def test_packed_records_keep_names_shapes_and_dtypes():
     np.testing.assert_allclose(run["position"][:, 0, 0], np.exp(-times), rtol=1e-9)
     ds = run.to_dataset()
     assert ds["count"].dims == ("time", "agent")
+
+
+# ---------------------------------------------------------------------------------------------
+# step k's noise is a function of the key and k alone: every way of drawing it agrees
+# ---------------------------------------------------------------------------------------------
+
+
+def test_every_draw_mode_and_record_interval_gives_the_same_noisy_run(monkeypatch):
+    n = 6
+    loop = chain_loop(n, noise={"own_position": 0.1, "relative_position": 0.2})
+    s0 = start(loop, np.random.default_rng(1).normal(size=(n, 2)))
+    runs = {}
+    for mode, limits in (
+        ("run", {}),
+        ("block", {"RUN_DRAW_LIMIT": 0}),
+        ("block of one interval", {"RUN_DRAW_LIMIT": 0, "BLOCK_STEPS": 1}),
+        ("step", {"RUN_DRAW_LIMIT": 0, "BLOCK_DRAW_LIMIT": 0}),
+    ):
+        with monkeypatch.context() as m:
+            for name, value in limits.items():
+                m.setattr(integrate_module, name, value)
+            kind, per = integrate_module.noise_draws(loop, 30, 10, whole_run=True)
+            assert kind == mode.split()[0]
+            runs[mode] = simulate(loop, s0, 3.0, 0.01, save_dt=0.1, seed=4)
+    for run in runs.values():
+        np.testing.assert_allclose(run["position"], runs["run"]["position"], rtol=0, atol=1e-13)
+        np.testing.assert_allclose(run["control"], runs["run"]["control"], rtol=0, atol=1e-13)
+    # recording more often changes nothing at the common record times
+    fine = simulate(loop, s0, 3.0, 0.01, save_dt=0.02, seed=4)
+    np.testing.assert_allclose(fine["position"][::5], runs["run"]["position"], rtol=0, atol=1e-13)
+    # and a batch of the same run with the same seed agrees too
+    from formationkit.sim import simulate_batch
+
+    states = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), s0)
+    keys = jnp.stack([jax.random.PRNGKey(4), jax.random.PRNGKey(5)])
+    batch = simulate_batch(loop, states, 3.0, 0.01, save_dt=0.1, keys=keys)
+    np.testing.assert_allclose(batch["position"][0], runs["run"]["position"], rtol=0, atol=1e-13)
+    assert np.abs(batch["position"][1] - batch["position"][0]).max() > 1e-3
+
+
+def test_standard_normals_are_standard_normal_and_independent():
+    from scipy import stats
+
+    from formationkit.sensing import standard_normals
+
+    key = jax.random.PRNGKey(7)
+    z = np.asarray(standard_normals(key, jnp.arange(20000), 7), dtype=float)
+    assert z.shape == (20000, 7)
+    ks = stats.kstest(z.ravel(), "norm")
+    print("KS p-value", ks.pvalue, "mean", z.mean(), "std", z.std())
+    assert ks.pvalue > 1e-3
+    corr = np.corrcoef(np.concatenate([z[1:], z[:-1]], axis=1).T)
+    off = corr[~np.eye(14, dtype=bool)]
+    assert np.abs(off).max() < 0.05  # across entries of a step and across steps
+    other = np.asarray(standard_normals(jax.random.PRNGKey(8), jnp.arange(20000), 7))
+    assert abs(np.corrcoef(z.ravel(), other.ravel())[0, 1]) < 0.02  # keys give other streams
+    # one step at a time gives the same samples as many at once
+    np.testing.assert_array_equal(
+        np.asarray(standard_normals(key, jnp.array([123]), 7))[0], z[123].astype(np.float32)
+    )

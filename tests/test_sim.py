@@ -575,7 +575,8 @@ def test_law_step_equals_euler_step():
     x, z = s0
     for k in range(steps):
         t = k * dt
-        y = sensor.measure(t, x, jax.random.fold_in(key, k))  # the documented per-step key
+        noise = jax.tree_util.tree_map(lambda a: a[0], loop.noise_of_steps(key, [k]))
+        y = sensor.observe(t, x, noise)  # step k's documented noise sample
         u, z = loop.law.step(t, y, z, dt)
         np.testing.assert_allclose(u, tr["control"][k], rtol=0, atol=1e-14)
         x = {"position": x["position"] + dt * u}

@@ -200,7 +200,8 @@ def test_chunks_are_cut_to_the_memory_bound(monkeypatch):
 def test_every_stored_run_equals_its_single_run(tmp_path):
     path = write(tmp_path, SMALL)
     outcome = run_sweep(path, tmp_path / "out", workers=0, quiet=True)
-    ds = outcome.dataset
+    assert "position" not in outcome.dataset  # the outcome holds no trajectories
+    ds = open_sweep(tmp_path / "out")
     assert ds.sizes["run"] == 8 and not ds["failed"].values.any()
     for r in range(ds.sizes["run"]):
         run = ds.sel(run=r)
@@ -465,3 +466,14 @@ def test_cli_sweep_prints_the_summary(tmp_path, monkeypatch, capsys):
     assert "8 runs in 3 chunks (3 run now)" in " ".join(stdout.split())
     for name in ("final_shape_error", "effort"):
         assert name in stdout
+
+
+def test_the_documented_sweeps_plan_as_they_say():
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text().split("A sweep file names")[1]
+    doc = (root / "docs" / "sweep-format.md").read_text().split("## An example")[1]
+    for text, runs in ((readme, 20 * 10), (doc, 8 * 4 * 2 * 10)):
+        body = text.split("```toml\n")[1].split("```")[0]
+        plan = make_plan(parse_sweep(body, "doc.toml"), "doc.toml")
+        assert plan.n_runs == runs
+    assert f"This sweep has 8 x 4 x 2 x 10 = {8 * 4 * 2 * 10} runs." in doc

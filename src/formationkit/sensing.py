@@ -302,30 +302,53 @@ class Sensor(eqx.Module):
             shapes[name] = (n_rows,) if name == "distance" else (n_rows, dim)
         return shapes
 
-    def draw_noise(self, key, dim: int, plan: Reads | None = None) -> dict[str, jax.Array]:
-        """Standard deviation times a standard-normal sample for every noisy entry read.
+    def noise_of_steps(self, key, steps, dim: int, plan: Reads | None = None) -> dict:
+        """The noise of the simulator's steps ``steps``: kind -> ``(len(steps), *shape)``.
 
-        Only the rows ``plan`` reads (default: every row) get a sample, and
-        ``{}`` comes back when none is noisy. Samples are float32 standard
-        normals (JAX's), scaled and added in float64. One draw covers every noisy entry,
-        cut into the kinds in order: the samples are independent, and a compiled
-        step holds one generator however many kinds are noisy. The simulator
-        draws once per step and holds the sample through the step's stages
-        (zero-order hold).
+        Step ``k``'s sample is a function of the key and ``k`` alone: standard
+        normals from the Threefry-2x32 hash of ``key`` with the counters
+        ``(k, j)``, ``j = 0, 1, ...`` (two samples a counter), cut into the noisy
+        kinds ``plan`` reads in kind order and scaled by their standard
+        deviations. So drawing many steps in one call, as the simulator does,
+        gives the samples of drawing them one by one, whatever the record
+        interval. Samples are float32 normals (24 bits, tails to abs(z) ~ 5.4)
+        added in float64. ``{}`` when no kind read is noisy.
         """
-        shapes = self.noise_shapes(dim, plan)
-        if not shapes:
+        if not self.noise_shapes(dim, plan):
             return {}
+        steps = jnp.asarray(steps)
+        return self.scale_noise(self.standard_noise(key, steps, dim, plan), dim, plan)
+
+    def noise_size(self, dim: int, plan: Reads | None = None) -> int:
+        """Samples a step draws: the noisy entries ``plan`` reads."""
+        shapes = self.noise_shapes(dim, plan).values()
+        return sum(int(np.prod(shape, dtype=int)) for shape in shapes)
+
+    def standard_noise(self, key, steps, dim: int, plan: Reads | None = None):
+        """The float32 standard normals of :meth:`noise_of_steps`, ``(*steps.shape, size)``."""
+        return standard_normals(key, steps, self.noise_size(dim, plan))
+
+    def scale_noise(self, z, dim: int, plan: Reads | None = None) -> dict:
+        """Standard normals ``(..., size)`` cut into the noisy kinds and scaled, in float64."""
+        shapes = self.noise_shapes(dim, plan)
         sizes = [int(np.prod(shape, dtype=int)) for shape in shapes.values()]
-        # Standard normals drawn in float32 and added in float64: half the random bits and a
-        # far cheaper inverse error function than float64 (measured 5 against 11 ns a sample
-        # on this project's CPU); a sample keeps 24 bits and its tails reach |z| ~ 5.4.
-        flat = jax.random.normal(key, (sum(sizes),), jnp.float32).astype(jnp.float64)
         offsets = np.cumsum([0, *sizes])
+        z = jnp.asarray(z).astype(jnp.float64)
+        lead = z.shape[:-1]
         return {
-            name: self.noise_std[name] * flat[a:b].reshape(shape)
+            name: self.noise_std[name] * z[..., a:b].reshape(*lead, *shape)
             for (name, shape), a, b in zip(shapes.items(), offsets[:-1], offsets[1:], strict=True)
         }
+
+    def draw_noise(self, key, dim: int, plan: Reads | None = None) -> dict[str, jax.Array]:
+        """One sample of the noise on every noisy entry read: :meth:`noise_of_steps` of step 0.
+
+        Only the rows ``plan`` reads (default: every row) get a sample; ``{}``
+        comes back when none is noisy. The simulator holds a step's sample
+        through the step's stages (zero-order hold).
+        """
+        noise = self.noise_of_steps(key, jnp.zeros((1,), jnp.uint32), dim, plan)
+        return {name: value[0] for name, value in noise.items()}
 
     def observe(self, t, x: dict, noise: dict | None = None, plan: Reads | None = None):
         """The measurements ``plan`` reads (default: all) of plant state ``x``, plus ``noise``.
@@ -366,6 +389,37 @@ class Sensor(eqx.Module):
         """
         noise = self.draw_noise(key, x["position"].shape[-1], plan)
         return self.observe(t, x, noise, plan)
+
+
+_LOW = np.nextafter(np.float32(-1.0), np.float32(0.0))
+
+
+def standard_normals(key, steps, size: int):
+    """``size`` float32 standard normals for each step of ``steps``: ``(*steps.shape, size)``.
+
+    Counter-based: the Threefry-2x32 hash (Salmon et al. 2011; JAX's own) of
+    ``key`` with the 64-bit counters ``(k, j)`` gives two uniform words per
+    counter, turned into normals by the inverse error function as
+    :func:`jax.random.normal` does. ``key`` is a legacy uint32[2] key
+    (:func:`jax.random.PRNGKey`) or a typed threefry key.
+    """
+    from jax.extend.random import threefry_2x32
+
+    if size == 0:
+        return jnp.zeros((*jnp.shape(steps), 0), jnp.float32)
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    steps = jnp.asarray(steps).astype(jnp.uint32)
+    pairs = (size + 1) // 2
+    hi = jnp.broadcast_to(steps[..., None], (*steps.shape, pairs))
+    lo = jnp.broadcast_to(jnp.arange(pairs, dtype=jnp.uint32), hi.shape)
+    words = threefry_2x32(key, jnp.concatenate([hi.ravel(), lo.ravel()]))
+    bits = jnp.concatenate(
+        [words[: hi.size].reshape(hi.shape), words[hi.size :].reshape(hi.shape)], axis=-1
+    )[..., :size]
+    unit = jax.lax.bitcast_convert_type((bits >> 9) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
+    u = jnp.maximum(_LOW, unit * (1.0 - _LOW) + _LOW)  # uniform on (-1, 1)
+    return np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(u)
 
 
 def _require(value, name):

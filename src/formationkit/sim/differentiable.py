@@ -62,11 +62,11 @@ METHODS = ("euler", "rk4")
 
 @eqx.filter_jit
 def _scan_records(
-    loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str, checkpoint: bool
+    loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str, checkpoint, draws
 ):
     """The packed rows ``(n_save + 1, P)`` and layout of the engine's scan (``_scan_fixed``)."""
     packed, _, _ = integrate._scan_fixed(
-        loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint
+        loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint, draws
     )
     return packed
 
@@ -100,8 +100,8 @@ def simulate_records(
 
     The same run as :func:`formationkit.sim.simulate` with ``method="euler"`` or
     ``"rk4"``: steps of ``dt`` with the measurement noise drawn once per step from
-    ``fold_in(key, k)`` and held through the stages, the law's ``reset`` after each
-    step, a record every ``save_dt``. For the regulation law the records hold
+    ``key`` (step k's sample depends on the key and k alone) and held through the
+    stages, the law's ``reset`` after each step, a record every ``save_dt``. For the regulation law the records hold
     ``zeta`` of (3.12)-(3.17) whose closed loop is zeta' = BK zeta (3.27), and
     ``control`` is u = K zeta (3.24)-(3.25), so a cost such as the trapezoidal
     integral of ``||zeta||^2`` is a smooth function of the gains ``k_i``.
@@ -157,8 +157,9 @@ def simulate_records(
     n_save, steps_per_save = integrate.time_grid(t0, t1, dt, save_dt)
     if key is None and loop.sensor.noisy:  # a noise-free run needs no key
         key = jax.random.PRNGKey(int(seed))
+    draws = integrate.noise_draws(loop, n_save, steps_per_save, whole_run=True)
     rows, layout = _scan_records(
-        loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint
+        loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint, draws
     )
     records = integrate.unpack_rows(rows, layout)
     records["time"] = jnp.asarray(t0 + dt * steps_per_save * np.arange(n_save + 1))

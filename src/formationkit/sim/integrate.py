@@ -1,8 +1,9 @@
 """Integration of a closed loop: fixed-step Euler/RK4 under one jitted ``lax.scan``, or diffrax.
 
-Fixed steps draw the measurement noise once per step (``jax.random.fold_in``
-of the run's key with the step number), apply the law's ``reset`` after every
-step and record every ``save_dt``. The adaptive method hands the noise-free
+Fixed steps draw the measurement noise once per step (step k's sample is a
+function of the run's key and k alone, :meth:`ClosedLoop.noise_of_steps`, drawn
+many steps at a time), apply the law's ``reset`` after every step and record
+every ``save_dt``. The adaptive method hands the noise-free
 loop to diffrax. A run whose state stops being finite raises
 :class:`~formationkit.errors.SimulationError` naming the time, the variable and
 the agent, and returns nothing.
@@ -99,41 +100,45 @@ def _all_finite(state):
 
 
 def _step_noise(loop: ClosedLoop, key, k) -> dict:
-    """The noise of step ``k``: drawn from ``fold_in(key, k)``; nothing for a noise-free loop."""
-    return loop.draw_noise(jax.random.fold_in(key, k)) if loop.sensor.noisy else {}
+    """The noise of step ``k`` (:meth:`ClosedLoop.noise_of_steps`); nothing if noise-free."""
+    if not loop.sensor.noisy:
+        return {}
+    noise = loop.noise_of_steps(key, jnp.reshape(k, (1,)))
+    return jax.tree_util.tree_map(lambda a: a[0], noise)
 
 
-INTERVAL_DRAW_LIMIT = 1 << 18
-"""Most noise samples drawn ahead for one record interval (2 MiB of float64)."""
+BLOCK_STEPS = 128
+"""Steps whose noise a batched run draws in one call (whole record intervals of them)."""
+BLOCK_DRAW_LIMIT = 1 << 18
+"""Most noise samples a batched run draws ahead (2 MiB of float64 a run)."""
 RUN_DRAW_LIMIT = 1 << 21
 """Most noise samples a single run draws ahead for all its steps (16 MiB of float64)."""
-NOISE_DRAWS = ("none", "step", "interval", "run")
 
 
-def noise_draws(loop: ClosedLoop, n_save: int, steps_per_save: int, whole_run: bool) -> str:
-    """How a run draws its noise: not at all, per step, per record interval, or once for the run.
+def noise_draws(loop: ClosedLoop, n_save: int, steps_per_save: int, whole_run: bool):
+    """How a run draws its noise: ``(mode, intervals per draw)``.
 
-    Every way draws step k's sample from ``fold_in(key, k)``, so all give the
-    same samples; drawing many steps in one vectorised call only costs less
-    (a draw has a fixed cost far above its per-sample cost on a CPU). A single
-    run (``whole_run``) draws all its steps at once when they fit in
-    :data:`RUN_DRAW_LIMIT`; a batch, whose runs are vmapped, one record interval
-    at a time (:data:`INTERVAL_DRAW_LIMIT`).
+    ``mode`` is ``"none"`` (noise-free), ``"run"`` (every step's noise in one
+    call, a single run that fits :data:`RUN_DRAW_LIMIT`), ``"block"`` (the noise
+    of whole record intervals, about :data:`BLOCK_STEPS` steps, in one call:
+    batches, whose runs are vmapped) or ``"step"`` (one draw a step, when even
+    one interval's noise is larger than :data:`BLOCK_DRAW_LIMIT`). Every mode
+    gives the same samples (step k's are a function of the key and k,
+    :meth:`formationkit.sensing.Sensor.noise_of_steps`); a draw has a fixed
+    cost far above its cost a sample, so fewer, larger draws cost less.
     """
     if not loop.sensor.noisy:
-        return "none"
+        return "none", 1
     shapes = loop.sensor.noise_shapes(loop.plant.dim, loop.plan()).values()
     size = sum(int(np.prod(shape, dtype=int)) for shape in shapes)
     if whole_run and (n_save * steps_per_save + 1) * size <= RUN_DRAW_LIMIT:
-        return "run"
-    if (steps_per_save + 1) * size <= INTERVAL_DRAW_LIMIT:
-        return "interval"
-    return "step"
-
-
-def _noise_of_steps(loop: ClosedLoop, key, ks) -> dict:
-    """The noise of the steps ``ks`` in one vectorised draw, leading axis the step."""
-    return jax.vmap(lambda k: _step_noise(loop, key, k))(ks)
+        return "run", n_save
+    per_block = max(1, min(n_save, BLOCK_STEPS // steps_per_save))
+    while per_block > 1 and (per_block * steps_per_save + 1) * size > BLOCK_DRAW_LIMIT:
+        per_block //= 2
+    if (per_block * steps_per_save + 1) * size <= BLOCK_DRAW_LIMIT:
+        return "block", per_block
+    return "step", 1
 
 
 def _scan_fixed(
@@ -146,7 +151,7 @@ def _scan_fixed(
     steps_per_save: int,
     method: str,
     checkpoint: bool = False,
-    draws: str = "interval",
+    draws: tuple[str, int] = ("step", 1),
 ):
     """The run as nested scans: records every ``steps_per_save`` steps, finiteness at records.
 
@@ -159,45 +164,50 @@ def _scan_fixed(
     state and the index of the first record interval after which the state was
     not finite (-1 if none), which :func:`_locate_blow_up` replays step by step.
     """
-    draws = "none" if not loop.sensor.noisy else draws
-    if draws == "run":  # step k's noise is row k; the last record reads row n_save * steps
-        all_noise = _noise_of_steps(loop, key, jnp.arange(n_save * steps_per_save + 1))
+    mode, per_block = ("none", 1) if not loop.sensor.noisy else draws
+    if mode == "run":
+        per_block = n_save
+    span = per_block * steps_per_save  # steps of one draw; it also holds the next record's
 
-    def block_of(s) -> dict | None:
-        """The noise of interval s's steps and of the record at its end, (steps + 1, ...)."""
-        first = s * steps_per_save
-        if draws == "run":
-            return jax.tree_util.tree_map(
-                lambda a: jax.lax.dynamic_slice_in_dim(a, first, steps_per_save + 1), all_noise
-            )
-        if draws == "interval":
-            return _noise_of_steps(loop, key, first + jnp.arange(steps_per_save + 1))
-        return None
+    def draw_block(b):  # float32 standard normals, one row a step: one array to slice
+        return loop.standard_noise(key, b * span + jnp.arange(span + 1))
 
     def one_step(state, xs):
-        k, noise = xs if draws in ("run", "interval") else (xs, _step_noise(loop, key, xs))
+        if mode in ("run", "block"):
+            k, z = xs
+            noise = loop.scale_noise(z)
+        else:
+            k, noise = xs, _step_noise(loop, key, xs)
         return _step_with(loop, method, t0 + k * dt, state, noise, dt), None
 
     def one_save(carry, s):
-        state, bad_save = carry
+        state, bad_save, block = carry
         ks = s * steps_per_save + jnp.arange(steps_per_save)
-        block = block_of(s)
-        if block is None:
-            xs, record_noise = ks, _step_noise(loop, key, (s + 1) * steps_per_save)
+        if mode in ("run", "block"):
+            if mode == "block" and per_block > 1:
+                fresh = (s % per_block == 0) & (s > 0)
+                block = jax.lax.cond(fresh, lambda: draw_block(s // per_block), lambda: block)
+            elif mode == "block":
+                block = draw_block(s)
+            start = (s % per_block) * steps_per_save
+            window = jax.lax.dynamic_slice_in_dim(block, start, steps_per_save + 1)
+            xs = (ks, window[:-1])
+            record_noise = loop.scale_noise(window[-1])
         else:
-            xs = (ks, jax.tree_util.tree_map(lambda a: a[:-1], block))
-            record_noise = jax.tree_util.tree_map(lambda a: a[-1], block)
+            xs, record_noise = ks, _step_noise(loop, key, (s + 1) * steps_per_save)
         state, _ = jax.lax.scan(one_step, state, xs)
         k_end = (s + 1) * steps_per_save
         rec = loop.record_with(t0 + k_end * dt, state, record_noise)
         bad_save = jnp.where((bad_save < 0) & ~_all_finite(state), s, bad_save)
-        return (state, bad_save), _pack(rec)
+        return (state, bad_save, block), _pack(rec)
 
+    block0 = draw_block(0) if mode in ("run", "block") else jnp.zeros((0,))
     rec0 = loop.record_with(t0, state0, _step_noise(loop, key, 0))
     # Every record is packed into one row: one stacked output per record time instead of one
     # per recorded variable (measured faster, for small formations, than one buffer each).
     body = jax.checkpoint(one_save, prevent_cse=False) if checkpoint else one_save
-    (state, bad_save), rows = jax.lax.scan(body, (state0, jnp.array(-1)), jnp.arange(n_save))
+    carry0 = (state0, jnp.array(-1), block0)
+    (state, bad_save, _), rows = jax.lax.scan(body, carry0, jnp.arange(n_save))
     rows = jnp.concatenate([_pack(rec0)[None], rows])
     return (rows, _layout(rec0)), state, bad_save
 

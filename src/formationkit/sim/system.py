@@ -151,6 +151,21 @@ class ClosedLoop(eqx.Module):
         """One step's measurement noise (:meth:`Sensor.draw_noise`); ``{}`` if noise-free."""
         return self.sensor.draw_noise(key, self.plant.dim, self.plan())
 
+    def noise_of_steps(self, key, steps) -> dict:
+        """The noise of steps ``steps`` of a run with ``key``, leading axis the step.
+
+        :meth:`Sensor.noise_of_steps` for what this law reads; ``{}`` if noise-free.
+        """
+        return self.sensor.noise_of_steps(key, steps, self.plant.dim, self.plan())
+
+    def standard_noise(self, key, steps):
+        """The float32 standard normals behind :meth:`noise_of_steps`, ``(len(steps), size)``."""
+        return self.sensor.standard_noise(key, steps, self.plant.dim, self.plan())
+
+    def scale_noise(self, z) -> dict:
+        """One step's noise from its standard normals (:meth:`standard_noise`)."""
+        return self.sensor.scale_noise(z, self.plant.dim, self.plan())
+
     def rate(self, t, state, key):
         """``(dx/dt, dz/dt)`` with the measurement noise drawn from ``key``."""
         return self.rate_with(t, state, self.draw_noise(key))

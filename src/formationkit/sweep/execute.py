@@ -21,6 +21,7 @@ Per-run metrics (docs/sweep-format.md), from the recorded samples:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -131,7 +132,6 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         _blow_up,
         _leaf_names,
         _run_batch,
-        _unpack,
         time_grid,
     )
 
@@ -152,10 +152,20 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     packed, _, bad_save = _run_batch(
         loop, states0, keys, t0, dt, n_save, steps_per_save, method, loop_axes
     )
-    records = _unpack(packed)
+    rows, layout = packed
     times = t0 + dt * steps_per_save * np.arange(n_save + 1)
     bad_save = np.asarray(bad_save)[: task.count]
-    metrics = run_metrics(records, times, task.transient, task.tolerance, task.count)
+    # the records stay where they were computed: only metrics and the kept samples come back
+    metrics, kept = _reduce(
+        rows,
+        jnp.asarray(times),
+        layout=layout,
+        transient=float(task.transient),
+        tolerance=float(task.tolerance),
+        variables=tuple(task.record_variables),
+        stride=int(task.record_stride),
+    )
+    metrics = {name: np.array(v[: task.count]) for name, v in metrics.items()}
     failed = bad_save >= 0
     failures = {
         "failed": failed,
@@ -177,46 +187,51 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
             failures["fail_agent"][r] = agent
         for name in metrics:
             metrics[name][failed] = np.nan
-    trajectories = {
-        name: np.ascontiguousarray(records[name][: task.count, :: task.record_stride])
-        for name in task.record_variables
-    }
+    trajectories = {name: np.asarray(v[: task.count]) for name, v in kept.items()}
     return ChunkResult(task.chunk, task.first, task.count, metrics, failures, trajectories)
 
 
-def settling_times(times: np.ndarray, error: np.ndarray, level: float) -> np.ndarray:
+def settling_times(times, error, level: float):
     """Per run, the first record time after which ``error`` (runs, T) stays below ``level``.
 
     ``times[0]`` if it never reaches ``level``; ``inf`` if it is at or above it at the end.
     """
     above = error >= level
     any_above = above.any(axis=1)
-    last = error.shape[1] - 1 - np.argmax(above[:, ::-1], axis=1)
-    out = np.where(last + 1 < len(times), times[np.minimum(last + 1, len(times) - 1)], np.inf)
-    return np.where(any_above, out, times[0])
+    last = error.shape[1] - 1 - jnp.argmax(above[:, ::-1], axis=1)
+    after = times[jnp.minimum(last + 1, len(times) - 1)]
+    return jnp.where(any_above, jnp.where(last + 1 < len(times), after, jnp.inf), times[0])
 
 
-def run_metrics(records: dict, times: np.ndarray, transient: float, tolerance: float, count: int):
-    """The metrics of :data:`METRICS` of the first ``count`` runs of a chunk's records."""
-    with np.errstate(over="ignore", invalid="ignore"):  # runs that blew up give inf and NaN
-        return _metrics(records, times, transient, tolerance, count)
+@partial(jax.jit, static_argnames=("layout", "transient", "tolerance", "variables", "stride"))
+def _reduce(rows, times, *, layout, transient, tolerance, variables, stride):
+    """Metrics of :data:`METRICS` and the kept samples of ``variables``, from packed rows."""
+    from formationkit.sim.integrate import unpack_rows
+
+    records = unpack_rows(rows, layout)
+    metrics = run_metrics(records, times, transient, tolerance)
+    return metrics, {name: records[name][:, ::stride] for name in variables}
 
 
-def _metrics(records: dict, times: np.ndarray, transient: float, tolerance: float, count: int):
-    out = {name: np.full(count, np.nan) for name in METRICS}
+def run_metrics(records: dict, times, transient: float, tolerance: float) -> dict:
+    """The metrics of :data:`METRICS` of every run of a chunk's records ``(runs, T, ...)``."""
+    runs = records["control"].shape[0]
+    out = {name: jnp.full(runs, jnp.nan) for name in METRICS}
     late = times >= times[0] + transient - 1e-12
-    if not late.any():
-        late[-1] = True
+    late = jnp.where(late.any(), late, jnp.arange(len(times)) == len(times) - 1)
     for kind in ("shape", "tracking"):
         name = "distance_error" if kind == "shape" else "tracking_error"
         if name not in records:
             continue
-        values = np.abs(records[name][:count])  # (runs, T, items)
-        worst = values.reshape(count, len(times), -1).max(axis=2)
+        values = jnp.abs(records[name]).reshape(runs, len(times), -1)
+        worst = values.max(axis=2)
         out[f"final_{kind}_error"] = worst[:, -1]
         out[f"peak_{kind}_error"] = worst.max(axis=1)
-        out[f"rms_{kind}_error"] = np.sqrt(np.mean(values[:, late] ** 2, axis=(1, 2)))
+        squares = jnp.where(late[None, :, None], values**2, 0.0)
+        count = late.sum() * values.shape[2]
+        out[f"rms_{kind}_error"] = jnp.sqrt(squares.sum(axis=(1, 2)) / count)
         out[f"{kind}_settling_time"] = settling_times(times, worst, tolerance)
-    u = records["control"][:count].reshape(count, len(times), -1)
-    out["effort"] = np.trapezoid(np.sum(u**2, axis=2), times, axis=1)
+    u = records["control"].reshape(runs, len(times), -1)
+    power = jnp.sum(u**2, axis=2)
+    out["effort"] = jnp.sum((power[:, 1:] + power[:, :-1]) / 2 * jnp.diff(times), axis=1)
     return out

@@ -29,6 +29,7 @@ from formationkit.sweep.store import (
     create_store,
     open_store,
     open_sweep,
+    per_run_table,
     write_chunk,
     write_summary,
 )
@@ -36,7 +37,10 @@ from formationkit.sweep.store import (
 
 @dataclass
 class SweepOutcome:
-    """A finished sweep: its plan, the store's dataset and what this call computed."""
+    """A finished sweep: its plan, every run's coordinates and metrics, and what this call did.
+
+    ``dataset`` holds no trajectories; read them with :func:`open_sweep`.
+    """
 
     plan: Plan
     dataset: object
@@ -193,7 +197,7 @@ def run_sweep(
         report(runs_done, runs_total)
     if progress is None:
         report(None, None)
-    ds = open_sweep(out)
+    ds = per_run_table(open_sweep(out, load=False))
     summary = write_summary(out, ds)
     return SweepOutcome(
         plan, ds, Path(out) / "sweep.zarr", summary, len(todo), len(plan.chunks) - len(todo),

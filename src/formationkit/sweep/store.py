@@ -228,13 +228,24 @@ def write_chunk(root, result) -> None:
     root["chunk_committed"][result.chunk] = 1
 
 
-def open_sweep(path: str | Path) -> xr.Dataset:
-    """A sweep store (``DIR`` or ``DIR/sweep.zarr``) as an xarray Dataset, loaded into memory."""
+def open_sweep(path: str | Path, load: bool = True) -> xr.Dataset:
+    """A sweep store (``DIR`` or ``DIR/sweep.zarr``) as an xarray Dataset.
+
+    ``load=True`` reads it into memory; ``load=False`` leaves every variable on
+    disk until used (a store with trajectories may be larger than memory).
+    """
     path = Path(path)
     if path.name != STORE and (path / STORE).exists():
         path = path / STORE
-    with xr.open_zarr(str(path), consolidated=False, zarr_format=3) as ds:
-        return ds.load()
+    ds = xr.open_zarr(str(path), consolidated=False, zarr_format=3, chunks=None)
+    return ds.load() if load else ds
+
+
+def per_run_table(ds: xr.Dataset) -> xr.Dataset:
+    """The coordinates, metrics and failures of every run, in memory (no trajectories)."""
+    names = [*METRICS, "failed", "fail_time", "fail_variable", "fail_agent"]
+    coords = {name: ds[name] for name in ds.coords if "run" in ds[name].dims}
+    return ds[names].assign_coords(coords).load()
 
 
 def summary_csv(ds: xr.Dataset) -> str:
@@ -268,5 +279,5 @@ def _cell(value) -> str:
 
 
 def write_summary(out: str | Path, ds: xr.Dataset) -> Path:
-    """``out/summary.csv``, written atomically."""
+    """``out/summary.csv`` from :func:`per_run_table`, written atomically."""
     return write_text(Path(out) / "summary.csv", summary_csv(ds))
