@@ -101,8 +101,9 @@ def simulate_records(
     The same run as :func:`formationkit.sim.simulate` with ``method="euler"`` or
     ``"rk4"``: steps of ``dt`` with the measurement noise drawn once per step from
     ``key`` (step k's sample depends on the key and k alone) and held through the
-    stages, the law's ``reset`` after each step, a record every ``save_dt``. For the regulation law the records hold
-    ``zeta`` of (3.12)-(3.17) whose closed loop is zeta' = BK zeta (3.27), and
+    stages, the law's ``reset`` after each step, a record every ``save_dt``. For
+    the regulation law the records hold ``zeta`` of (3.12)-(3.17) whose closed
+    loop is zeta' = BK zeta (3.27), and
     ``control`` is u = K zeta (3.24)-(3.25), so a cost such as the trapezoidal
     integral of ``||zeta||^2`` is a smooth function of the gains ``k_i``.
 
