@@ -15,7 +15,6 @@ Measured in one process, each against a baseline of the same run:
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 from pathlib import Path
 
@@ -157,21 +156,13 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=DOCS / "performance-scaling.png")
     args = parser.parse_args()
-    import jax
-
     import formationkit  # noqa: F401
 
     sizes = [5, 50, 500] if args.quick else [5, 20, 50, 100, 200, 500, 1000, 2000, 5000]
     batches = [1, 16, 256] if args.quick else [1, 4, 16, 64, 256, 1024]
-    cpu = next(
-        (
-            line.split(":", 1)[1].strip()
-            for line in Path("/proc/cpuinfo").read_text().splitlines()
-            if line.startswith("model name")
-        ),
-        platform.processor(),
-    )
-    title = f"{cpu}, jax {jax.__version__}, Python {platform.python_version()}"
+    from compare_benchmark import machine
+
+    title = machine()
     one = one_run_curve(sizes)
     many = many_runs_curve(batches)
     plot(one, many, args.out, title)

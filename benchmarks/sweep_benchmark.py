@@ -15,7 +15,6 @@ a Python loop (compiled once, run-only), the way a user without sweeps would wri
 from __future__ import annotations
 
 import argparse
-import platform
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from compare_benchmark import machine
 
 HERE = Path(__file__).resolve().parent
 NOISE = ["sensing.noise.relative_position=0.01", "sensing.noise.own_position=0.01"]
@@ -38,25 +38,6 @@ def sweep_text(points: int, seeds: int, noisy: bool) -> str:
         "chunk_size = 256\n"
         "[vary]\n"
         f'"law.gains" = {{ uniform = [2.0, 12.0], draws = {points} }}\n'
-    )
-
-
-def machine() -> str:
-    import jax
-
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import os
-
-    return (
-        f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
-        f"Python {platform.python_version()}, jax {jax.__version__}"
     )
 
 
@@ -120,7 +101,7 @@ def main() -> None:
     lines = [
         f"# formationkit sweep: {runs} runs of fig3.6 (50 s, RK4 dt = 0.005, records every 0.05 s)",
         "",
-        f"Machine: {machine()}.",
+        f"Machine: {machine()}.",  # the machine line of compare_benchmark.py
         "",
         "| sweep | workers | end to end | per run | loop of simulate, per run | ratio | "
         "peak RSS (largest process) | store |",

@@ -21,6 +21,7 @@ from formationkit.runner import run_scenario
 from formationkit.sweep import make_plan, open_sweep, parse_sweep, run_sweep
 from formationkit.sweep import plan as plan_module
 from formationkit.sweep.store import STORE
+from tests.test_cli import cli  # the command line as a user runs it
 
 
 def write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
@@ -412,21 +413,6 @@ def test_a_sweep_killed_at_any_point_resumes_to_the_same_store(tmp_path, workers
 # ---------------------------------------------------------------------------------------------
 # the command line
 # ---------------------------------------------------------------------------------------------
-
-
-def cli(monkeypatch, capsys, *args):
-    import sys
-
-    from formationkit.cli import main
-
-    monkeypatch.setattr(sys, "argv", ["formationkit", *map(str, args)])
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.mark.parametrize(
