@@ -463,3 +463,59 @@ def test_the_documented_sweeps_plan_as_they_say():
         plan = make_plan(parse_sweep(body, "doc.toml"), "doc.toml")
         assert plan.n_runs == runs
     assert f"This sweep has 8 x 4 x 2 x 10 = {8 * 4 * 2 * 10} runs." in doc
+
+
+def test_an_unreachable_scheduler_is_one_line_and_nothing_is_written(tmp_path, monkeypatch, capsys):
+    from functools import partial
+
+    from formationkit.sweep import run as run_module
+
+    monkeypatch.setattr(run_module, "connect", partial(run_module.connect, timeout=1.0))
+    path = write(tmp_path, SMALL)
+    out = tmp_path / "out"
+    code, _, stderr = cli(
+        monkeypatch, capsys, "sweep", path, "--out", out, "--scheduler", "tcp://127.0.0.1:9"
+    )
+    assert code == 2 and stderr.count("\n") == 1, stderr
+    assert "--scheduler: cannot reach the Dask scheduler 'tcp://127.0.0.1:9'" in stderr
+    assert not out.exists()
+
+
+def test_runs_of_several_groups_land_in_their_rows(tmp_path):
+    text = """
+        name = "groups"
+        base = "fig3.6"
+        set = ["simulation.duration=2"]
+        mode = "sample"
+        samples = 6
+        seed = 3
+        chunk_size = 2
+        [vary]
+        "simulation.save_dt" = { values = [0.05, 0.1] }
+        "law.gains" = { uniform = [2.0, 8.0] }
+    """
+    path = write(tmp_path, text)
+    outcome = run_sweep(path, tmp_path / "out", workers=0, quiet=True)
+    ds = outcome.dataset
+    assert len(outcome.plan.groups) == 2
+    save_dt = ds["simulation.save_dt"].values
+    # runs are numbered group by group: all runs of one record interval, then the other's
+    changes = np.count_nonzero(np.diff(save_dt))
+    assert changes == 1, save_dt
+    for r in range(ds.sizes["run"]):
+        run = ds.sel(run=r)
+        single = run_scenario(
+            "fig3.6",
+            None,
+            [
+                "simulation.duration=2",
+                f"simulation.save_dt={float(run['simulation.save_dt'])}",
+                f"law.gains={json.dumps(run['law.gains'].values.tolist())}",
+            ],
+        ).dataset
+        t = single["time"].values
+        u = single["control"].values.reshape(len(t), -1)
+        expected = np.trapezoid(np.sum(u**2, axis=1), t)
+        np.testing.assert_allclose(float(run["effort"]), expected, rtol=1e-12)
+        worst = np.abs(single["distance_error"].values).max(axis=1)
+        np.testing.assert_allclose(float(run["peak_shape_error"]), worst.max(), rtol=1e-12)

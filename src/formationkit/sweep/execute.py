@@ -125,6 +125,12 @@ def _axes(tree):
     return jax.tree_util.tree_map(lambda x: 0 if eqx.is_array(x) else None, tree)
 
 
+@eqx.filter_jit
+def _initial_states(loop, x0, loop_axes):
+    """``loop.initial_state`` of every run's plant state ``x0`` (leading axis the run)."""
+    return eqx.filter_vmap(lambda lp, x: lp.initial_state(x), in_axes=(loop_axes, 0))(loop, x0)
+
+
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Run a chunk's runs as one vmapped batch and reduce them to metrics and trajectories."""
     import formationkit  # noqa: F401  (float64 in a fresh worker)
@@ -144,8 +150,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     else:
         loop, loop_axes = task.loops[0], None
     if task.x0 is not None:
-        init = eqx.filter_vmap(lambda lp, x: lp.initial_state(x), in_axes=(loop_axes, 0))
-        states0 = eqx.filter_jit(init)(loop, {k: jnp.asarray(v) for k, v in task.x0.items()})
+        states0 = _initial_states(loop, {k: jnp.asarray(v) for k, v in task.x0.items()}, loop_axes)
     else:
         states0 = _stack([task.states0[k] for k in task.loop_of])
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(task.seeds))

@@ -120,17 +120,22 @@ def _local(tasks: Iterable[ChunkTask], workers: int) -> Iterator[ChunkResult]:
                 yield future.result()
 
 
-def _dask(tasks: Iterable[ChunkTask], scheduler: str) -> Iterator[ChunkResult]:
+def connect(scheduler: str, timeout: float = 10.0):
+    """A ``distributed.Client`` of the scheduler at ``scheduler``; one-line error if unreachable."""
+    from distributed import Client
+
     try:
-        from distributed import Client, as_completed
-    except ImportError:  # pragma: no cover - distributed is a dependency
-        raise ScenarioError("--scheduler needs dask.distributed installed") from None
-    try:
-        client = Client(scheduler, timeout=10)
-    except (OSError, TimeoutError) as err:
+        return Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as err:
+        detail = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ScenarioError(
-            f"cannot reach the Dask scheduler: {err}", field="--scheduler"
+            f"cannot reach the Dask scheduler {scheduler!r}: {detail}", field="--scheduler"
         ) from None
+
+
+def _dask(tasks: Iterable[ChunkTask], client) -> Iterator[ChunkResult]:
+    from distributed import as_completed
+
     try:
         limit = 2 * max(1, len(client.scheduler_info().get("workers", {})))
         tasks = iter(tasks)
@@ -180,6 +185,7 @@ def run_sweep(
         workers = os.cpu_count() or 1
     if workers < 0:
         raise ScenarioError(f"must be >= 0, got {workers}", field="--workers")
+    client = connect(scheduler) if scheduler else None  # before anything is written
     root = open_store(out, plan)
     if root is None:
         create_store(out, plan, layouts)
@@ -189,7 +195,7 @@ def run_sweep(
     runs_total = plan.n_runs
     runs_done = sum(b - a for (_, a, b), ok in zip(plan.chunks, done, strict=True) if ok)
     tasks = (make_task(plan, c, tuple(layouts), stride) for c in todo)
-    results = _dask(tasks, scheduler) if scheduler else _local(tasks, workers)
+    results = _dask(tasks, client) if client is not None else _local(tasks, workers)
     report = progress or _rich_progress(runs_total, runs_done, quiet)
     for result in results:
         write_chunk(root, result)
@@ -256,11 +262,13 @@ def summary_table(ds):
         table.add_column(column, justify="right" if column != "metric" else "left")
     for name in METRICS:
         values = ds[name].values[~failed]
-        finite = values[np.isfinite(values)]
-        if finite.size == 0:
+        values = values[~np.isnan(values)]  # inf stays: a settling time never reached
+        if values.size == 0:
             continue
-        stats = (finite.min(), np.median(finite), finite.mean(), finite.max())
-        table.add_row(name, *(f"{v:.4g}" for v in stats), str(finite.size))
+        finite = int(np.isfinite(values).sum())
+        with np.errstate(invalid="ignore"):
+            stats = (values.min(), np.median(values), values.mean(), values.max())
+        table.add_row(name, *(f"{v:.4g}" for v in stats), str(finite))
     if failed.any():
         where = ds["fail_variable"].values[failed]
         names, counts = np.unique(where, return_counts=True)
