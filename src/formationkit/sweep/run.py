@@ -164,7 +164,8 @@ def run_sweep(
     Parameters
     ----------
     workers:
-        Local worker processes (default: one per core; 0 runs chunks in this process).
+        Local worker processes (default: one per core, at most one per chunk to run;
+        0 runs chunks in this process).
     scheduler:
         Address of a Dask distributed scheduler; chunks run on its workers.
     progress:
@@ -195,7 +196,8 @@ def run_sweep(
     runs_total = plan.n_runs
     runs_done = sum(b - a for (_, a, b), ok in zip(plan.chunks, done, strict=True) if ok)
     tasks = (make_task(plan, c, tuple(layouts), stride) for c in todo)
-    results = _dask(tasks, client) if client is not None else _local(tasks, workers)
+    local_workers = min(workers, len(todo))  # no process starts for chunks there are not
+    results = _dask(tasks, client) if client is not None else _local(tasks, local_workers)
     report = progress or _rich_progress(runs_total, runs_done, quiet)
     for result in results:
         write_chunk(root, result)
