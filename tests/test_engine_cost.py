@@ -22,22 +22,10 @@ from formationkit.dynamics import SingleIntegrator
 from formationkit.errors import FormationError, SimulationError
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, Law, check_locality, fixed_step, simulate
-from formationkit.sim import integrate as integrate_module
+from formationkit.sim import scan as scan_module
+from tests.test_sim import equations
 
 RANDOM_PRIMITIVES = ("random_bits", "threefry2x32", "random_fold_in", "random_seed", "erf_inv")
-
-
-def equations(jaxpr) -> list:
-    """Every equation of a jaxpr, those inside scans, jits and conds included."""
-    out = []
-    for eqn in jaxpr.eqns:
-        out.append(eqn)
-        for param in eqn.params.values():
-            for sub in param if isinstance(param, (tuple, list)) else (param,):
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    out += equations(inner)
-    return out
 
 
 def primitives(jaxpr) -> list[str]:
@@ -96,7 +84,7 @@ def test_noise_free_run_holds_no_random_generator(zero_noise):
     s0 = start(loop, np.arange(12.0).reshape(6, 2))
     assert not loop.sensor.noisy
     jaxpr = jax.make_jaxpr(
-        lambda s: integrate_module._scan_fixed(loop, s, None, 0.0, 0.01, 5, 4, "rk4")[0][0]
+        lambda s: scan_module._scan_fixed(loop, s, None, 0.0, 0.01, 5, 4, "rk4")[0][0]
     )(s0)
     found = [p for p in primitives(jaxpr.jaxpr) if p in RANDOM_PRIMITIVES]
     assert found == [], found
@@ -395,8 +383,8 @@ def test_every_draw_mode_and_record_interval_gives_the_same_noisy_run(monkeypatc
     ):
         with monkeypatch.context() as m:
             for name, value in limits.items():
-                m.setattr(integrate_module, name, value)
-            kind, per = integrate_module.noise_draws(loop, 30, 10, whole_run=True)
+                m.setattr(scan_module, name, value)
+            kind, per = scan_module.noise_draws(loop, 30, 10, whole_run=True)
             assert kind == mode.split()[0]
             runs[mode] = simulate(loop, s0, 3.0, 0.01, save_dt=0.1, seed=4)
     for run in runs.values():

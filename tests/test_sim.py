@@ -32,7 +32,8 @@ from formationkit.sim import (
     simulate,
     simulate_batch,
 )
-from formationkit.sim import integrate as integrate_module
+from formationkit.sim import adaptive as adaptive_module
+from formationkit.sim import scan as scan_module
 
 # ---------------------------------------------------------------------------------------------
 # Small laws, written for the tests
@@ -361,7 +362,7 @@ def test_blow_up_raises_and_writes_nothing(method, tmp_path):
     assert err.variable == "plant.position"
     if method == "adaptive":
         # diffrax stops at the end of the step on which |p| passed the divergence bound
-        t_div = np.log(integrate_module._DIVERGED) / GROWTH
+        t_div = np.log(adaptive_module._DIVERGED) / GROWTH
         assert t_div <= err.time <= t_div + 0.1, (err.time, t_div)
     else:
         lo, hi = blow_up_window(method, GROWTH, 0.01)
@@ -434,30 +435,26 @@ def test_one_trace_and_compile_per_shape():
     assert traces[0] > first, "a different N must trace again"
 
 
-def count_eqns(jaxpr) -> int:
-    """Equations of a jaxpr, counting those inside scans, jits and conds."""
-    total = 0
+def equations(jaxpr) -> list:
+    """Every equation of a jaxpr, those inside scans, jits and conds included."""
+    out = []
     for eqn in jaxpr.eqns:
-        total += 1
+        out.append(eqn)
         for param in eqn.params.values():
             for sub in param if isinstance(param, (tuple, list)) else (param,):
                 inner = getattr(sub, "jaxpr", sub)
                 if hasattr(inner, "eqns"):
-                    total += count_eqns(inner)
-    return total
+                    out += equations(inner)
+    return out
+
+
+def count_eqns(jaxpr) -> int:
+    """Equations of a jaxpr, counting those inside scans, jits and conds."""
+    return len(equations(jaxpr))
 
 
 def scan_lengths(jaxpr) -> list[int]:
-    out = []
-    for eqn in jaxpr.eqns:
-        if eqn.primitive.name == "scan":
-            out.append(eqn.params["length"])
-        for param in eqn.params.values():
-            for sub in param if isinstance(param, (tuple, list)) else (param,):
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    out += scan_lengths(inner)
-    return out
+    return [e.params["length"] for e in equations(jaxpr) if e.primitive.name == "scan"]
 
 
 def test_step_jaxpr_does_not_grow_with_agents():
@@ -482,7 +479,7 @@ def test_run_jaxpr_scans_over_steps():
         loop = linear_loop(n)
         s0 = start(loop, np.zeros((n, 2)))
         jaxpr = jax.make_jaxpr(
-            lambda s, k, lp=loop, a=n_save, b=per_save: integrate_module._scan_fixed(
+            lambda s, k, lp=loop, a=n_save, b=per_save: scan_module._scan_fixed(
                 lp, s, k, 0.0, 0.01, a, b, "rk4"
             )[0][0]  # the packed records (the layout beside them is static)
         )(s0, jax.random.PRNGKey(0))

@@ -18,7 +18,6 @@ from formationkit.errors import FormationError
 from formationkit.graphs import henneberg_mpf
 from formationkit.references import Reference
 from formationkit.sim import check_locality, simulate
-from formationkit.sim.system import _noise_free
 from tests.reference import speed_profile_ode as ref
 
 SHAPE = np.array([[0.0, 0.0], [-1.0, 0.0]])  # r_12* = [1, 0]: the follower 1 behind the leader
@@ -80,7 +79,7 @@ def test_locality_and_finite_jacobian(far_start):
     assert check_locality(loop, s0)["dependencies"] == {1: [1, 2], 2: [1, 2]}
     # in the shape, f_12'(0) = 0 and the follower sits in its dead zone; the Jacobian stays finite
     x = {"position": jnp.asarray(SHAPE)}
-    sensor = _noise_free(loop.sensor)
+    sensor = loop.sensor.noise_free()
     jac = jax.jit(
         jax.jacfwd(
             lambda xx: loop.law.command(0.0, sensor.measure(0.0, xx, jax.random.PRNGKey(0)), {})

@@ -3,7 +3,7 @@
 :func:`formationkit.sim.simulate` returns a NumPy :class:`~formationkit.sim.Trajectory` and
 raises :class:`~formationkit.errors.SimulationError` on a blow-up, so it cannot be traced.
 :func:`simulate_records` runs the engine's own nested ``lax.scan`` of Euler or RK4 steps
-(:func:`formationkit.sim.integrate._scan_fixed`) and returns the records as a dict of JAX
+(:func:`formationkit.sim.scan._scan_fixed`) and returns the records as a dict of JAX
 arrays, so a scalar cost of a run, e.g. the time integral of ``||zeta||^2`` of the regulation
 law (3.24), can be differentiated with respect to any array leaf of the loop (the gains ``k_i``
 of (3.25)), the initial state or the reference.
@@ -54,7 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
-from formationkit.sim import integrate
+from formationkit.sim import scan
 from formationkit.sim.system import ClosedLoop
 
 METHODS = ("euler", "rk4")
@@ -65,7 +65,7 @@ def _scan_records(
     loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str, checkpoint, draws
 ):
     """The packed rows ``(n_save + 1, P)`` and layout of the engine's scan (``_scan_fixed``)."""
-    packed, _, _ = integrate._scan_fixed(
+    packed, _, _ = scan._scan_fixed(
         loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint, draws
     )
     return packed
@@ -141,7 +141,7 @@ def simulate_records(
     ------
     FormationError
         Eagerly, naming the field: an unknown ``method``, a time grid that is not
-        whole (:func:`formationkit.sim.integrate.time_grid`), a traced ``t1`` or ``dt``.
+        whole (:func:`formationkit.sim.scan.time_grid`), a traced ``t1`` or ``dt``.
 
     Notes
     -----
@@ -155,14 +155,14 @@ def simulate_records(
     t0, t1, dt = _concrete("t0", t0), _concrete("t1", t1), _concrete("dt", dt)
     if save_dt is not None:
         save_dt = _concrete("save_dt", save_dt)
-    n_save, steps_per_save = integrate.time_grid(t0, t1, dt, save_dt)
+    n_save, steps_per_save = scan.time_grid(t0, t1, dt, save_dt)
     if key is None and loop.sensor.noisy:  # a noise-free run needs no key
         key = jax.random.PRNGKey(int(seed))
-    draws = integrate.noise_draws(loop, n_save, steps_per_save, whole_run=True)
+    draws = scan.noise_draws(loop, n_save, steps_per_save, whole_run=True)
     rows, layout = _scan_records(
         loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint, draws
     )
-    records = integrate.unpack_rows(rows, layout)
+    records = scan.unpack_rows(rows, layout)
     records["time"] = jnp.asarray(t0 + dt * steps_per_save * np.arange(n_save + 1))
     return records
 

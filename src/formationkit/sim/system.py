@@ -231,11 +231,6 @@ def _size(shape) -> int:
     return int(np.prod(shape, dtype=int))
 
 
-def _noise_free(sensor: Sensor) -> Sensor:
-    """The same sensor with every noise standard deviation removed."""
-    return sensor.noise_free()
-
-
 def check_locality(loop: ClosedLoop, state, t: float = 0.0, atol: float = 1e-12) -> dict:
     """Prove a law distributed: agent i's command and state read agent j only if i senses j.
 

@@ -134,12 +134,8 @@ def _initial_states(loop, x0, loop_axes):
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Run a chunk's runs as one vmapped batch and reduce them to metrics and trajectories."""
     import formationkit  # noqa: F401  (float64 in a fresh worker)
-    from formationkit.sim.integrate import (
-        _blow_up,
-        _leaf_names,
-        _run_batch,
-        time_grid,
-    )
+    from formationkit.sim.integrate import _run_batch
+    from formationkit.sim.scan import _blow_up, _leaf_names, time_grid
 
     kw = task.run_kwargs
     t0, dt, method = 0.0, float(kw["dt"]), kw["method"]
@@ -211,7 +207,7 @@ def settling_times(times, error, level: float):
 @partial(jax.jit, static_argnames=("layout", "transient", "tolerance", "variables", "stride"))
 def _reduce(rows, times, *, layout, transient, tolerance, variables, stride):
     """Metrics of :data:`METRICS` and the kept samples of ``variables``, from packed rows."""
-    from formationkit.sim.integrate import unpack_rows
+    from formationkit.sim.scan import unpack_rows
 
     records = unpack_rows(rows, layout)
     metrics = run_metrics(records, times, transient, tolerance)
