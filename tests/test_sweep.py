@@ -340,10 +340,13 @@ def test_dask_cluster_writes_the_same_store(tmp_path):
 # SIGKILL at any point, then the same command again
 # ---------------------------------------------------------------------------------------------
 
+# Each chunk of two 2000 s runs takes about 0.3 s after compile, long against the 10 ms poll
+# below: with 20 s runs the remaining chunks committed between two polls and the kill came
+# too late to prove anything.
 KILLED = """
     name = "killed"
     base = "fig3.6"
-    set = ["simulation.duration=20", "sensing.noise.own_position=0.01"]
+    set = ["simulation.duration=2000", "sensing.noise.own_position=0.01"]
     seeds = 12
     chunk_size = 2
 
