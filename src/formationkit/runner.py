@@ -60,6 +60,10 @@ def run_scenario(
         ds.attrs["min_abs_det_beta_hat"] = float(abs(det).min())
     if "theta_hat" in ds and hasattr(built.loop.plant, "alpha"):
         ds = with_true_parameters(ds, built.loop.plant)
+    if getattr(built.loop.sensor, "stations", None) is not None:
+        from formationkit.analysis.stations import with_station_truth
+
+        ds = with_station_truth(ds, built.loop)
     result = RunResult(scenario, ds)
     if out_dir is not None:
         out = Path(out_dir)

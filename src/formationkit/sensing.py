@@ -22,110 +22,15 @@ import numpy as np
 
 from formationkit.errors import FormationError
 
-AGENT_KINDS = ("own_position", "own_velocity")
-"""Measurement kinds with one row per agent."""
-EDGE_KINDS = ("relative_position", "distance", "neighbour_velocity")
-"""Measurement kinds with one row per sensing edge."""
-
-Reads = tuple[tuple[str, "tuple[int, ...] | None"], ...]
-"""A normalised reading plan: (kind, sorted rows read or ``None`` for every row), in kind order."""
-
-
-def _rows_of(array, index: np.ndarray):
-    """``array[index]`` for a static integer index: a slice when it is a contiguous run."""
-    if index.ndim == 0:
-        return array[int(index)]
-    run = index.ndim == 1 and index.size and index[0] >= 0
-    if run and np.array_equal(index, np.arange(index[0], index[-1] + 1)):
-        return array[int(index[0]) : int(index[-1]) + 1]
-    return array[jnp.asarray(index, dtype=jnp.int32)]
-
-
-def _static_index(index, kind: str) -> np.ndarray:
-    try:
-        idx = np.asarray(index)
-    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        raise FormationError(
-            f"measurements.take({kind!r}): the rows must be static (ints or NumPy arrays), "
-            "not traced values"
-        ) from None
-    if idx.size and not np.issubdtype(idx.dtype, np.integer):
-        raise FormationError(f"measurements.take({kind!r}): rows must be integers, got {idx.dtype}")
-    return idx.astype(np.int64)
-
-
-class Measurements(eqx.Module):
-    """One sample of the measurements a law reads; kinds it does not read are ``None``.
-
-    Attributes
-    ----------
-    own_position, own_velocity:
-        ``(N, dim)`` each agent's own position / velocity.
-    relative_position:
-        ``(E, dim)`` ``r_ij = p_i - p_j`` for sensing edge ``e = (i, j)``.
-    distance:
-        ``(E,)`` ``d_ij``.
-    neighbour_velocity:
-        ``(E, dim)`` ``v_j`` for sensing edge ``(i, j)``.
-
-    When the law declares that it reads only some rows of a kind
-    (:meth:`formationkit.sim.Law.reads`), only those rows are measured: they
-    are read with :meth:`take`, and the whole-array attribute of that kind
-    refuses (it would not hold the sensor's layout).
-    """
-
-    values: dict
-    partial: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
-
-    def __init__(self, values: dict | None = None, partial=(), **kinds):
-        merged = dict(values or {})
-        merged.update({k: v for k, v in kinds.items() if v is not None})
-        unknown = sorted(set(merged) - set(Sensor.KINDS))
-        if unknown:
-            raise FormationError(
-                f"measurements: unknown kind {unknown[0]!r}, expected one of {Sensor.KINDS}"
-            )
-        self.values = merged
-        self.partial = tuple(partial)
-
-    def _whole(self, kind: str):
-        if kind in dict(self.partial):
-            raise FormationError(
-                f"measurements.{kind}: only the rows the law declared in reads() were measured; "
-                f"read them with take({kind!r}, rows)"
-            )
-        return self.values.get(kind)
-
-    own_position = property(lambda self: self._whole("own_position"))
-    own_velocity = property(lambda self: self._whole("own_velocity"))
-    relative_position = property(lambda self: self._whole("relative_position"))
-    distance = property(lambda self: self._whole("distance"))
-    neighbour_velocity = property(lambda self: self._whole("neighbour_velocity"))
-
-    def take(self, kind: str, rows):
-        """Rows ``rows`` of measurement ``kind``, as ``array[rows]`` on the sensor's layout.
-
-        ``rows`` are sensing-edge positions for edge kinds and zero-based agents
-        for own kinds: a static int or integer array of any shape (a scalar
-        gives one row). Raises FormationError at trace time for a kind that is
-        not measured or a row the law did not declare in
-        :meth:`formationkit.sim.Law.reads`.
-        """
-        value = self.values.get(kind)
-        if value is None:
-            raise FormationError(f"measurements.take: {kind!r} is not measured")
-        idx = _static_index(rows, kind)
-        kept = dict(self.partial).get(kind)
-        if kept is not None:
-            position = {row: k for k, row in enumerate(kept)}
-            missing = [int(r) for r in idx.ravel() if int(r) not in position]
-            if missing:
-                raise FormationError(
-                    f"measurements.take: row {missing[0]} of {kind} is read but not declared in "
-                    f"the law's reads() (declared rows: {list(kept)[:10]}...)"
-                )
-            idx = np.vectorize(position.__getitem__, otypes=[np.int64])(idx) if idx.size else idx
-        return _rows_of(value, idx)
+from formationkit.measurements import (  # noqa: F401  (re-exported: laws import them from here)
+    AGENT_KINDS,
+    EDGE_KINDS,
+    KINDS,
+    STATION_KINDS,
+    Measurements,
+    Reads,
+    _rows_of,
+)
 
 
 def _edge_tuple(edges: Iterable, n_agents: int) -> tuple[tuple[int, int], ...]:
@@ -170,14 +75,26 @@ class Sensor(eqx.Module):
         Standard deviation of the Gaussian noise on each measurement kind, keyed
         by the names above (missing keys and zeros mean noise-free). Only the
         kinds with a non-zero deviation are kept in ``noise_std``.
+    stations:
+        A :class:`formationkit.world.Stations`: the sensor then also measures
+        ``station_range``, the range from every agent to every station
+        (thesis ch. 5-6), unless ``station_range=False``.
+    dropout:
+        Probability in ``[0, 1)`` that a sample of a kind is lost, per row and
+        step, keyed by kind (``station_range`` only). A lost sample reads NaN;
+        the law decides what to do without it. Drawn from the same
+        counter-based stream as the noise.
     """
 
     n_agents: int = eqx.field(static=True)
     edges: tuple[tuple[int, int], ...] = eqx.field(static=True)
     kinds: tuple[str, ...] = eqx.field(static=True)
     noise_std: dict
+    stations: object = None
+    dropout_level: dict = None
+    """Kind -> ``Phi^-1(p)``: a step's row is lost when its standard normal falls below it."""
 
-    KINDS = ("own_position", "own_velocity", "relative_position", "distance", "neighbour_velocity")
+    KINDS = KINDS
 
     def __init__(
         self,
@@ -190,6 +107,9 @@ class Sensor(eqx.Module):
         distance: bool = True,
         neighbour_velocity: bool = False,
         noise: dict[str, float] | None = None,
+        stations=None,
+        station_range: bool | None = None,
+        dropout: dict[str, float] | None = None,
     ):
         self.n_agents = int(n_agents)
         self.edges = _edge_tuple(edges, self.n_agents)
@@ -199,7 +119,11 @@ class Sensor(eqx.Module):
             relative_position=relative_position,
             distance=distance,
             neighbour_velocity=neighbour_velocity,
+            station_range=(stations is not None) if station_range is None else station_range,
         )
+        if flags["station_range"] and stations is None:
+            raise FormationError("station_range: the sensor has no stations to range to")
+        self.stations = stations
         self.kinds = tuple(k for k in self.KINDS if flags[k])
         noise = dict(noise or {})
         for name, std in noise.items():
@@ -223,6 +147,7 @@ class Sensor(eqx.Module):
         self.noise_std = {
             k: jnp.asarray(float(noise[k])) for k in self.kinds if float(noise.get(k, 0.0)) > 0
         }
+        self.dropout_level = _dropout_levels(dropout, self.kinds)
 
     @property
     def source(self) -> np.ndarray:
@@ -247,12 +172,20 @@ class Sensor(eqx.Module):
 
     @property
     def noisy(self) -> bool:
-        """True if any measurement kind has a non-zero noise standard deviation (a static fact)."""
-        return bool(self.noise_std)
+        """True if any kind has noise or dropouts (a static fact: the step then draws samples)."""
+        return bool(self.noise_std) or bool(self.dropout_level)
 
     def noise_free(self) -> Sensor:
-        """The same sensor with every noise standard deviation removed."""
-        return eqx.tree_at(lambda s: s.noise_std, self, {})
+        """The same sensor with every noise standard deviation and dropout removed."""
+        return eqx.tree_at(lambda s: (s.noise_std, s.dropout_level), self, ({}, {}))
+
+    def rows(self, kind: str) -> int:
+        """How many rows kind ``kind`` has: agents, sensing edges or (agent, station) pairs."""
+        if kind in AGENT_KINDS:
+            return self.n_agents
+        if kind in STATION_KINDS:
+            return self.n_agents * (0 if self.stations is None else self.stations.count)
+        return len(self.edges)
 
     def plan(self, reads: dict | None = None) -> Reads:
         """Normalise a law's declared reads (:meth:`formationkit.sim.Law.reads`) for this sensor.
@@ -277,7 +210,7 @@ class Sensor(eqx.Module):
                 continue
             if kind not in self.kinds:
                 raise FormationError(f"reads.{kind}: the sensor does not measure {kind}")
-            limit = self.n_agents if kind in AGENT_KINDS else len(self.edges)
+            limit = self.rows(kind)
             if reads[kind] is None:
                 out.append((kind, None))
                 continue
@@ -290,16 +223,22 @@ class Sensor(eqx.Module):
         return tuple(out)
 
     def noise_shapes(self, dim: int, plan: Reads | None = None) -> dict[str, tuple[int, ...]]:
-        """Shape of the noise sample of each noisy kind ``plan`` reads, for ``dim``-D positions."""
+        """Shape of each sample ``plan`` reads, for ``dim``-D positions.
+
+        Keys are the noisy kinds, then ``"<kind>.dropout"`` for kinds with dropouts
+        (one standard normal per row, compared with :attr:`dropout_level`).
+        """
         plan = dict(self.plan() if plan is None else plan)
         shapes = {}
         for name in self.noise_std:
-            if name not in plan:
-                continue
-            rows = plan[name]
-            n_rows = self.n_agents if name in AGENT_KINDS else len(self.edges)
-            n_rows = n_rows if rows is None else len(rows)
-            shapes[name] = (n_rows,) if name == "distance" else (n_rows, dim)
+            if name in plan:
+                n_rows = self.rows(name) if plan[name] is None else len(plan[name])
+                scalar = name in ("distance", "station_range")
+                shapes[name] = (n_rows,) if scalar else (n_rows, dim)
+        for name in self.dropout_level:
+            if name in plan:
+                n_rows = self.rows(name) if plan[name] is None else len(plan[name])
+                shapes[f"{name}.dropout"] = (n_rows,)
         return shapes
 
     def noise_of_steps(self, key, steps, dim: int, plan: Reads | None = None) -> dict:
@@ -335,10 +274,15 @@ class Sensor(eqx.Module):
         offsets = np.cumsum([0, *sizes])
         z = jnp.asarray(z).astype(jnp.float64)
         lead = z.shape[:-1]
-        return {
-            name: self.noise_std[name] * z[..., a:b].reshape(*lead, *shape)
-            for (name, shape), a, b in zip(shapes.items(), offsets[:-1], offsets[1:], strict=True)
-        }
+        out = {}
+        for (name, shape), a, b in zip(shapes.items(), offsets[:-1], offsets[1:], strict=True):
+            sample = z[..., a:b].reshape(*lead, *shape)
+            kind, _, dropout = name.partition(".")
+            if dropout:  # a lost sample: its normal falls below Phi^-1(p)
+                out[name] = sample < self.dropout_level[kind]
+            else:
+                out[name] = self.noise_std[name] * sample
+        return out
 
     def draw_noise(self, key, dim: int, plan: Reads | None = None) -> dict[str, jax.Array]:
         """One sample of the noise on every noisy entry read: :meth:`noise_of_steps` of step 0.
@@ -364,6 +308,10 @@ class Sensor(eqx.Module):
         out: dict[str, jax.Array] = {}
         for kind, rows in plan:
             index = None if rows is None else np.asarray(rows, dtype=np.int64)
+            if kind in STATION_KINDS:
+                ranges = self.stations.ranges(t, position).reshape(-1)  # d_i = ||p_A - p_i||
+                out[kind] = ranges if index is None else _rows_of(ranges, index)
+                continue
             if kind in AGENT_KINDS:
                 value = position if kind == "own_position" else _require(velocity, kind)
                 out[kind] = value if index is None else _rows_of(value, index)
@@ -378,7 +326,13 @@ class Sensor(eqx.Module):
             else:
                 out[kind] = jnp.linalg.norm(relative, axis=-1)
         for name, sample in (noise or {}).items():
-            out[name] = out[name] + sample
+            kind, _, dropout = name.partition(".")
+            if not dropout:
+                out[kind] = out[kind] + sample
+        for name, lost in (noise or {}).items():
+            kind, _, dropout = name.partition(".")
+            if dropout:
+                out[kind] = jnp.where(lost, jnp.nan, out[kind])
         partial = tuple((kind, rows) for kind, rows in plan if rows is not None)
         return Measurements(out, partial)
 
@@ -420,6 +374,29 @@ def standard_normals(key, steps, size: int):
     unit = jax.lax.bitcast_convert_type((bits >> 9) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
     u = jnp.maximum(_LOW, unit * (1.0 - _LOW) + _LOW)  # uniform on (-1, 1)
     return np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(u)
+
+
+def _dropout_levels(dropout, kinds) -> dict:
+    """Kind -> ``Phi^-1(p)`` for the kinds with a dropout probability ``p > 0``."""
+    from statistics import NormalDist
+
+    levels = {}
+    for name, p in dict(dropout or {}).items():
+        if name not in STATION_KINDS:
+            raise FormationError(
+                f"dropout.{name}: dropouts are modelled for {STATION_KINDS} only"
+            )
+        try:
+            ok = np.ndim(p) == 0 and bool(0 <= float(p) < 1)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise FormationError(f"dropout.{name}: must be a probability in [0, 1), got {p!r}")
+        if name not in kinds:
+            raise FormationError(f"dropout.{name}: the sensor does not measure {name}")
+        if float(p) > 0:
+            levels[name] = jnp.asarray(NormalDist().inv_cdf(float(p)))
+    return levels
 
 
 def _require(value, name):

@@ -170,6 +170,10 @@ def compare_laws(
     rows, datasets = [], {}
     for name in laws or list(LAWS):
         module = LAWS[name]
+        if getattr(module, "NEEDS", "formation") != "formation":
+            if laws:  # asked for by name: say why it is not compared
+                rows.append(CompareRow(name, module.PLANT, spec.n, note="not a formation law"))
+            continue
         if name == "speed_profile" and spec.n != 2:
             rows.append(CompareRow(name, module.PLANT, spec.n, note="two-agent law (3.35)-(3.39)"))
             continue

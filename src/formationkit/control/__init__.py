@@ -8,6 +8,7 @@ from formationkit.control import (
     regulation,
     sliding_mode,
     speed_profile,
+    station_keeping,
     virtual_leader,
 )
 from formationkit.control.regulation import (
@@ -28,8 +29,10 @@ LAWS = {
     "speed_profile": speed_profile,
     "adaptive_virtual_leader": adaptive,
     "adaptive_cfsfc": adaptive_cfsfc,
+    "station_keeping": station_keeping,
 }
-"""Law name (as in scenario files) -> module exposing ``PLANT``, ``Params`` and ``build_loop``."""
+"""Law name (as in scenario files) -> module exposing ``PLANT``, ``Params`` and ``build_loop``
+(formations), or ``NEEDS = "world"`` and ``build_world`` (vehicles among stations)."""
 
 __all__ = [
     "LAWS",

@@ -98,6 +98,15 @@ class LowPassFilter(eqx.Module):
         return self.bandwidth**k * jnp.sum(coeff * window, axis=-1)
 
 
+    def washout(self, state, w):
+        """``s^r / (s + lambda)^r [w] = s^r F[w] / lambda^r`` from the states and ``w``.
+
+        For ``r = 1`` and ``lambda = alpha``: ``w - x_1``, the thesis's
+        ``zeta' = -alpha zeta + w`` of (5.12), (5.13), (5.20), (5.23) with ``x_1 = alpha zeta``.
+        """
+        return self.derivative_output(state, w, self.order) / self.bandwidth**self.order
+
+
 def regressor_signal(u):
     """``phi_bar = [1, u^T]^T``, the unfiltered regressor of (4.13), ``(..., m+1)``."""
     u = jnp.asarray(u, dtype=jnp.float64)

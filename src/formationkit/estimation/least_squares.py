@@ -1,14 +1,20 @@
-"""Normalised least squares with projection and covariance resetting, thesis eqs. (4.9)-(4.11).
+"""Least squares with projection and covariance resetting: thesis eqs. (4.9)-(4.11) and (5.14)-(5.16).
 
-Per agent, with ``m`` channels and the shared regressor ``phi`` (``m + 1``):
+Per agent, with channels ``j`` sharing the regressor ``phi`` and one covariance ``P``:
 
     theta_hat_j' = Proj{P eps_j phi},          eps_j = (z_j - theta_hat_j^T phi) / psi^2,
-    P' = -P phi phi^T P / psi^2,               psi^2 = 1 + phi^T phi,
+    P' = beta P - P phi phi^T P / psi^2,
 
-one covariance ``P`` shared by the ``m`` channels of an agent, as in (4.9).
-Lemma 4.3.1 gives eps_j, eps_j psi, theta_hat_j' in L2 ∩ L∞, theta_hat_j
-converging, theta_tilde_j^T phi = -eps_j psi^2 -> 0, and theta_hat_j -> theta_j*
-when phi / psi is persistently exciting.
+* chapter 4 (4.9): normalised, ``psi^2 = 1 + phi^T phi``, no forgetting (beta = 0);
+  rows ``theta_hat_j = [alpha_hat_j, beta_hat_j^T]`` (``layout="alpha_beta"``).
+  Lemma 4.3.1 gives eps_j, eps_j psi, theta_hat_j' in L2 ∩ L∞, theta_hat_j
+  converging, theta_tilde_j^T phi = -eps_j psi^2 -> 0, and theta_hat_j -> theta_j*
+  when phi / psi is persistently exciting.
+* chapter 5 (5.14)-(5.16), (5.21), (5.24): unnormalised (``psi^2 = 1``), forgetting
+  ``beta > 0`` with the bounded update of (5.15) (no growth past
+  ``lambda_max(P) = rho_max``), reset to ``P0 = rho0 I`` when ``lambda_min(P)``
+  reaches ``rho_min`` (``mu``), and the ball projection of radius R; each row is a
+  position vector (``layout="vector"``).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
+from formationkit.linalg import small_inverse, symmetric_eigh, symmetric_eigvalsh
 from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet
 
 RESET_TARGETS = ("mu", "P0", "none")
@@ -44,7 +51,8 @@ class LeastSquares(eqx.Module):
     Parameters
     ----------
     mu:
-        Reset level ``mu > 0`` (the thesis gives no value; default 0.01).
+        Reset level ``mu > 0`` (the thesis gives no value in ch. 4; default 0.01);
+        ``rho_min`` of (5.16).
     P0:
         Initial covariance, a scalar ``> 0`` (meaning ``P0 I``) or an SPD
         ``(m+1, m+1)`` matrix (default 10). With ``reset_to="P0"``,
@@ -56,17 +64,77 @@ class LeastSquares(eqx.Module):
         (the set S of (4.10), keeping ``beta_hat`` nonsingular).
     reset_to:
         ``"mu"``, ``"P0"`` or ``"none"``.
+    normalised:
+        ``psi^2 = 1 + phi^T phi`` (True, (4.9)) or ``psi^2 = 1`` (False, (5.14)).
+    forgetting:
+        The forgetting factor ``beta >= 0`` of (5.15) (0: none, (4.9)).
+    rho_max:
+        Upper bound of (5.15) (default ``inf``: unbounded). :meth:`reset` clips
+        the eigenvalues of ``P`` to ``rho_max`` after each step.
+    bound_rule:
+        How (5.15) acts at ``lambda_max(P) >= rho_max``. ``"freeze"``: ``P' = 0``
+        while the update would raise ``lambda_max`` (its top-eigenvector
+        component is positive), the update again once it would lower it: the
+        Filippov solution of (5.15) as printed (on the boundary the only
+        admissible velocity between the update, pointing out, and 0 is 0).
+        ``"project"``: only the growth along the top eigenvector is removed, so
+        ``P`` slides along the bound.
+    weighted_projection:
+        A :class:`BallSet` projects with the covariance ``P`` (True, [82]) or
+        orthogonally (False, the operator printed under (5.16)).
+    layout:
+        ``"alpha_beta"``: rows ``[alpha_hat_j, beta_hat_j^T]`` of chapter 4, with
+        ``beta_hat(0)`` checked nonsingular; ``"vector"``: rows are parameter
+        vectors (station positions ``p_i``, ``e_i`` of chapter 5).
     """
 
     mu: jax.Array
     P0: jax.Array
     projection: BoxSet | BallSet | BetaRowSet | None = None
     reset_to: str = eqx.field(static=True, default="mu")
+    forgetting: jax.Array = None
+    rho_max: jax.Array = None
+    normalised: bool = eqx.field(static=True, default=True)
+    weighted_projection: bool = eqx.field(static=True, default=True)
+    layout: str = eqx.field(static=True, default="alpha_beta")
+    bound_rule: str = eqx.field(static=True, default="freeze")
+    forgets: bool = eqx.field(static=True, default=False)
+    bounded: bool = eqx.field(static=True, default=False)
+    """Static flags: ``forgetting > 0``; ``rho_max`` finite (the bounded update of (5.15))."""
 
-    def __init__(self, mu=0.01, P0=10.0, projection=None, reset_to: str = "mu"):
+    def __init__(
+        self,
+        mu=0.01,
+        P0=10.0,
+        projection=None,
+        reset_to: str = "mu",
+        *,
+        normalised: bool = True,
+        forgetting=0.0,
+        rho_max=np.inf,
+        weighted_projection: bool = True,
+        layout: str = "alpha_beta",
+        bound_rule: str = "freeze",
+    ):
         mu_a = np.asarray(mu, dtype=float)
         if mu_a.shape != () or not np.isfinite(mu_a) or mu_a <= 0:
             raise FormationError(f"estimator.mu: must be a finite scalar > 0, got {mu!r}")
+        beta = np.asarray(forgetting, dtype=float)
+        if beta.shape != () or not np.isfinite(beta) or beta < 0:
+            raise FormationError(
+                f"estimator.forgetting: must be a finite scalar >= 0, got {forgetting!r}"
+            )
+        top = np.asarray(rho_max, dtype=float)
+        if top.shape != () or np.isnan(top) or top <= mu_a:
+            raise FormationError(f"estimator.rho_max: must be > mu = {float(mu_a)}, got {rho_max!r}")
+        if bound_rule not in ("freeze", "project"):
+            raise FormationError(
+                f"estimator.bound_rule: must be 'freeze' or 'project', got {bound_rule!r}"
+            )
+        if layout not in ("alpha_beta", "vector"):
+            raise FormationError(
+                f"estimator.layout: must be 'alpha_beta' or 'vector', got {layout!r}"
+            )
         p0 = np.asarray(P0, dtype=float)
         if not np.all(np.isfinite(p0)):
             raise FormationError(f"estimator.P0: must be finite, got {P0!r}")
@@ -100,10 +168,23 @@ class LeastSquares(eqx.Module):
                 "estimator.projection: must be None, BoxSet, BallSet or BetaRowSet, "
                 f"got {type(projection).__name__}"
             )
+        lam_max = float(p0) if p0.ndim == 0 else float(np.linalg.eigvalsh(p0)[-1])
+        if lam_max > top:
+            raise FormationError(
+                f"estimator.P0: lambda_max(P0) = {lam_max:.6g} > rho_max = {float(top):.6g}"
+            )
         self.mu = jnp.asarray(mu_a)
         self.P0 = jnp.asarray(p0)
         self.projection = projection
         self.reset_to = reset_to
+        self.forgetting = jnp.asarray(beta)
+        self.rho_max = jnp.asarray(top)
+        self.normalised = bool(normalised)
+        self.weighted_projection = bool(weighted_projection)
+        self.layout = layout
+        self.bound_rule = bound_rule
+        self.forgets = bool(beta > 0)
+        self.bounded = bool(np.isfinite(top))
 
     @property
     def resets(self) -> bool:
@@ -129,9 +210,11 @@ class LeastSquares(eqx.Module):
             projection set, or with a singular ``beta_hat(0)``.
         """
         th = np.asarray(theta_hat0, dtype=float)
-        if th.ndim < 2 or th.shape[-1] != th.shape[-2] + 1:
+        vector = self.layout == "vector"
+        if th.ndim < 2 or (not vector and th.shape[-1] != th.shape[-2] + 1):
+            expected = "(..., channels, k)" if vector else "(..., m, m+1)"
             raise FormationError(
-                f"estimator.theta_hat0: shape must be (..., m, m+1), got {th.shape}"
+                f"estimator.theta_hat0: shape must be {expected}, got {th.shape}"
             )
         if not np.all(np.isfinite(th)):
             raise FormationError("estimator.theta_hat0: must be finite")
@@ -142,6 +225,9 @@ class LeastSquares(eqx.Module):
             inside = np.asarray(proj.contains(target))
             if not np.all(inside):
                 raise FormationError(f"estimator.theta_hat0: {_outside(proj, target, inside)}")
+        if vector:
+            theta = jnp.asarray(th)
+            return theta, self.initial_covariance(theta)
         sv = np.linalg.svd(beta, compute_uv=False)
         smin, smax = sv[..., -1], sv[..., 0]
         singular = smin <= 1e-12 * np.maximum(smax, 1.0)
@@ -155,9 +241,10 @@ class LeastSquares(eqx.Module):
         return theta, self.initial_covariance(theta)
 
     # ---------------------------------------------------------------- pieces
-    @staticmethod
-    def normaliser(phi):
-        """``psi^2 = 1 + phi^T phi``, ``(...)``."""
+    def normaliser(self, phi):
+        """``psi^2 = 1 + phi^T phi`` (4.9), or 1 when not normalised (5.14), ``(...)``."""
+        if not self.normalised:
+            return jnp.ones(phi.shape[:-1], dtype=phi.dtype)
         return 1.0 + jnp.sum(phi * phi, axis=-1)  # eq. (4.9): psi^2 = 1 + phi^T phi
 
     @staticmethod
@@ -181,7 +268,8 @@ class LeastSquares(eqx.Module):
             dbeta = proj.project_rate(theta_hat[..., 1:], v[..., 1:])  # eq. (4.10): v_pr
             return jnp.concatenate([v[..., :1], dbeta], axis=-1)
         if isinstance(proj, BallSet):
-            return proj.project_rate(theta_hat, v, P[..., None, :, :])
+            weight = P[..., None, :, :] if self.weighted_projection else None
+            return proj.project_rate(theta_hat, v, weight)  # Proj of (4.10) / (5.14)
         return proj.project_rate(theta_hat, v)
 
     def _project(self, theta_hat):
@@ -193,15 +281,123 @@ class LeastSquares(eqx.Module):
         return proj.project(theta_hat)
 
     # ---------------------------------------------------------------- dynamics
-    def rate(self, theta_hat, P, z, phi):
-        """``(theta_hat', P')`` of eq. (4.9) with the projection of (4.10)."""
+    def rate(self, theta_hat, P, z, phi, update=None):
+        """``(theta_hat', P')`` of eq. (4.9) / (5.14)-(5.15) with the projection of (4.10).
+
+        ``update`` (optional, ``(..., channels)`` booleans) turns the update of a
+        channel off where False (a measurement that did not arrive).
+        """
+        dtheta = self._estimate_rate(theta_hat, P, z, phi, update)
         psi2 = self.normaliser(phi)
+        Pphi = jnp.einsum("...ab,...b->...a", P, phi)
+        dP = -Pphi[..., :, None] * Pphi[..., None, :] / psi2[..., None, None]  # eq. (4.9): P'
+        if self.forgets:
+            dP = dP + self.forgetting * P  # eq. (5.15): P' = beta P - P phi phi^T P
+        if self.bounded:
+            dP = self._bound_rate(P, dP)
+        return dtheta, dP
+
+    def _estimate_rate(self, theta_hat, P, z, phi, update):
         eps = self.prediction_error(theta_hat, z, phi)
+        if update is not None:
+            eps = jnp.where(update, eps, 0.0)
         Pphi = jnp.einsum("...ab,...b->...a", P, phi)
         v = eps[..., :, None] * Pphi[..., None, :]  # eq. (4.9): P eps_j phi, one row per channel
-        dtheta = self._project_rate(theta_hat, v, P)  # eq. (4.10): Proj{P eps_j phi}
-        dP = -Pphi[..., :, None] * Pphi[..., None, :] / psi2[..., None, None]  # eq. (4.9): P'
-        return dtheta, dP
+        return self._project_rate(theta_hat, v, P)  # eq. (4.10): Proj{P eps_j phi}
+
+    # ------------------------------------------------------- information form
+    # The same estimator written for Q = P^-1 and r_j = Q theta_hat_j. With
+    # P' = beta P - P phi phi^T P / psi^2, Q' = -Q P' Q = -beta Q + phi phi^T / psi^2 and
+    # r_j' = Q' theta_hat_j + Q theta_hat_j' = -beta r_j + z_j phi / psi^2 (projection inactive):
+    # linear, with rates bounded by the signals, where the covariance form has the stiff
+    # P phi phi^T of the early transient. theta_hat = Q^-1 r is read off the state.
+    def information_state(self, theta_hat, P):
+        """``(r, Q)`` of ``(theta_hat, P)``: ``Q = P^-1``, ``r_j = Q theta_hat_j``."""
+        Q = small_inverse(P)
+        return jnp.einsum("...ab,...jb->...ja", Q, theta_hat), Q
+
+    def from_information(self, r, Q):
+        """``(theta_hat, P)`` of the information state ``(r, Q)``."""
+        P = small_inverse(Q)
+        return jnp.einsum("...ab,...jb->...ja", P, r), P
+
+    def information_rate(self, r, Q, z, phi, update=None):
+        """``(r', Q')``: the rates of :meth:`rate` for ``Q = P^-1``, ``r_j = Q theta_hat_j``.
+
+        ``Q' = -beta Q + phi phi^T / psi^2`` (no decrease of ``lambda_min(Q)`` below
+        ``1 / rho_max``: the bound of (5.15)), ``r_j' = Q' theta_hat_j + Q theta_hat_j'``
+        with ``theta_hat_j'`` of (5.14) (projected, and zero where not ``update``).
+        """
+        theta, P = self.from_information(r, Q)
+        dtheta = self._estimate_rate(theta, P, z, phi, update)
+        psi2 = self.normaliser(phi)
+        dQ = phi[..., :, None] * phi[..., None, :] / psi2[..., None, None]  # Q' = phi phi^T / psi^2
+        if self.forgets:
+            dQ = dQ - self.forgetting * Q  # eq. (5.15) for Q = P^-1: Q' = -beta Q + phi phi^T
+        if self.bounded:
+            lam, vecs = symmetric_eigh(Q)
+            low = vecs[..., :, 0]
+            shrink = jnp.einsum("...a,...ab,...b->...", low, dQ, low)
+            at_bound = (lam[..., 0] <= (1.0 + 1e-12) / self.rho_max) & (shrink < 0)
+            if self.bound_rule == "freeze":
+                removed = jnp.zeros_like(dQ)  # eq. (5.15): P' = 0 there
+            else:
+                removed = dQ - shrink[..., None, None] * low[..., :, None] * low[..., None, :]
+            dQ = jnp.where(at_bound[..., None, None], removed, dQ)
+        dr = jnp.einsum("...ab,...jb->...ja", dQ, theta) + jnp.einsum(
+            "...ab,...jb->...ja", Q, dtheta
+        )
+        return dr, dQ
+
+    def information_margin(self, Q):
+        """``lambda_min(P) - mu = 1 / lambda_max(Q) - mu`` (:meth:`reset_margin` for ``Q``)."""
+        return 1.0 / symmetric_eigvalsh(Q)[..., -1] - self.mu
+
+    def information_reset(self, r, Q, due=None):
+        """:meth:`reset` on ``(r, Q)``: ``lambda_min(Q)`` raised to ``1 / rho_max``, the reset
+        ``Q = P0^-1`` where ``lambda_max(Q) > 1 / mu`` (or where ``due``), estimates projected."""
+        theta, _ = self.from_information(r, Q)
+        Q = 0.5 * (Q + jnp.swapaxes(Q, -1, -2))
+        if self.bounded:
+            lam, vecs = symmetric_eigh(Q)
+            floor = 1.0 / self.rho_max
+            raised = jnp.einsum("...ak,...k,...bk->...ab", vecs, jnp.maximum(lam, floor), vecs)
+            Q = jnp.where((lam[..., 0] < floor)[..., None, None], raised, Q)
+        if self.resets:
+            if due is None:
+                due = self.information_margin(Q) < 0
+            Q0 = small_inverse(self.initial_covariance(theta))
+            Q = jnp.where(due[..., None, None], jnp.broadcast_to(Q0, Q.shape), Q)  # eq. (5.16)
+        theta = self._project(theta)
+        return jnp.einsum("...ab,...jb->...ja", Q, theta), Q
+
+    def _bound_rate(self, P, dP):
+        """(5.15)'s bound at ``lambda_max(P) >= rho_max``: ``P' = 0``, or no growth along its axis."""
+        lam, vecs = symmetric_eigh(P)
+        top = vecs[..., :, -1]
+        growth = jnp.einsum("...a,...ab,...b->...", top, dP, top)
+        at_bound = (lam[..., -1] >= self.rho_max * (1.0 - 1e-12)) & (growth > 0)
+        if self.bound_rule == "freeze":
+            return jnp.where(at_bound[..., None, None], 0.0, dP)  # eq. (5.15): P' = 0
+        removed = dP - growth[..., None, None] * top[..., :, None] * top[..., None, :]
+        return jnp.where(at_bound[..., None, None], removed, dP)  # eq. (5.15): P' = 0 there
+
+    def reset_margin(self, P):
+        """``lambda_min(P) - mu``: the reset of (4.9) / (5.16) is due where it reaches 0.
+
+        A continuous event function for solvers that locate the reset in time.
+        """
+        P = 0.5 * (P + jnp.swapaxes(P, -1, -2))
+        return symmetric_eigvalsh(P)[..., 0] - self.mu
+
+    def reset_now(self, theta_hat, P, due):
+        """The jump of (4.9) / (5.16) where ``due`` (``(...)`` booleans), whatever ``lambda_min``."""
+        n = P.shape[-1]
+        target = (
+            self.mu * jnp.eye(n) if self.reset_to == "mu" else self.initial_covariance(theta_hat)
+        )
+        target = jnp.broadcast_to(target, P.shape)
+        return self._project(theta_hat), jnp.where(due[..., None, None], target, P)
 
     def reset(self, theta_hat, P):
         """Covariance resetting and projection of the state, after a step.
@@ -210,17 +406,16 @@ class LeastSquares(eqx.Module):
         ``theta_hat`` is projected onto the set. With ``reset_to="none"`` only
         the projection is applied.
         """
+        if self.bounded:  # (5.15): a step may overshoot rho_max; clip the eigenvalues back
+            lam, vecs = symmetric_eigh(P)
+            clipped = jnp.einsum("...ak,...k,...bk->...ab", vecs, jnp.minimum(lam, self.rho_max), vecs)
+            P = jnp.where((lam[..., -1] > self.rho_max)[..., None, None], clipped, P)
         if not self.resets:
             return self._project(theta_hat), P
         P = 0.5 * (P + jnp.swapaxes(P, -1, -2))
-        n = P.shape[-1]
-        lam_min = jnp.linalg.eigvalsh(P)[..., 0]
-        target = (
-            self.mu * jnp.eye(n) if self.reset_to == "mu" else self.initial_covariance(theta_hat)
-        )
-        target = jnp.broadcast_to(target, P.shape)
-        P = jnp.where((lam_min < self.mu)[..., None, None], target, P)  # eq. (4.9): P(t_r+) = mu I
-        return self._project(theta_hat), P
+        lam_min = symmetric_eigvalsh(P)[..., 0]
+        # eq. (4.9): P(t_r+) = mu I; eq. (5.16): P(t_r+) = rho0 I
+        return self.reset_now(theta_hat, P, lam_min < self.mu)
 
 
 def _outside(proj, target, inside) -> str:

@@ -8,4 +8,8 @@ from formationkit.plotting.figures import (
     save_figure,
 )
 
+from formationkit.plotting.stations import STATION_FIGURES
+
+FIGURES.update(STATION_FIGURES)
+
 __all__ = ["FIGURES", "plot_distance_error", "plot_paths", "plot_zeta", "save_figure"]

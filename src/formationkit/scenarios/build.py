@@ -86,12 +86,7 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
         unsafe or malformed reference expression, a time grid that is not whole.
     """
     from formationkit.control import LAWS
-    from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
-    from formationkit.references import Reference
-    from formationkit.sim.integrate import time_grid
 
-    n = _agents(sc, source)
-    dim = sc.formation.dim
     if sc.law.name not in LAWS:
         raise ScenarioError(
             f"unknown law {sc.law.name!r}, expected one of {sorted(LAWS)}",
@@ -112,7 +107,113 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
         raise ScenarioError(
             _message(err), source=source, field=_field_path(("law", *err["loc"]))
         ) from None
+    _check_time_grid(sc, source)
+    needs = getattr(module, "NEEDS", "formation")
+    for table, wanted in (("formation", "formation"), ("reference", "formation"), ("world", "world")):
+        given = getattr(sc, table) is not None
+        if given and needs != wanted:
+            raise ScenarioError(
+                f"law {sc.law.name!r} takes no [{table}] table (it needs [{needs}])",
+                source=source,
+                field=table,
+            )
+        if not given and needs == wanted:
+            raise ScenarioError(
+                f"law {sc.law.name!r} needs a [{table}] table", source=source, field=table
+            )
+    if needs == "world":
+        loop, state0 = _build_world(sc, module, params, source)
+    else:
+        loop, state0 = _build_formation(sc, module, params, source)
+    sim = sc.simulation
+    run_kwargs = dict(
+        t1=sim.duration,
+        dt=sim.dt,
+        method=sim.method,
+        save_dt=sim.save_dt,
+        seed=sc.seed,
+        rtol=sim.rtol,
+        atol=sim.atol,
+    )
+    return Built(loop, state0, run_kwargs)
 
+
+def _check_time_grid(sc: Scenario, source: str) -> None:
+    from formationkit.sim.integrate import time_grid
+
+    sim = sc.simulation
+    try:
+        time_grid(0.0, sim.duration, sim.dt, sim.save_dt)
+    except FormationError as err:
+        name, _, detail = str(err).partition(": ")
+        field = {"t1": "simulation.duration"}.get(name, f"simulation.{name}")
+        raise ScenarioError(detail, source=source, field=field) from None
+
+
+def _build_world(sc: Scenario, module, params, source: str):
+    """Vehicles among stations: the ``[world]`` table, ``initial.positions`` and the law's table."""
+    import equinox as eqx
+
+    from formationkit.sensing import Sensor
+    from formationkit.world import Stations
+
+    world = sc.world
+    dim = world.dim
+    stations = _matrix(world.stations, len(world.stations), dim, "world.stations", source)
+    velocity = None
+    if world.station_velocity is not None:
+        velocity = _vector(world.station_velocity, dim, "world.station_velocity", source)
+    if sc.initial.positions is None:
+        raise ScenarioError(
+            "need the vehicles' start positions, one per vehicle",
+            source=source,
+            field="initial.positions",
+        )
+    p0 = _matrix(sc.initial.positions, len(sc.initial.positions), dim, "initial.positions", source)
+    if sc.sensing.edges is not None:
+        raise ScenarioError(
+            f"law {sc.law.name!r}: vehicles among stations do not sense each other",
+            source=source,
+            field="sensing.edges",
+        )
+    try:
+        loop, state0 = module.build_world(Stations(stations, velocity), params, p0)
+        noise = {k: v for k, v in sc.sensing.noise.model_dump().items() if v > 0}
+        dropout = {k: v for k, v in sc.sensing.dropout.model_dump().items() if v > 0}
+        if noise or dropout:
+            old = loop.sensor
+            unused = sorted(set(noise) - set(old.kinds))
+            if unused:
+                raise ScenarioError(
+                    f"the law does not measure {unused[0]}",
+                    source=source,
+                    field=f"sensing.noise.{unused[0]}",
+                )
+            kinds = {k: (k in old.kinds) for k in Sensor.KINDS}
+            sensor = Sensor(
+                old.n_agents, (), noise=noise, stations=old.stations, dropout=dropout, **kinds
+            )
+            loop = eqx.tree_at(lambda lp: lp.sensor, loop, sensor)
+    except ScenarioError as err:
+        raise ScenarioError(err.detail, source=source, field=err.field) from None
+    except FormationError as err:
+        raise _as_scenario_error(err, source, "law") from None
+    if sc.simulation.method == "adaptive" and loop.sensor.noisy:
+        raise ScenarioError(
+            "the adaptive solver needs a noise-free sensor: use 'rk4' with noise",
+            source=source,
+            field="simulation.method",
+        )
+    return loop, state0
+
+
+def _build_formation(sc: Scenario, module, params, source: str):
+    """A formation law: the ``[formation]`` and ``[reference]`` tables."""
+    from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
+    from formationkit.references import Reference
+
+    n = _agents(sc, source)
+    dim = sc.formation.dim
     if sc.formation.shape is None:
         raise ScenarioError(
             f"law {sc.law.name!r} needs the desired shape", source=source, field="formation.shape"
@@ -159,13 +260,6 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
 
     sim = sc.simulation
     try:
-        time_grid(0.0, sim.duration, sim.dt, sim.save_dt)
-    except FormationError as err:
-        name, _, detail = str(err).partition(": ")
-        field = {"t1": "simulation.duration"}.get(name, f"simulation.{name}")
-        raise ScenarioError(detail, source=source, field=field) from None
-
-    try:
         extra = {"plant": sc.plant} if getattr(module, "PLANT_FROM_SCENARIO", False) else {}
         loop, state0 = module.build_loop(spec, motion, params, InitialState(p0, v0), **extra)
     except GraphError as err:
@@ -188,18 +282,15 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
             source=source,
             field="simulation.method",
         )
+    if any(v > 0 for v in sc.sensing.dropout.model_dump().values()):
+        raise ScenarioError(
+            f"law {sc.law.name!r} has no station ranges to drop",
+            source=source,
+            field="sensing.dropout",
+        )
     if sc.sensing.edges is not None or any(v > 0 for v in sc.sensing.noise.model_dump().values()):
         loop = _with_sensing(loop, sc, n, source)
-    run_kwargs = dict(
-        t1=sim.duration,
-        dt=sim.dt,
-        method=sim.method,
-        save_dt=sim.save_dt,
-        seed=sc.seed,
-        rtol=sim.rtol,
-        atol=sim.atol,
-    )
-    return Built(loop, state0, run_kwargs)
+    return loop, state0
 
 
 def _with_sensing(loop, sc: Scenario, n: int, source: str):

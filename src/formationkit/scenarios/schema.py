@@ -45,11 +45,20 @@ class Plant(_Strict):
 
 
 class Noise(_Strict):
+    """Standard deviations of the Gaussian noise on each measurement kind."""
+
     own_position: NonNegative = 0.0
     own_velocity: NonNegative = 0.0
     relative_position: NonNegative = 0.0
     distance: NonNegative = 0.0
     neighbour_velocity: NonNegative = 0.0
+    station_range: NonNegative = 0.0
+
+
+class Dropout(_Strict):
+    """Probability that a sample is lost, per row and step."""
+
+    station_range: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
 
 
 class Sensing(_Strict):
@@ -57,6 +66,15 @@ class Sensing(_Strict):
 
     edges: list[tuple[int, int]] | None = None
     noise: Noise = Noise()
+    dropout: Dropout = Dropout()
+
+
+class World(_Strict):
+    """What the vehicles range to besides each other: stations (thesis ch. 5-6), not agents."""
+
+    dim: Literal[2, 3] = 2
+    stations: list[Vector] = Field(min_length=1)
+    station_velocity: Vector | None = None
 
 
 class Law(BaseModel):
@@ -107,6 +125,8 @@ class Outputs(_Strict):
             "prediction_error",
             "formation_totals",
             "parameter_error",
+            "station_path",
+            "station_errors",
         ]
     ] = []
     transient: NonNegative = 10.0
@@ -119,11 +139,12 @@ class Scenario(_Strict):
     description: str = ""
     thesis_figures: list[str] = []
     seed: int = Field(default=0, ge=0)
-    formation: Formation
+    formation: Formation | None = None
+    world: World | None = None
     plant: Plant | None = None
     sensing: Sensing = Sensing()
     law: Law
-    reference: Reference
+    reference: Reference | None = None
     initial: Initial = Initial()
     simulation: Simulation
     outputs: Outputs = Outputs()

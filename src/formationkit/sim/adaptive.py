@@ -1,4 +1,12 @@
-"""The adaptive method: diffrax on a noise-free loop without resets, stopping on divergence."""
+"""The adaptive method: diffrax on a noise-free loop, stopping on divergence.
+
+A law whose jumps are due where a continuous margin reaches zero
+(``Law.locates_resets``: covariance resetting at ``lambda_min(P) = rho_min``,
+(5.16)) runs as a hybrid system: each segment is solved until the margin's
+zero, located by root finding (an event), then the law's ``jump`` is applied
+and the solve restarts from the jumped state, up to ``MAX_JUMPS`` times. Other
+laws with jumps after each step are refused.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +18,9 @@ import numpy as np
 
 from formationkit.errors import FormationError, SimulationError
 from formationkit.sim.scan import _first_bad, _leaf_names
+
+MAX_JUMPS = 100_000
+"""Most located jumps in one adaptive run (a Zeno-like loop of resets stops the run)."""
 
 # An adaptive run stops as diverged once a state entry exceeds this: beyond it squares (norms,
 # distances) overflow, and diffrax would otherwise grind towards the overflow in ever smaller steps.
@@ -30,7 +41,8 @@ def _largest(state):
 
 
 def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
-    if loop.law.has_reset:
+    """Records at ``n_save + 1`` even times, and the number of jumps located (0 without)."""
+    if loop.law.has_reset and not loop.law.locates_resets:
         raise FormationError(
             "method: 'adaptive' cannot apply the law's resets after each step; use 'rk4' "
             "(an adaptive law runs without them with law.resetting = 'none')"
@@ -43,13 +55,26 @@ def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
     ts = jnp.linspace(t0, t1, n_save + 1)
     # A step size collapsing below dtmin ends the solve (instead of grinding to max_steps).
     dtmin = 1e-12 * (t1 - t0)
-    recs, ok, event, message, t_end, bad, biggest = _adaptive_core(
-        loop, state0, key, ts, dt0, rtol, atol, dtmin, solvers[solver]()
-    )
+    if loop.law.locates_resets:
+        recs, ok, event, message, t_end, bad, biggest, jumps = _hybrid_core(
+            loop, state0, key, ts, dt0, rtol, atol, dtmin, solvers[solver]()
+        )
+        jumps = int(jumps)
+        if jumps < 0:
+            raise SimulationError(
+                f"adaptive solver stopped at t = {float(t_end):.6g}: the law's jump did not "
+                f"clear its reset condition, or more than {MAX_JUMPS} jumps were due",
+                time=float(t_end),
+            )
+    else:
+        recs, ok, event, message, t_end, bad, biggest = _adaptive_core(
+            loop, state0, key, ts, dt0, rtol, atol, dtmin, solvers[solver]()
+        )
+        jumps = 0
     names = _leaf_names(state0)
     leaf, agent, kind = (int(v) for v in bad)  # kind: 0 state, 1 rate non-finite, 2 largest
     if bool(ok) and kind == 2:
-        return recs
+        return recs, jumps
     t_end = float(t_end)
     why = "non-finite state" if bool(ok) else diffrax.RESULTS[message]
     if bool(event):
@@ -73,6 +98,117 @@ def _diverged(t, y, args, **kwargs):
     """Event: some state entry is non-finite or larger than ``_DIVERGED``."""
     leaves = jax.tree_util.tree_leaves(y)
     return jnp.any(jnp.array([~jnp.all(jnp.abs(leaf) <= _DIVERGED) for leaf in leaves]))
+
+
+def _margin(loop, key):
+    """The law's reset margin on a state: the event function of a hybrid run."""
+
+    def margin(t, y, args, **kwargs):
+        x, z = y
+        return loop.law.reset_margin(t, loop.observe(t, x), z)
+
+    return margin
+
+
+def _failure(loop, key, t_end, y_end):
+    """``(bad, biggest)`` of a solve that ended at ``(t_end, y_end)``: what went wrong, where.
+
+    ``bad`` = (leaf, agent, kind) with kind 0 (a non-finite state), 1 (a
+    non-finite rate) or 2 (finite: the largest entry, in ``biggest``).
+    """
+    leaf, agent = _first_bad(y_end)
+    rate_leaf, rate_agent = _first_bad(loop.rate(t_end, y_end, key))
+    big_leaf, big_agent, biggest = _largest(y_end)
+    kind = jnp.where(leaf >= 0, 0, jnp.where(rate_leaf >= 0, 1, 2))
+    bad = jnp.stack(
+        [
+            jnp.select([kind == 0, kind == 1], [leaf, rate_leaf], big_leaf),
+            jnp.select([kind == 0, kind == 1], [agent, rate_agent], big_agent),
+            kind,
+        ]
+    )
+    return bad, biggest
+
+
+@eqx.filter_jit
+def _hybrid_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
+    """Segments between located jumps under ``lax.while_loop``; saves merged by time.
+
+    Each segment solves from the current ``(t, y)`` to ``ts[-1]``, stopping at the
+    first zero of the law's reset margin (root finding) or at divergence; its
+    saves at ``ts`` in ``(t, t_event]`` are kept. The jump is applied at the
+    event and the next segment starts from the jumped state.
+    """
+    import optimistix as optx
+
+    term = diffrax.ODETerm(lambda t, y, args: loop.rate(t, y, key))
+    event = diffrax.Event(
+        [_diverged, _margin(loop, key)],
+        root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
+        direction=[None, False],
+    )
+    controller = diffrax.PIDController(rtol=rtol, atol=atol, dtmin=dtmin, force_dtmin=False)
+    n = ts.shape[0]
+    saves0 = jax.tree_util.tree_map(lambda a: jnp.zeros((n, *a.shape), a.dtype), state0)
+
+    def segment(carry):
+        t, y, saves, filled, jumps, _, _ = carry
+        sol = diffrax.diffeqsolve(
+            term,
+            solver,
+            t0=t,
+            t1=ts[-1],
+            dt0=dt0,
+            y0=y,
+            saveat=diffrax.SaveAt(ts=jnp.clip(ts, t, ts[-1]), t1=True),
+            stepsize_controller=controller,
+            max_steps=2_000_000,
+            event=event,
+            throw=False,
+        )
+        t_end = sol.ts[n]
+        y_end = jax.tree_util.tree_map(lambda a: a[n], sol.ys)
+        take = ~filled & (ts <= t_end)
+        saves = jax.tree_util.tree_map(
+            lambda old, new: jnp.where(take.reshape((n,) + (1,) * (old.ndim - 1)), new[:n], old),
+            saves,
+            sol.ys,
+        )
+        reset_due = (sol.result == diffrax.RESULTS.event_occurred) & sol.event_mask[1]
+        x, z = y_end
+        jumped = (x, loop.law.jump(t_end, loop.observe(t_end, x), z))
+        cleared = loop.law.reset_margin(t_end, loop.observe(t_end, x), jumped[1]) > 0
+        y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(reset_due, a, b), jumped, y_end)
+        stuck = reset_due & (~cleared | (jumps >= MAX_JUMPS))
+        go_on = reset_due & ~stuck & (t_end < ts[-1])
+        code = diffrax.RESULTS.where(reset_due, diffrax.RESULTS.successful, sol.result)
+        return (
+            t_end,
+            y_next,
+            saves,
+            filled | take,
+            jnp.where(stuck, -1, jumps + reset_due.astype(jumps.dtype)),
+            code,
+            go_on,
+        )
+
+    carry0 = (
+        ts[0],
+        state0,
+        saves0,
+        jnp.zeros(n, bool),
+        jnp.array(0),
+        diffrax.RESULTS.where(jnp.array(True), diffrax.RESULTS.successful, diffrax.RESULTS.successful),
+        jnp.array(True),
+    )
+    t_end, y_end, saves, filled, jumps, code, _ = jax.lax.while_loop(
+        lambda c: c[-1], segment, carry0
+    )
+    recs = jax.vmap(lambda t, y: loop.record(t, y, key))(ts, saves)
+    ok = (code == diffrax.RESULTS.successful) & jnp.all(filled)
+    event = code == diffrax.RESULTS.event_occurred
+    bad, biggest = _failure(loop, key, t_end, y_end)
+    return recs, ok, event, code, t_end, bad, biggest, jumps
 
 
 @eqx.filter_jit
@@ -101,17 +237,7 @@ def _adaptive_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
     last = jnp.argmax(jnp.where(jnp.isfinite(sol.ts), sol.ts, -jnp.inf))
     t_end = sol.ts[last]
     y_end = jax.tree_util.tree_map(lambda a: a[last], sol.ys)
-    leaf, agent = _first_bad(y_end)
-    rate_leaf, rate_agent = _first_bad(loop.rate(t_end, y_end, key))
-    big_leaf, big_agent, biggest = _largest(y_end)
-    kind = jnp.where(leaf >= 0, 0, jnp.where(rate_leaf >= 0, 1, 2))
-    bad = jnp.stack(
-        [
-            jnp.select([kind == 0, kind == 1], [leaf, rate_leaf], big_leaf),
-            jnp.select([kind == 0, kind == 1], [agent, rate_agent], big_agent),
-            kind,
-        ]
-    )
+    bad, biggest = _failure(loop, key, t_end, y_end)
     ok = sol.result == diffrax.RESULTS.successful
     event = sol.result == diffrax.RESULTS.event_occurred
     return recs, ok, event, sol.result, t_end, bad, biggest

@@ -76,7 +76,7 @@ def simulate(
         key = jax.random.PRNGKey(int(seed))
     names = _leaf_names(state0)
     if method == "adaptive":
-        recs = _run_adaptive(
+        recs, jumps = _run_adaptive(
             loop, state0, key, float(t0), float(t1), float(dt), n_save, rtol, atol, solver
         )
         times = float(t0) + (float(t1) - float(t0)) * np.arange(n_save + 1) / n_save
@@ -99,7 +99,7 @@ def simulate(
         times = float(t0) + float(dt) * steps_per_save * np.arange(n_save + 1)
     meta = {"integrator": method, "dt": float(dt), "seed": int(seed)}
     if method == "adaptive":
-        meta.update(rtol=rtol, atol=atol, solver=solver)
+        meta.update(rtol=rtol, atol=atol, solver=solver, located_jumps=jumps)
     meta.update(attrs or {})
     return Trajectory.from_records(loop, times, recs, meta)
 

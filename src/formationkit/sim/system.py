@@ -24,7 +24,11 @@ class Law(eqx.Module):
 
     n_agents: int = eqx.field(static=True)
     has_reset: ClassVar[bool] = False
-    """Class flag: True for laws whose :meth:`reset` jumps (refused by the adaptive method)."""
+    """Class flag: True for laws whose :meth:`reset` jumps after each fixed step."""
+    locates_resets: ClassVar[bool] = False
+    """Class flag: the law's jumps are due where :meth:`reset_margin` reaches 0, and the
+    adaptive method can locate them as events and apply :meth:`jump` (else it refuses
+    laws with ``has_reset``)."""
 
     def reads(self) -> dict | None:
         """The measurements the law reads: ``{kind: rows}``, or ``None`` for all of them.
@@ -54,6 +58,18 @@ class Law(eqx.Module):
     def reset(self, t, y: Measurements, z):
         """Jumps applied after each integration step (covariance resetting, projection)."""
         return z
+
+    def reset_margin(self, t, y: Measurements, z):
+        """A continuous scalar, positive while no jump is due; a jump is due where it reaches 0.
+
+        Only for laws with ``locates_resets``: the adaptive method locates its zero
+        as an event (root finding in time), applies :meth:`jump` and restarts.
+        """
+        raise NotImplementedError
+
+    def jump(self, t, y: Measurements, z):
+        """The jump applied at a located :meth:`reset_margin` event (default: :meth:`reset`)."""
+        return self.reset(t, y, z)
 
     def record(self, t, y: Measurements, z) -> dict:
         """Named quantities worth saving (e.g. ``zeta``), each with leading agent axis."""

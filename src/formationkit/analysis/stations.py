@@ -1,0 +1,57 @@
+"""The truth of a station-keeping result: where the stations and targets were, and the errors.
+
+The law never sees the stations; the result does, from the loop's sensor (the
+world it ranged to) and the targets it was given, so the thesis's error plots
+(Figs 5.5, 5.7, ...) and the checks of Lemma 5.3.1 are computed here, after the
+run, from the recorded estimates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def with_station_truth(ds, loop):
+    """``ds`` with the stations' and targets' positions and every estimation error.
+
+    Adds ``station_position (time, station, axis)``, ``target (time, agent,
+    axis)`` and, per vehicle over time: ``generator_error`` ``||p_A - p_hat_A||``,
+    ``e_error (agent, pair)`` ``||e_i - e_hat_i||`` with ``e_i = p_i - p_N``,
+    ``p_N_error`` ``||p_N - p_hat_N||``, ``station_error (agent, station)``
+    ``||p_i - p_hat_i||`` and the filter errors ``delta (agent, station)`` of
+    (5.27)-(5.28), ``theta_i^T phi - z_i`` with the true ``theta_i`` (``e_i`` and
+    ``p_N``, or every ``p_i``), which Lemma 5.3.1 (i) says obey ``delta' = -alpha delta``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    t = ds["time"].values
+    stations = np.asarray(jax.vmap(loop.sensor.stations.at)(jnp.asarray(t)))  # (T, M, n)
+    targets = np.asarray(jax.vmap(loop.reference)(jnp.asarray(t)))  # (T, V, n)
+    pos = ds["position"].values
+    p_n = stations[:, -1]
+    e_true = stations[:, :-1] - p_n[:, None]  # (T, M-1, n)
+    out = ds.assign(
+        station_position=(("time", "station", "axis"), stations),
+        target=(("time", "agent", "axis"), targets),
+        generator_error=(("time", "agent"), np.linalg.norm(pos - ds["p_hat_A"].values, axis=-1)),
+        e_error=(
+            ("time", "agent", "pair"),
+            np.linalg.norm(ds["e_hat"].values - e_true[:, None], axis=-1),
+        ),
+        p_N_error=(("time", "agent"), np.linalg.norm(ds["p_hat_N"].values - p_n[:, None], axis=-1)),
+        station_error=(
+            ("time", "agent", "station"),
+            np.linalg.norm(ds["station_estimate"].values - stations[:, None], axis=-1),
+        ),
+    )
+    if loop.law.localiser.parametrisation == "relative":
+        rows = np.concatenate([e_true, p_n[:, None]], axis=1)
+    else:
+        rows = stations
+    delta = np.einsum("tmn,tvn->tvm", rows, ds["phi"].values) - ds["model_output"].values
+    out = out.assign(delta=(("time", "agent", "station"), delta))
+    out = out.assign_coords(station=np.arange(1, stations.shape[1] + 1))
+    if "pair" in out.dims:
+        out = out.assign_coords(pair=np.arange(1, stations.shape[1]))
+    return out

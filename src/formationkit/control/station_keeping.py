@@ -1,0 +1,320 @@
+"""Adaptive station keeping with range-only localisation, thesis section 5.4, (5.32)-(5.35).
+
+Each vehicle A (a single integrator p_A' = u) knows its own position, measures the
+ranges ``d_i`` to M stations it cannot see, and is given the distances ``d_i*``
+that define its target ``p_A*``. It runs
+
+* the localiser of section 5.3 (:class:`RangeLocaliser`): filtered models
+  (5.19)-(5.23), least squares with forgetting, the bounded update and resetting
+  (5.15)-(5.16), (5.21), (5.24), and ``A_hat``, ``b_hat`` of (5.25)-(5.26);
+* the trajectory generator ``p_hat_A' = -A_hat p_hat_A + b_hat`` (5.33), the
+  gradient flow of the estimated radical-axis cost (5.32);
+* the control law (5.34) ``p_A' = p_hat_A' - kappa (p_A - p_hat_A) + f(||D* - D||_inf) sigma_a'``
+  with the dither ``sigma_a' = H(t) sigma_a`` (5.35) (:mod:`formationkit.control.dither`).
+
+Vehicles do not sense each other: each has its own estimator and targets, and
+``check_locality`` finds every vehicle depending on itself alone. The law holds
+``d_i*`` and its own initial guesses, never a station position.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, ClassVar, Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from formationkit.control.dither import DEFAULT_GAIN, DitherGain, DitherMatrix
+from formationkit.errors import FormationError
+from formationkit.linalg import symmetric_eigh, symmetric_eigvalsh
+from formationkit.estimation.localisation import RangeLocaliser
+from formationkit.sensing import Measurements
+from formationkit.sim.system import Law
+
+PLANT = "single_integrator"
+NEEDS = "world"
+"""This law reads the scenario's ``[world]`` table (stations), not a formation."""
+
+_Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+_Fin = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class StationKeepingLaw(Law):
+    """The adaptive law (5.33)-(5.35) on the localiser (5.21), (5.24), (5.25)-(5.26), per vehicle.
+
+    State: the localiser's (``zeta``, ``varphi``, ``theta_hat``, ``P``), the
+    trajectory generator ``p_hat_A`` ``(V, n)`` and the dither ``sigma_a`` ``(V, n)``.
+    Vehicle v reads ``own_position[v]`` and ``station_range`` rows ``v M .. v M + M - 1``.
+    A range that did not arrive (NaN, a dropout) is replaced by the range the
+    vehicle predicts from its own estimates, ``||p_A - p_hat_i||``, and the
+    estimator rows that use it are not updated for that step.
+    """
+
+    localiser: RangeLocaliser
+    d_star: jax.Array
+    kappa: jax.Array
+    H: DitherMatrix
+    f: DitherGain
+    theta_hat0: jax.Array
+    p_hat_A0: jax.Array | None
+    sigma_a0: jax.Array
+    has_reset: ClassVar[bool] = True
+    """P clipped to rho_max, reset at rho_min, estimates projected, after every fixed step."""
+    locates_resets: ClassVar[bool] = True
+    """The adaptive method locates lambda_min(P) = rho_min (5.16) as an event."""
+
+    @property
+    def n_stations(self) -> int:
+        return self.localiser.n_stations
+
+    def reads(self) -> dict:
+        return {"own_position": None, "station_range": None}
+
+    def _ranges(self, y: Measurements, z):
+        """``(d (V, M), received (V, M))``: measured ranges, or predicted where a sample was lost."""
+        return self._ranges_with(y, self.localiser.estimates(z)[0])
+
+    def _ranges_with(self, y: Measurements, theta_hat):
+        d = y.take("station_range", np.arange(self.n_agents * self.n_stations))
+        d = d.reshape(self.n_agents, self.n_stations)
+        received = ~jnp.isnan(d)
+        p = y.take("own_position", np.arange(self.n_agents))
+        guess = self.localiser.station_estimates(theta_hat)
+        predicted = jnp.linalg.norm(p[:, None, :] - guess, axis=-1)
+        return jnp.where(received, d, predicted), received
+
+    def init(self, y0: Measurements):
+        p = y0.take("own_position", np.arange(self.n_agents))
+        d, _ = self._ranges_with(y0, self.theta_hat0)
+        state = self.localiser.init(p, d, self.theta_hat0)
+        p_hat = p if self.p_hat_A0 is None else jnp.broadcast_to(self.p_hat_A0, p.shape)
+        state["p_hat_A"] = jnp.asarray(p_hat, dtype=jnp.float64)
+        state["sigma_a"] = jnp.broadcast_to(self.sigma_a0, p.shape).astype(jnp.float64)
+        return state
+
+    def _parts(self, t, y, z):
+        p = y.take("own_position", np.arange(self.n_agents))
+        d, received = self._ranges(y, z)
+        A_hat, b_hat = self.localiser.system(self.localiser.estimates(z)[0], self.d_star)
+        p_hat_rate = -jnp.einsum("vnm,vm->vn", A_hat, z["p_hat_A"]) + b_hat  # eq. (5.33)
+        sigma_rate = jnp.einsum("nm,vm->vn", self.H(t), z["sigma_a"])  # eq. (5.35)
+        gain = self.f(jnp.max(jnp.abs(self.d_star - d), axis=-1))  # f(||D* - D||_inf)
+        u = (
+            p_hat_rate
+            - self.kappa * (p - z["p_hat_A"])
+            + gain[:, None] * sigma_rate  # eq. (5.34)
+        )
+        return p, d, received, u, p_hat_rate, sigma_rate, gain, A_hat
+
+    def command(self, t, y, z):
+        return self._parts(t, y, z)[3]
+
+    def rate(self, t, y, z):
+        p, d, received, _, p_hat_rate, sigma_rate, _, _ = self._parts(t, y, z)
+        loc = {k: v for k, v in z.items() if k not in ("p_hat_A", "sigma_a")}
+        out = self.localiser.rate(loc, p, d, received)
+        out["p_hat_A"] = p_hat_rate
+        out["sigma_a"] = sigma_rate
+        return out
+
+    def reset(self, t, y, z):
+        return self.localiser.reset(z)
+
+    def reset_margin(self, t, y, z):
+        """``min_v lambda_min(P_v) - rho_min``: the adaptive method's event (5.16); +inf without resets."""
+        return jnp.min(self.localiser.reset_margin(z))
+
+    def jump(self, t, y, z):
+        """The reset of (5.16) at a located event: the vehicles at the bound get ``rho0 I``."""
+        margin = self.localiser.reset_margin(z)
+        due = margin <= jnp.maximum(jnp.min(margin), 0.0) + 1e-9 * self.localiser.estimator.mu
+        return self.localiser.jump(z, due)
+
+    def record(self, t, y, z) -> dict:
+        _, d, _, _, _, _, gain, A_hat = self._parts(t, y, z)
+        theta_hat, P = self.localiser.estimates(z)
+        e_hat, p_hat_n = self.localiser.relative_estimates(theta_hat)
+        model, phi = self.localiser.model(z, y.take("own_position", np.arange(self.n_agents)), d)
+        lam_P = symmetric_eigvalsh(P)
+        return {
+            "p_hat_A": z["p_hat_A"],
+            "e_hat": e_hat,
+            "p_hat_N": p_hat_n,
+            "station_estimate": self.localiser.station_estimates(theta_hat),
+            "sigma_a": z["sigma_a"],
+            "dither_gain": gain,
+            "range": d,
+            "model_output": model,
+            "phi": phi,
+            "P_lambda_min": lam_P[:, 0],
+            "P_lambda_max": lam_P[:, -1],
+            "A_hat_lambda_min": symmetric_eigvalsh(A_hat)[:, 0],
+        }
+
+    def record_dims(self) -> dict:
+        return {
+            "p_hat_A": ("agent", "axis"),
+            "e_hat": ("agent", "pair", "axis"),
+            "p_hat_N": ("agent", "axis"),
+            "station_estimate": ("agent", "station", "axis"),
+            "sigma_a": ("agent", "axis"),
+            "dither_gain": ("agent",),
+            "range": ("agent", "station"),
+            "model_output": ("agent", "station"),
+            "phi": ("agent", "axis"),
+            "P_lambda_min": ("agent",),
+            "P_lambda_max": ("agent",),
+            "A_hat_lambda_min": ("agent",),
+        }
+
+
+class Params(BaseModel):
+    """The ``[law]`` table of ``station_keeping`` (values of the thesis's section 5.5 by default).
+
+    Give the target of each vehicle as ``target_points`` (converted to
+    distances ``d_i*`` from the stations when the scenario is built: the law
+    receives only the distances) or directly as ``target_distances``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    target_points: list[list[_Fin]] | None = None
+    target_distances: list[list[_Fin]] | None = None
+    station_guess: list[list[_Fin]] | list[list[list[_Fin]]]
+    kappa: _Pos = 10.0
+    h: _Fin | list[_Fin] = 1.0
+    rho: _Pos = 0.1
+    sigma_a0: list[_Fin] | list[list[_Fin]] = [2.0, 0.0]
+    dither: str = DEFAULT_GAIN
+    alpha: _Pos = 1.0
+    beta: _Pos = 0.9
+    rho0: _Pos = 10.0
+    rho_min: _Pos = 0.001
+    rho_max: _Pos = 100.0
+    R: _Pos = 5000.0
+    eps_A: _Pos = 0.01
+    parametrisation: Literal["relative", "absolute"] = "relative"
+    filter_start: Literal["zero", "rest"] = "zero"
+    form: Literal["information", "covariance"] = "information"
+    bound_rule: Literal["freeze", "project"] = "freeze"
+    p_hat_A0: list[list[_Fin]] | None = None
+    resetting: bool = True
+
+
+def _per_vehicle(value, n_vehicles: int, shape: tuple, field: str) -> np.ndarray:
+    """``value`` shared by every vehicle (``shape``) or given per vehicle ``(V, *shape)``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == shape:
+        return np.broadcast_to(arr, (n_vehicles, *shape)).copy()
+    if arr.shape == (n_vehicles, *shape):
+        return arr
+    raise FormationError(
+        f"{field}: expected shape {list(shape)} (shared) or {[n_vehicles, *shape]} "
+        f"(one per vehicle), got {list(arr.shape)}"
+    )
+
+
+def target_distances(params: Params, stations: np.ndarray, n_vehicles: int) -> np.ndarray:
+    """``d_i*`` ``(V, M)`` of every vehicle, checked: a point must satisfy them (5.8)."""
+    from formationkit.control.radical_axis import check_distances, distances_to, target_point
+
+    given = [params.target_points is not None, params.target_distances is not None]
+    if sum(given) != 1:
+        raise FormationError(
+            "law.target_points: give exactly one of target_points and target_distances"
+        )
+    m = stations.shape[0]
+    if params.target_points is not None:
+        pts = _per_vehicle(params.target_points, n_vehicles, (stations.shape[1],), "law.target_points")
+        return np.stack([distances_to(p, stations) for p in pts])
+    d = np.asarray(params.target_distances, dtype=float)
+    if d.ndim != 2 or d.shape[0] != n_vehicles:
+        raise FormationError(
+            f"law.target_distances: need one list of {m} distances per vehicle "
+            f"({n_vehicles} vehicles), got shape {list(d.shape)}"
+        )
+    for v in range(n_vehicles):
+        field = f"law.target_distances[{v}]"
+        check_distances(d[v], m, field=field)
+        target_point(stations, d[v], field=field)  # refuses distances no point satisfies
+    return d
+
+
+def build_world(world, params: Params, positions: np.ndarray):
+    """``(ClosedLoop, state0)`` of ``station_keeping`` for vehicles at ``positions`` ``(V, n)``.
+
+    ``world`` is a :class:`formationkit.world.Stations`; the loop's sensor ranges
+    to it; the loop records ``tracking_error = ||p_A - p_A*(t)||``, with
+    ``p_A*(t)`` moving with the stations when they drift.
+    """
+    from formationkit.control.radical_axis import check_stations, target_point
+    from formationkit.dynamics.integrators import SingleIntegrator
+    from formationkit.sensing import Sensor
+    from formationkit.sim.system import ClosedLoop
+
+    stations = check_stations(np.asarray(world.positions), field="world.stations")
+    n_vehicles, dim = positions.shape
+    m = stations.shape[0]
+    d_star = target_distances(params, stations, n_vehicles)
+    targets = np.stack([target_point(stations, d) for d in d_star])
+    localiser = RangeLocaliser(
+        dim,
+        m,
+        alpha=params.alpha,
+        beta=params.beta,
+        rho0=params.rho0,
+        rho_min=params.rho_min,
+        rho_max=params.rho_max,
+        radius=params.R,
+        eps_A=params.eps_A,
+        parametrisation=params.parametrisation,
+        filter_start=params.filter_start,
+        form=params.form,
+        resetting=params.resetting,
+        bound_rule=params.bound_rule,
+    )
+    guess = _per_vehicle(params.station_guess, n_vehicles, (m, dim), "law.station_guess")
+    theta0 = localiser.rows_from_positions(guess)
+    norms = np.linalg.norm(theta0, axis=-1)
+    if np.any(norms > params.R):
+        v, i = np.unravel_index(int(np.argmax(norms)), norms.shape)
+        raise FormationError(
+            f"law.R: R = {params.R:g} is smaller than ||theta_hat(0)|| = {norms[v, i]:.6g} "
+            f"(vehicle {v + 1}, row {i + 1}); the estimates must start in the ball (5.14)"
+        )
+    p_hat0 = None
+    if params.p_hat_A0 is not None:
+        p_hat0 = jnp.asarray(_per_vehicle(params.p_hat_A0, n_vehicles, (dim,), "law.p_hat_A0"))
+    sigma0 = _per_vehicle(params.sigma_a0, n_vehicles, (dim,), "law.sigma_a0")
+    if np.any(np.linalg.norm(sigma0, axis=-1) == 0):
+        raise FormationError("law.sigma_a0: must be nonzero (Assumption 5.4.2 iii)")
+    law = StationKeepingLaw(
+        n_agents=n_vehicles,
+        localiser=localiser,
+        d_star=jnp.asarray(d_star),
+        kappa=jnp.asarray(float(params.kappa)),
+        H=DitherMatrix(dim, params.h, params.rho),
+        f=DitherGain(params.dither),
+        theta_hat0=jnp.asarray(theta0),
+        p_hat_A0=p_hat0,
+        sigma_a0=jnp.asarray(sigma0),
+    )
+    sensor = Sensor(
+        n_vehicles, (), own_position=True, relative_position=False, distance=False, stations=world
+    )
+    reference = StationTargets(jnp.asarray(targets), world.velocity)
+    loop = ClosedLoop(SingleIntegrator(n_vehicles, dim), sensor, law, reference=reference)
+    return loop, loop.initial_state(loop.plant.initial_state(jnp.asarray(positions)))
+
+
+class StationTargets(eqx.Module):
+    """``p_A*(t)`` of every vehicle ``(V, n)``: the targets, drifting with the stations."""
+
+    targets: jax.Array
+    velocity: jax.Array
+
+    def __call__(self, t):
+        return self.targets + jnp.asarray(t, dtype=self.targets.dtype) * self.velocity

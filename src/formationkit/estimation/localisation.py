@@ -1,0 +1,293 @@
+"""Range-only localisation of stations by a vehicle that knows its own position, thesis section 5.3.
+
+For a vehicle at ``p_A`` measuring ranges ``d_i = ||p_A - p_i||`` to M stations,
+``1/2 d/dt (||p_A||^2 - d_i^2) = p_i^T p_A'`` (5.10). Filtering both sides by
+``s / (s + alpha)`` gives linear parametric models with a shared regressor
+
+    phi = s/(s+alpha) [p_A]                                   (5.13)
+    z_i  = s/(s+alpha) [(||p_A||^2 - d_i^2) / 2] = p_i^T phi  (5.11)-(5.12), (5.22)-(5.23)
+    z_iN = s/(s+alpha) [(d_N^2 - d_i^2) / 2]     = e_i^T phi  (5.18)-(5.20)
+
+(read (5.12) with ``p_A^T p_A``, as (5.23) does), exact up to the filter error
+``delta_i`` with ``delta_i' = -alpha delta_i`` (Lemma 5.3.1 i). One least-squares
+estimator with forgetting (:class:`LeastSquares`, (5.14)-(5.16), (5.21), (5.24))
+fits every row: ``"absolute"`` estimates every ``p_i`` (5.14); ``"relative"``
+estimates ``e_i = p_i - p_N`` for i < N and ``p_N`` (5.21), (5.24), the thesis's
+choice for section 5.4. :meth:`RangeLocaliser.system` gives the regularised
+``A_hat``, ``b_hat`` of (5.25)-(5.26).
+
+All arrays carry a leading vehicle axis ``V``; the state is a dict of
+``zeta`` ``(V, M, 1)``, ``varphi`` ``(V, n, 1)`` (filter states ``alpha zeta``,
+``alpha varphi``) and the estimator's: ``theta_hat`` ``(V, M, n)`` and ``P``
+``(V, n, n)`` (``form="covariance"``), or ``r = Q theta_hat`` and ``Q = P^-1``
+(``form="information"``, the default: the same estimator without the stiffness
+of ``P phi phi^T``, :meth:`LeastSquares.information_rate`).
+:meth:`RangeLocaliser.estimates` gives ``(theta_hat, P)`` of either.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from formationkit.errors import FormationError
+from formationkit.linalg import symmetric_eigh, symmetric_eigvalsh
+from formationkit.estimation.filters import LowPassFilter
+from formationkit.estimation.least_squares import LeastSquares
+from formationkit.estimation.projection import BallSet
+
+PARAMETRISATIONS = ("relative", "absolute")
+FILTER_STARTS = ("zero", "rest")
+FORMS = ("information", "covariance")
+
+
+class RangeLocaliser(eqx.Module):
+    """Filtered models (5.11)-(5.13), (5.19)-(5.23) and the LS localiser (5.14)-(5.16), (5.21), (5.24).
+
+    Parameters
+    ----------
+    dim, n_stations:
+        n (2 or 3) and M > n.
+    alpha:
+        The filter pole ``alpha > 0`` of (5.12)-(5.13) (the thesis gives none).
+    beta, rho0, rho_min, rho_max:
+        Forgetting factor and covariance bounds of (5.15)-(5.16):
+        ``0 < rho_min < rho0 <= rho_max``.
+    radius:
+        R of the projection ``||theta_hat_i|| <= R`` (Assumption 5.3.1).
+    eps_A:
+        The regularisation floor of (5.25).
+    parametrisation:
+        ``"relative"`` (e_i and p_N, (5.21), (5.24)) or ``"absolute"`` (every p_i, (5.14)).
+    filter_start:
+        ``"zero"``: the filter states start at 0 (the thesis's arbitrary choice,
+        so ``delta_i(0) != 0``); ``"rest"``: at rest on the first sample, so the
+        models are exact from ``t = 0`` (``delta_i = 0``).
+    form:
+        The estimator's state: ``"information"`` (``Q = P^-1``, ``r = Q theta_hat``;
+        stable at steps where the covariance form is not) or ``"covariance"``
+        (``theta_hat``, ``P`` as printed in (5.14)-(5.15)).
+    resetting:
+        The reset of (5.16) on (default) or off.
+    bound_rule:
+        ``"freeze"`` (5.15 as printed) or ``"project"``: :class:`LeastSquares`.
+
+    Raises
+    ------
+    FormationError
+        Naming the field (``law.alpha``, ``law.beta``, ``law.rho0``, ...) and the value.
+    """
+
+    estimator: LeastSquares
+    filt: LowPassFilter
+    eps_A: object
+    dim: int = eqx.field(static=True)
+    n_stations: int = eqx.field(static=True)
+    parametrisation: str = eqx.field(static=True, default="relative")
+    filter_start: str = eqx.field(static=True, default="zero")
+    form: str = eqx.field(static=True, default="information")
+
+    def __init__(
+        self,
+        dim: int,
+        n_stations: int,
+        *,
+        alpha=1.0,
+        beta=0.9,
+        rho0=10.0,
+        rho_min=0.001,
+        rho_max=100.0,
+        radius=5000.0,
+        eps_A=0.01,
+        parametrisation: str = "relative",
+        filter_start: str = "zero",
+        form: str = "information",
+        resetting: bool = True,
+        bound_rule: str = "freeze",
+    ):
+        def positive(name, value):
+            v = float(value)
+            if not np.isfinite(v) or v <= 0:
+                raise FormationError(f"law.{name}: must be a finite number > 0, got {value!r}")
+            return v
+
+        alpha, beta = positive("alpha", alpha), positive("beta", beta)
+        rho0, rho_min = positive("rho0", rho0), positive("rho_min", rho_min)
+        rho_max, radius = positive("rho_max", rho_max), positive("R", radius)
+        eps_A = positive("eps_A", eps_A)
+        if not rho_min < rho0 <= rho_max:
+            raise FormationError(
+                f"law.rho0: must lie in (rho_min, rho_max] = ({rho_min:g}, {rho_max:g}], "
+                f"got {rho0:g}"
+            )
+        if parametrisation not in PARAMETRISATIONS:
+            raise FormationError(
+                f"law.parametrisation: must be one of {PARAMETRISATIONS}, got {parametrisation!r}"
+            )
+        if filter_start not in FILTER_STARTS:
+            raise FormationError(
+                f"law.filter_start: must be one of {FILTER_STARTS}, got {filter_start!r}"
+            )
+        if form not in FORMS:
+            raise FormationError(f"law.form: must be one of {FORMS}, got {form!r}")
+        if n_stations <= dim:
+            raise FormationError(
+                f"stations: {dim}D station keeping needs more than {dim} stations, got {n_stations}"
+            )
+        self.estimator = LeastSquares(
+            mu=rho_min,
+            P0=rho0,
+            projection=BallSet(np.zeros(dim), radius),
+            reset_to="P0" if resetting else "none",
+            normalised=False,  # (5.14): P (z - z_hat) phi, no normalisation
+            forgetting=beta,
+            rho_max=rho_max,
+            weighted_projection=False,  # the operator printed under (5.16)
+            layout="vector",
+            bound_rule=bound_rule,
+        )
+        self.filt = LowPassFilter(1, alpha)
+        self.eps_A = jnp.asarray(eps_A)
+        self.dim = int(dim)
+        self.n_stations = int(n_stations)
+        self.parametrisation = parametrisation
+        self.filter_start = filter_start
+        self.form = form
+
+    @property
+    def radius(self):
+        return self.estimator.projection.radius
+
+    # ------------------------------------------------------------------ signals
+    def signals(self, p, ranges):
+        """The unfiltered left sides ``w`` ``(V, M)`` of (5.10), (5.17)-(5.18).
+
+        ``"relative"``: ``w_i = (d_N^2 - d_i^2) / 2`` for i < N and
+        ``w_N = (||p_A||^2 - d_N^2) / 2``; ``"absolute"``: ``w_i = (||p_A||^2 - d_i^2) / 2``.
+        """
+        d2 = ranges**2
+        own = 0.5 * (jnp.sum(p * p, axis=-1)[:, None] - d2)  # (5.10): (||p_A||^2 - d_i^2) / 2
+        if self.parametrisation == "absolute":
+            return own
+        pairs = 0.5 * (d2[:, -1:] - d2[:, :-1])  # (5.18): (d_N^2 - d_i^2) / 2
+        return jnp.concatenate([pairs, own[:, -1:]], axis=-1)
+
+    def init(self, p0, ranges0, theta_hat0):
+        """Initial state from the first position ``(V, n)``, ranges ``(V, M)`` and estimates.
+
+        ``theta_hat0`` ``(V, M, n)`` holds the rows this localiser estimates
+        (:meth:`rows_from_positions` turns station guesses into them).
+        """
+        theta, P = self.estimator.init(theta_hat0)
+        w = self.signals(p0, ranges0)
+        if self.filter_start == "rest":
+            zeta, varphi = self.filt.init(w), self.filt.init(p0)
+        else:
+            zeta = self.filt.init(shape=w.shape)
+            varphi = self.filt.init(shape=p0.shape)
+        return {"zeta": zeta, "varphi": varphi, **self._pack(theta, P)}
+
+    def _pack(self, theta, P) -> dict:
+        if self.form == "covariance":
+            return {"theta_hat": theta, "P": P}
+        r, Q = self.estimator.information_state(theta, P)
+        return {"r": r, "Q": Q}
+
+    def estimates(self, state):
+        """``(theta_hat (V, M, n), P (V, n, n))`` of the state, in either form."""
+        if self.form == "covariance":
+            return state["theta_hat"], state["P"]
+        return self.estimator.from_information(state["r"], state["Q"])
+
+    def rows_from_positions(self, station_guess):
+        """``theta_hat`` rows from guesses of every station ``(V, M, n)``: e_i = p_i - p_N, p_N."""
+        g = np.asarray(station_guess, dtype=float)
+        if self.parametrisation == "absolute":
+            return g
+        return np.concatenate([g[:, :-1] - g[:, -1:], g[:, -1:]], axis=1)
+
+    def model(self, state, p, ranges):
+        """``(z, phi)``: the filtered models, ``(V, M)`` and ``(V, n)``, (5.12)-(5.13), (5.20), (5.23)."""
+        z = self.filt.washout(state["zeta"], self.signals(p, ranges))  # z = zeta'
+        phi = self.filt.washout(state["varphi"], p)  # phi = varphi'
+        return z, phi
+
+    def rate(self, state, p, ranges, received=None):
+        """d(state)/dt: the filters and the LS update (5.14)-(5.15) / (5.21), (5.24).
+
+        ``received`` ``(V, M)`` booleans (default all True): a station whose range
+        did not arrive contributes no update to the rows that use it.
+        """
+        z, phi = self.model(state, p, ranges)
+        update = None
+        if received is not None:
+            update = received
+            if self.parametrisation == "relative":  # row i < N uses d_i and d_N
+                update = received & received[:, -1:]
+        filters = {
+            "zeta": self.filt.rate(state["zeta"], self.signals(p, ranges)),
+            "varphi": self.filt.rate(state["varphi"], p),
+        }
+        if self.form == "covariance":
+            dtheta, dP = self.estimator.rate(state["theta_hat"], state["P"], z, phi, update)
+            return {**filters, "theta_hat": dtheta, "P": dP}
+        dr, dQ = self.estimator.information_rate(state["r"], state["Q"], z, phi, update)
+        return {**filters, "r": dr, "Q": dQ}
+
+    def reset(self, state):
+        """After a step: P clipped to rho_max, reset to rho0 I at lambda_min = rho_min (5.16),
+        estimates projected into the ball of radius R."""
+        if self.form == "covariance":
+            theta, P = self.estimator.reset(state["theta_hat"], state["P"])
+            return {**state, "theta_hat": theta, "P": P}
+        r, Q = self.estimator.information_reset(state["r"], state["Q"])
+        return {**state, "r": r, "Q": Q}
+
+    def reset_margin(self, state):
+        """``lambda_min(P) - rho_min`` per vehicle ``(V,)``: the reset of (5.16) is due at 0
+        (+inf when resetting is off)."""
+        if not self.estimator.resets:
+            return jnp.full(state["zeta"].shape[:1], jnp.inf)
+        if self.form == "covariance":
+            return self.estimator.reset_margin(state["P"])
+        return self.estimator.information_margin(state["Q"])
+
+    def jump(self, state, due):
+        """The reset of (5.16) for the vehicles ``due`` ``(V,)``."""
+        if self.form == "covariance":
+            theta, P = self.estimator.reset_now(state["theta_hat"], state["P"], due)
+            return {**state, "theta_hat": theta, "P": P}
+        r, Q = self.estimator.information_reset(state["r"], state["Q"], due)
+        return {**state, "r": r, "Q": Q}
+
+    # ---------------------------------------------------------------- estimates
+    def relative_estimates(self, theta_hat):
+        """``(e_hat (V, M-1, n), p_hat_N (V, n))`` from the estimated rows."""
+        if self.parametrisation == "absolute":
+            return theta_hat[:, :-1] - theta_hat[:, -1:], theta_hat[:, -1]
+        return theta_hat[:, :-1], theta_hat[:, -1]
+
+    def station_estimates(self, theta_hat):
+        """Every ``p_hat_i`` ``(V, M, n)``: ``p_hat_N + e_hat_i`` and ``p_hat_N``."""
+        if self.parametrisation == "absolute":
+            return theta_hat
+        p_n = theta_hat[:, -1:]
+        return jnp.concatenate([theta_hat[:, :-1] + p_n, p_n], axis=1)
+
+    def system(self, theta_hat, d_star):
+        """``(A_hat, b_hat)`` of (5.25)-(5.26), ``(V, n, n)`` and ``(V, n)``.
+
+        ``Z_hat_i = e_hat_i^T xi_hat_i = e_hat_i^T p_hat_N + (||e_hat_i||^2 + d_N*^2 - d_i*^2) / 2``,
+        the product ``a_hat_i ||e_hat_i||^2`` written out so that no ``e_hat_i = 0``
+        divides; ``A_hat = E_hat E_hat^T`` raised to ``lambda_min >= eps_A``.
+        """
+        e_hat, p_n = self.relative_estimates(theta_hat)
+        a_num = 0.5 * (jnp.sum(e_hat**2, -1) + d_star[:, -1:] ** 2 - d_star[:, :-1] ** 2)
+        z_hat = jnp.einsum("vin,vn->vi", e_hat, p_n) + a_num  # Z_hat_i = e_hat_i^T xi_hat_i
+        EEt = jnp.einsum("vin,vim->vnm", e_hat, e_hat)  # E_hat E_hat^T
+        lam = symmetric_eigvalsh(EEt)[:, 0]
+        lift = jnp.maximum(self.eps_A - lam, 0.0)  # eq. (5.25)
+        A_hat = EEt + lift[:, None, None] * jnp.eye(self.dim)
+        b_hat = jnp.einsum("vin,vi->vn", e_hat, z_hat)  # eq. (5.26): b_hat = E_hat Z_hat
+        return A_hat, b_hat

@@ -1,0 +1,116 @@
+"""Figures of station-keeping results (thesis Figs 5.4-5.15) and of the cost comparison.
+
+``plot_station_path``: the vehicles' paths with the stations and targets (2D, or
+3D axes for a 3D result), as the thesis's odd-numbered figures; ``plot_station_errors``:
+``||p_A - p_A*||``, ``||p_A - p_hat_A||``, ``||e_i - e_hat_i||`` and
+``||p_N - p_hat_N||`` over time (log axes), as its even-numbered ones;
+``plot_end_map``: where the gradient laws (5.6) and (5.9) end from a grid of starts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formationkit.plotting.figures import _plt
+
+
+def plot_station_path(ds, title: str | None = None):
+    """Paths of the vehicles (start circle, end square), stations (triangles), targets (stars)."""
+    plt = _plt()
+    pos = ds["position"].values
+    stations = ds["station_position"].values
+    targets = ds["target"].values
+    three_d = pos.shape[-1] == 3
+    fig = plt.figure(figsize=(7.5, 6))
+    ax = fig.add_subplot(projection="3d") if three_d else fig.add_subplot()
+    colors = plt.get_cmap("tab10")
+    for k, agent in enumerate(ds["agent"].values):
+        c = colors(k % 10)
+        ax.plot(*pos[:, k].T, color=c, lw=0.9, label=f"vehicle {int(agent)}")
+        ax.plot(*pos[0, k][:, None], "o", color=c, ms=5)
+        ax.plot(*pos[-1, k][:, None], "s", color=c, ms=5)
+        ax.plot(*targets[-1, k][:, None], "*", color="black", ms=12)
+    moved = np.abs(stations[-1] - stations[0]).max() > 0
+    if moved:
+        for i in range(stations.shape[1]):
+            ax.plot(*stations[:, i].T, ":", color="tab:red", lw=0.8)
+    ax.plot(*stations[-1].T, "^", color="tab:red", ms=9, label="stations" + (" (at the end)" if moved else ""))
+    for i, p in enumerate(stations[-1], start=1):
+        ax.text(*p, f" $S_{i}$", color="tab:red")
+    ax.plot([], [], "*", color="black", ms=10, label="target $p_A^*$")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    if three_d:
+        ax.set_zlabel("z")
+    else:
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title or "Vehicle paths with the stations and the target (circle: start, square: end)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_station_errors(ds, title: str | None = None):
+    """Four panels over time, log axes: the target, generator and localisation errors."""
+    plt = _plt()
+    t = ds["time"].values
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    panels = [
+        ("tracking_error", r"$\|p_A - p_A^*\|$"),
+        ("generator_error", r"$\|p_A - \hat p_A\|$"),
+        ("e_error", r"$\|e_i - \hat e_i\|$"),
+        ("p_N_error", r"$\|p_N - \hat p_N\|$"),
+    ]
+    for ax, (name, label) in zip(axes, panels, strict=True):
+        values = ds[name].values.reshape(t.size, -1)
+        for k in range(values.shape[1]):
+            tag = _label(ds, name, k)
+            ax.semilogy(t, np.maximum(values[:, k], 1e-12), lw=0.9, label=tag)
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+        if values.shape[1] > 1 and values.shape[1] <= 10:
+            ax.legend(loc="upper right", fontsize=7, ncol=min(values.shape[1], 5))
+    axes[0].axhline(0.05, color="gray", ls=":", lw=0.8)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title(title or "Target, trajectory-generator and localisation errors")
+    fig.tight_layout()
+    return fig
+
+
+def _label(ds, name: str, k: int) -> str:
+    dims = ds[name].dims[1:]
+    if dims == ("agent", "pair"):
+        n_pairs = ds.sizes["pair"]
+        return f"vehicle {k // n_pairs + 1}, i = {k % n_pairs + 1}"
+    return f"vehicle {k + 1}"
+
+
+def plot_end_map(starts, ends, target, stations, title: str):
+    """Where a gradient law ends from each start: distance ``||end - p_A*||`` coloured on the grid.
+
+    ``starts`` ``(K, 2)``, ``ends`` ``(K, 2)``; a start whose end is within 1e-3 of
+    ``target`` is marked reached.
+    """
+    plt = _plt()
+    starts, ends = np.asarray(starts), np.asarray(ends)
+    miss = np.linalg.norm(ends - target, axis=-1)
+    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    reached = miss < 1e-3
+    ax.scatter(*starts[reached].T, s=6, color="tab:green", label="ends at $p_A^*$")
+    if np.any(~reached):
+        sc = ax.scatter(
+            *starts[~reached].T, s=6, c=miss[~reached], cmap="magma_r", label="ends elsewhere"
+        )
+        fig.colorbar(sc, ax=ax, label=r"$\|p_{end} - p_A^*\|$")
+        ax.scatter(*ends[~reached].T, s=30, marker="x", color="black", label="false minima")
+    ax.plot(*np.asarray(stations).T, "^", color="tab:red", ms=9, label="stations")
+    ax.plot(*target, "*", color="black", ms=14, label="target")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="lower left", fontsize=7)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+STATION_FIGURES = {"station_path": plot_station_path, "station_errors": plot_station_errors}
