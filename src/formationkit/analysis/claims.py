@@ -368,6 +368,15 @@ def _register_chapter4() -> None:
 _register_chapter4()
 
 
+def _register_chapter5() -> None:
+    from formationkit.analysis.claims_ch5 import CLAIMS_CH5
+
+    CLAIMS.update(CLAIMS_CH5)
+
+
+_register_chapter5()
+
+
 def check_claims(name: str, ds, transient: float) -> list[Claim]:
     """The claims of built-in scenario ``name`` checked on its result (``[]`` if it has none)."""
     check = CLAIMS.get(name)

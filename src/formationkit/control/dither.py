@@ -118,7 +118,7 @@ class DitherGain(eqx.Module):
     """``f`` of (5.34) from an expression of ``x``, checked against Assumption 5.4.1.
 
     The check samples ``x`` at 0 and on ``[1e-6, 1e6]`` (400 points, log-spaced):
-    ``f(0) = 0``; ``f(x) <= x``; ``f`` strictly increasing up to ``x = 10`` and
+    ``f(0) = 0``; ``f(x) <= x``; ``f`` strictly increasing up to ``x = 1`` and
     not decreasing beyond (a bounded f saturates in floating point);
     bounded, read as ``f(1e6) - f(1e3) <= 0.01 max(1, f(1e3))`` (``tanh``,
     ``x/(1+x)`` and ``atan`` pass, ``log(1+x)`` does not); finite everywhere.
@@ -154,7 +154,7 @@ class DitherGain(eqx.Module):
             k = int(np.flatnonzero(above)[0]) + 1
             raise fail(f"f({xs[k]:.3g}) = {fx[k]:.6g} > x")
         steps = np.diff(fx)
-        early = xs[1:] <= 10.0
+        early = xs[1:] <= 1.0
         if np.any(steps[early] <= 0) or np.any(steps < 0):
             k = int(np.flatnonzero((steps <= 0) & early | (steps < 0))[0])
             raise fail(f"not increasing between x = {xs[k]:.3g} and {xs[k + 1]:.3g}")

@@ -48,9 +48,9 @@ class StationKeepingLaw(Law):
     State: the localiser's (``zeta``, ``varphi``, ``theta_hat``, ``P``), the
     trajectory generator ``p_hat_A`` ``(V, n)`` and the dither ``sigma_a`` ``(V, n)``.
     Vehicle v reads ``own_position[v]`` and ``station_range`` rows ``v M .. v M + M - 1``.
-    A range that did not arrive (NaN, a dropout) is replaced by the range the
-    vehicle predicts from its own estimates, ``||p_A - p_hat_i||``, and the
-    estimator rows that use it are not updated for that step.
+    A range that did not arrive (NaN, a dropout) is replaced by the last one
+    received (a zero-order hold, the state ``range_held``, renewed after every
+    step), and the estimator rows that use it are not updated for that step.
     """
 
     localiser: RangeLocaliser
@@ -73,26 +73,26 @@ class StationKeepingLaw(Law):
     def reads(self) -> dict:
         return {"own_position": None, "station_range": None}
 
-    def _ranges(self, y: Measurements, z):
-        """``(d (V, M), received (V, M))``: measured ranges, or predicted where a sample was lost."""
-        return self._ranges_with(y, self.localiser.estimates(z)[0])
-
-    def _ranges_with(self, y: Measurements, theta_hat):
+    def _measured(self, y: Measurements):
+        """``(d (V, M), received (V, M))``: the ranges of this sample, NaN where lost."""
         d = y.take("station_range", np.arange(self.n_agents * self.n_stations))
         d = d.reshape(self.n_agents, self.n_stations)
-        received = ~jnp.isnan(d)
-        p = y.take("own_position", np.arange(self.n_agents))
-        guess = self.localiser.station_estimates(theta_hat)
-        predicted = jnp.linalg.norm(p[:, None, :] - guess, axis=-1)
-        return jnp.where(received, d, predicted), received
+        return d, ~jnp.isnan(d)
+
+    def _ranges(self, y: Measurements, z):
+        """``(d, received)``: this sample's ranges, the last received one where a sample was lost."""
+        d, received = self._measured(y)
+        return jnp.where(received, d, z["range_held"]), received
 
     def init(self, y0: Measurements):
         p = y0.take("own_position", np.arange(self.n_agents))
-        d, _ = self._ranges_with(y0, self.theta_hat0)
+        d, _ = self._measured(y0)  # the first sample: noise-free
         state = self.localiser.init(p, d, self.theta_hat0)
+        state["range_held"] = d
         p_hat = p if self.p_hat_A0 is None else jnp.broadcast_to(self.p_hat_A0, p.shape)
         state["p_hat_A"] = jnp.asarray(p_hat, dtype=jnp.float64)
         state["sigma_a"] = jnp.broadcast_to(self.sigma_a0, p.shape).astype(jnp.float64)
+        state["resets"] = jnp.zeros(p.shape[:1])  # covariance resets (5.16) so far, per vehicle
         return state
 
     def _parts(self, t, y, z):
@@ -114,14 +114,23 @@ class StationKeepingLaw(Law):
 
     def rate(self, t, y, z):
         p, d, received, _, p_hat_rate, sigma_rate, _, _ = self._parts(t, y, z)
-        loc = {k: v for k, v in z.items() if k not in ("p_hat_A", "sigma_a")}
-        out = self.localiser.rate(loc, p, d, received)
+        out = self.localiser.rate(self._localiser_state(z), p, d, received)
         out["p_hat_A"] = p_hat_rate
         out["sigma_a"] = sigma_rate
+        out["resets"] = jnp.zeros_like(z["resets"])
+        out["range_held"] = jnp.zeros_like(z["range_held"])
         return out
 
+    @staticmethod
+    def _localiser_state(z):
+        own = ("p_hat_A", "sigma_a", "resets", "range_held")
+        return {k: v for k, v in z.items() if k not in own}
+
     def reset(self, t, y, z):
-        return self.localiser.reset(z)
+        due = self.localiser.reset_margin(z) < 0
+        new = self.localiser.reset(self._localiser_state(z))
+        held, _ = self._ranges(y, z)  # a received sample replaces the held one
+        return {**z, **new, "resets": z["resets"] + due, "range_held": held}
 
     def reset_margin(self, t, y, z):
         """``min_v lambda_min(P_v) - rho_min``: the adaptive method's event (5.16); +inf without resets."""
@@ -131,10 +140,11 @@ class StationKeepingLaw(Law):
         """The reset of (5.16) at a located event: the vehicles at the bound get ``rho0 I``."""
         margin = self.localiser.reset_margin(z)
         due = margin <= jnp.maximum(jnp.min(margin), 0.0) + 1e-9 * self.localiser.estimator.mu
-        return self.localiser.jump(z, due)
+        new = self.localiser.jump(self._localiser_state(z), due)
+        return {**z, **new, "resets": z["resets"] + due}
 
     def record(self, t, y, z) -> dict:
-        _, d, _, _, _, _, gain, A_hat = self._parts(t, y, z)
+        _, d, received, _, _, _, gain, A_hat = self._parts(t, y, z)
         theta_hat, P = self.localiser.estimates(z)
         e_hat, p_hat_n = self.localiser.relative_estimates(theta_hat)
         model, phi = self.localiser.model(z, y.take("own_position", np.arange(self.n_agents)), d)
@@ -147,11 +157,13 @@ class StationKeepingLaw(Law):
             "sigma_a": z["sigma_a"],
             "dither_gain": gain,
             "range": d,
+            "range_received": received.astype(jnp.float64),
             "model_output": model,
             "phi": phi,
             "P_lambda_min": lam_P[:, 0],
             "P_lambda_max": lam_P[:, -1],
             "A_hat_lambda_min": symmetric_eigvalsh(A_hat)[:, 0],
+            "resets": z["resets"],
         }
 
     def record_dims(self) -> dict:
@@ -163,11 +175,13 @@ class StationKeepingLaw(Law):
             "sigma_a": ("agent", "axis"),
             "dither_gain": ("agent",),
             "range": ("agent", "station"),
+            "range_received": ("agent", "station"),
             "model_output": ("agent", "station"),
             "phi": ("agent", "axis"),
             "P_lambda_min": ("agent",),
             "P_lambda_max": ("agent",),
             "A_hat_lambda_min": ("agent",),
+            "resets": ("agent",),
         }
 
 
@@ -199,7 +213,6 @@ class Params(BaseModel):
     parametrisation: Literal["relative", "absolute"] = "relative"
     filter_start: Literal["zero", "rest"] = "zero"
     form: Literal["information", "covariance"] = "information"
-    bound_rule: Literal["freeze", "project"] = "freeze"
     p_hat_A0: list[list[_Fin]] | None = None
     resetting: bool = True
 
@@ -274,7 +287,6 @@ def build_world(world, params: Params, positions: np.ndarray):
         filter_start=params.filter_start,
         form=params.form,
         resetting=params.resetting,
-        bound_rule=params.bound_rule,
     )
     guess = _per_vehicle(params.station_guess, n_vehicles, (m, dim), "law.station_guess")
     theta0 = localiser.rows_from_positions(guess)
@@ -285,6 +297,7 @@ def build_world(world, params: Params, positions: np.ndarray):
             f"law.R: R = {params.R:g} is smaller than ||theta_hat(0)|| = {norms[v, i]:.6g} "
             f"(vehicle {v + 1}, row {i + 1}); the estimates must start in the ball (5.14)"
         )
+    localiser.check_estimates(theta0)
     p_hat0 = None
     if params.p_hat_A0 is not None:
         p_hat0 = jnp.asarray(_per_vehicle(params.p_hat_A0, n_vehicles, (dim,), "law.p_hat_A0"))

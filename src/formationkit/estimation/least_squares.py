@@ -25,7 +25,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
-from formationkit.linalg import small_inverse, symmetric_eigh, symmetric_eigvalsh
+from formationkit.linalg import (
+    extreme_eigenpair,
+    small_inverse,
+    symmetric_eigh,
+    symmetric_eigvalsh,
+)
 from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet
 
 RESET_TARGETS = ("mu", "P0", "none")
@@ -71,14 +76,11 @@ class LeastSquares(eqx.Module):
     rho_max:
         Upper bound of (5.15) (default ``inf``: unbounded). :meth:`reset` clips
         the eigenvalues of ``P`` to ``rho_max`` after each step.
-    bound_rule:
-        How (5.15) acts at ``lambda_max(P) >= rho_max``. ``"freeze"``: ``P' = 0``
-        while the update would raise ``lambda_max`` (its top-eigenvector
-        component is positive), the update again once it would lower it: the
-        Filippov solution of (5.15) as printed (on the boundary the only
-        admissible velocity between the update, pointing out, and 0 is 0).
-        ``"project"``: only the growth along the top eigenvector is removed, so
-        ``P`` slides along the bound.
+        Where ``lambda_max(P) >= rho_max`` and the update would raise it (its
+        top-eigenvector component is positive), ``P' = 0``; once the update would
+        lower it, the update applies again. This is the Filippov solution of (5.15)
+        as printed: on the boundary the only velocity between the update (pointing
+        out) and 0 that stays in the set is 0.
     weighted_projection:
         A :class:`BallSet` projects with the covariance ``P`` (True, [82]) or
         orthogonally (False, the operator printed under (5.16)).
@@ -97,7 +99,6 @@ class LeastSquares(eqx.Module):
     normalised: bool = eqx.field(static=True, default=True)
     weighted_projection: bool = eqx.field(static=True, default=True)
     layout: str = eqx.field(static=True, default="alpha_beta")
-    bound_rule: str = eqx.field(static=True, default="freeze")
     forgets: bool = eqx.field(static=True, default=False)
     bounded: bool = eqx.field(static=True, default=False)
     """Static flags: ``forgetting > 0``; ``rho_max`` finite (the bounded update of (5.15))."""
@@ -114,7 +115,6 @@ class LeastSquares(eqx.Module):
         rho_max=np.inf,
         weighted_projection: bool = True,
         layout: str = "alpha_beta",
-        bound_rule: str = "freeze",
     ):
         mu_a = np.asarray(mu, dtype=float)
         if mu_a.shape != () or not np.isfinite(mu_a) or mu_a <= 0:
@@ -127,10 +127,6 @@ class LeastSquares(eqx.Module):
         top = np.asarray(rho_max, dtype=float)
         if top.shape != () or np.isnan(top) or top <= mu_a:
             raise FormationError(f"estimator.rho_max: must be > mu = {float(mu_a)}, got {rho_max!r}")
-        if bound_rule not in ("freeze", "project"):
-            raise FormationError(
-                f"estimator.bound_rule: must be 'freeze' or 'project', got {bound_rule!r}"
-            )
         if layout not in ("alpha_beta", "vector"):
             raise FormationError(
                 f"estimator.layout: must be 'alpha_beta' or 'vector', got {layout!r}"
@@ -182,7 +178,6 @@ class LeastSquares(eqx.Module):
         self.normalised = bool(normalised)
         self.weighted_projection = bool(weighted_projection)
         self.layout = layout
-        self.bound_rule = bound_rule
         self.forgets = bool(beta > 0)
         self.bounded = bool(np.isfinite(top))
 
@@ -335,15 +330,10 @@ class LeastSquares(eqx.Module):
         if self.forgets:
             dQ = dQ - self.forgetting * Q  # eq. (5.15) for Q = P^-1: Q' = -beta Q + phi phi^T
         if self.bounded:
-            lam, vecs = symmetric_eigh(Q)
-            low = vecs[..., :, 0]
-            shrink = jnp.einsum("...a,...ab,...b->...", low, dQ, low)
-            at_bound = (lam[..., 0] <= (1.0 + 1e-12) / self.rho_max) & (shrink < 0)
-            if self.bound_rule == "freeze":
-                removed = jnp.zeros_like(dQ)  # eq. (5.15): P' = 0 there
-            else:
-                removed = dQ - shrink[..., None, None] * low[..., :, None] * low[..., None, :]
-            dQ = jnp.where(at_bound[..., None, None], removed, dQ)
+            lam_min, low = extreme_eigenpair(Q, "min")  # lambda_max(P) = 1 / lambda_min(Q)
+            shrink = jnp.sum(low * dQ, axis=(-2, -1))  # v^T Q' v on the bottom eigenvector
+            at_bound = (lam_min <= (1.0 + 1e-12) / self.rho_max) & (shrink < 0)
+            dQ = jnp.where(at_bound[..., None, None], 0.0, dQ)  # eq. (5.15): P' = 0 there
         dr = jnp.einsum("...ab,...jb->...ja", dQ, theta) + jnp.einsum(
             "...ab,...jb->...ja", Q, dtheta
         )
@@ -372,15 +362,15 @@ class LeastSquares(eqx.Module):
         return jnp.einsum("...ab,...jb->...ja", Q, theta), Q
 
     def _bound_rate(self, P, dP):
-        """(5.15)'s bound at ``lambda_max(P) >= rho_max``: ``P' = 0``, or no growth along its axis."""
-        lam, vecs = symmetric_eigh(P)
-        top = vecs[..., :, -1]
-        growth = jnp.einsum("...a,...ab,...b->...", top, dP, top)
-        at_bound = (lam[..., -1] >= self.rho_max * (1.0 - 1e-12)) & (growth > 0)
-        if self.bound_rule == "freeze":
-            return jnp.where(at_bound[..., None, None], 0.0, dP)  # eq. (5.15): P' = 0
-        removed = dP - growth[..., None, None] * top[..., :, None] * top[..., None, :]
-        return jnp.where(at_bound[..., None, None], removed, dP)  # eq. (5.15): P' = 0 there
+        """(5.15)'s bound: ``P' = 0`` at ``lambda_max(P) >= rho_max`` while ``P'`` would raise it.
+
+        "Raise" is read on the top eigenvector (for a double top eigenvalue of a
+        2 x 2 ``P``, on the average over directions, ``tr(P') / 2``).
+        """
+        lam_max, top = extreme_eigenpair(P, "max")
+        growth = jnp.sum(top * dP, axis=(-2, -1))  # v^T P' v on the top eigenvector
+        at_bound = (lam_max >= self.rho_max * (1.0 - 1e-12)) & (growth > 0)
+        return jnp.where(at_bound[..., None, None], 0.0, dP)  # eq. (5.15): P' = 0 there
 
     def reset_margin(self, P):
         """``lambda_min(P) - mu``: the reset of (4.9) / (5.16) is due where it reaches 0.

@@ -70,8 +70,6 @@ class RangeLocaliser(eqx.Module):
         (``theta_hat``, ``P`` as printed in (5.14)-(5.15)).
     resetting:
         The reset of (5.16) on (default) or off.
-    bound_rule:
-        ``"freeze"`` (5.15 as printed) or ``"project"``: :class:`LeastSquares`.
 
     Raises
     ------
@@ -104,7 +102,6 @@ class RangeLocaliser(eqx.Module):
         filter_start: str = "zero",
         form: str = "information",
         resetting: bool = True,
-        bound_rule: str = "freeze",
     ):
         def positive(name, value):
             v = float(value)
@@ -145,7 +142,6 @@ class RangeLocaliser(eqx.Module):
             rho_max=rho_max,
             weighted_projection=False,  # the operator printed under (5.16)
             layout="vector",
-            bound_rule=bound_rule,
         )
         self.filt = LowPassFilter(1, alpha)
         self.eps_A = jnp.asarray(eps_A)
@@ -177,9 +173,11 @@ class RangeLocaliser(eqx.Module):
         """Initial state from the first position ``(V, n)``, ranges ``(V, M)`` and estimates.
 
         ``theta_hat0`` ``(V, M, n)`` holds the rows this localiser estimates
-        (:meth:`rows_from_positions` turns station guesses into them).
+        (:meth:`rows_from_positions` turns station guesses into them), already
+        checked (:meth:`check_estimates`); traceable, so initial states can be vmapped.
         """
-        theta, P = self.estimator.init(theta_hat0)
+        theta = jnp.asarray(theta_hat0, dtype=jnp.float64)
+        P = self.estimator.initial_covariance(theta)
         w = self.signals(p0, ranges0)
         if self.filter_start == "rest":
             zeta, varphi = self.filt.init(w), self.filt.init(p0)
@@ -187,6 +185,10 @@ class RangeLocaliser(eqx.Module):
             zeta = self.filt.init(shape=w.shape)
             varphi = self.filt.init(shape=p0.shape)
         return {"zeta": zeta, "varphi": varphi, **self._pack(theta, P)}
+
+    def check_estimates(self, theta_hat0) -> None:
+        """Refuse initial estimates of the wrong shape, not finite, or outside the ball R (5.14)."""
+        self.estimator.init(theta_hat0)
 
     def _pack(self, theta, P) -> dict:
         if self.form == "covariance":

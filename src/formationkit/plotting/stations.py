@@ -4,7 +4,8 @@
 3D axes for a 3D result), as the thesis's odd-numbered figures; ``plot_station_errors``:
 ``||p_A - p_A*||``, ``||p_A - p_hat_A||``, ``||e_i - e_hat_i||`` and
 ``||p_N - p_hat_N||`` over time (log axes), as its even-numbered ones;
-``plot_end_map``: where the gradient laws (5.6) and (5.9) end from a grid of starts.
+``plot_end_maps``: where the gradient laws (5.6) and (5.9) end from a grid of starts;
+``plot_drift``: the error left by drifting stations against their speed.
 """
 
 from __future__ import annotations
@@ -86,29 +87,44 @@ def _label(ds, name: str, k: int) -> str:
     return f"vehicle {k + 1}"
 
 
-def plot_end_map(starts, ends, target, stations, title: str):
-    """Where a gradient law ends from each start: distance ``||end - p_A*||`` coloured on the grid.
+def plot_end_maps(maps, titles, target, stations, suptitle: str):
+    """Where gradient laws end (:func:`formationkit.analysis.cost_maps.end_map`), one panel each.
 
-    ``starts`` ``(K, 2)``, ``ends`` ``(K, 2)``; a start whose end is within 1e-3 of
-    ``target`` is marked reached.
+    A start is green when its end is within 1e-3 of the target, else coloured by
+    ``norm(end - p_A*)``; the ends away from the target (false minima) are crosses.
     """
     plt = _plt()
-    starts, ends = np.asarray(starts), np.asarray(ends)
-    miss = np.linalg.norm(ends - target, axis=-1)
-    fig, ax = plt.subplots(figsize=(6.4, 5.6))
-    reached = miss < 1e-3
-    ax.scatter(*starts[reached].T, s=6, color="tab:green", label="ends at $p_A^*$")
-    if np.any(~reached):
-        sc = ax.scatter(
-            *starts[~reached].T, s=6, c=miss[~reached], cmap="magma_r", label="ends elsewhere"
-        )
-        fig.colorbar(sc, ax=ax, label=r"$\|p_{end} - p_A^*\|$")
-        ax.scatter(*ends[~reached].T, s=30, marker="x", color="black", label="false minima")
-    ax.plot(*np.asarray(stations).T, "^", color="tab:red", ms=9, label="stations")
-    ax.plot(*target, "*", color="black", ms=14, label="target")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(loc="lower left", fontsize=7)
-    ax.set_title(title, fontsize=9)
+    fig, axes = plt.subplots(1, len(maps), figsize=(5.2 * len(maps), 5.0), squeeze=False)
+    for ax, m, title in zip(axes[0], maps, titles, strict=True):
+        reached = m.reached()
+        ax.scatter(*m.starts[reached].T, s=5, color="tab:green", label="ends at $p_A^*$")
+        if np.any(~reached):
+            sc = ax.scatter(*m.starts[~reached].T, s=5, c=m.miss[~reached], cmap="magma_r",
+                            vmin=0.0, vmax=float(m.miss.max()), label="ends elsewhere")
+            fig.colorbar(sc, ax=ax, label=r"$\|p_{end} - p_A^*\|$", shrink=0.8)
+            ax.scatter(*m.ends[~reached].T, s=40, marker="x", color="black", label="false minimum")
+        ax.plot(*np.asarray(stations).T, "^", color="tab:red", ms=9, label="stations")
+        ax.plot(*np.asarray(target), "*", color="black", ms=14, label="target")
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_title(title, fontsize=9)
+        ax.legend(loc="lower left", fontsize=7)
+    fig.suptitle(f"Where the gradient laws end from each start: {suptitle}")
+    fig.tight_layout()
+    return fig
+
+
+def plot_drift(speed, rms, final):
+    """The error left by drifting stations (Remark 5.1.1) against the drift speed."""
+    plt = _plt()
+    order = np.argsort(speed)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.plot(np.asarray(speed)[order], np.asarray(rms)[order], "o-", label="rms over 100-200 s")
+    ax.plot(np.asarray(speed)[order], np.asarray(final)[order], "s--", label="at t = 200 s")
+    ax.set_xlabel("station drift speed [m/s]")
+    ax.set_ylabel(r"$\|p_A - p_A^*(t)\|$ [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    ax.set_title("Case 1 with drifting stations")
     fig.tight_layout()
     return fig
 

@@ -166,9 +166,11 @@ def _hybrid_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
             event=event,
             throw=False,
         )
-        t_end = sol.ts[n]
-        y_end = jax.tree_util.tree_map(lambda a: a[n], sol.ys)
-        take = ~filled & (ts <= t_end)
+        # diffrax packs the saves reached first, then the final state (the event's), then infs
+        final = jnp.sum(jnp.isfinite(sol.ts)) - 1
+        t_end = sol.ts[final]
+        y_end = jax.tree_util.tree_map(lambda a: a[final], sol.ys)
+        take = ~filled & (jnp.arange(n) < final)
         saves = jax.tree_util.tree_map(
             lambda old, new: jnp.where(take.reshape((n,) + (1,) * (old.ndim - 1)), new[:n], old),
             saves,

@@ -1,0 +1,184 @@
+"""Thesis chapter 5 claims (Lemmas 5.3.1, 5.4.2, Theorem 5.4.1, section 5.5) checked on results.
+
+Theorem 5.4.1 claims ``p_A -> p_A*``; a run of finite length can show the time
+after which ``norm(p_A - p_A*)`` stays below ``LEVEL`` and its value at the
+end. The noisy cases claim a neighbourhood: its size over the last 50 s is
+measured and called a close neighbourhood below ``NEIGHBOURHOOD``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formationkit.analysis.claims import Claim, _scenario, settle_time
+
+LEVEL = 0.05
+"""The level of the convergence time (m), the one the sweep's settling times use."""
+NEIGHBOURHOOD = 0.5
+"""Below this max error over the last 50 s (m), a noisy run is in a close neighbourhood."""
+
+
+def _last(t, seconds: float = 50.0):
+    return t >= t[-1] - seconds
+
+
+def _convergence(name, ds) -> list[Claim]:
+    t = ds["time"].values
+    err = ds["tracking_error"].values.max(axis=1)
+    settle = settle_time(t, err, LEVEL)
+    resets = ds["resets"].values.max(axis=1)
+    last_reset = t[np.argmax(resets == resets[-1])] if resets[-1] > 0 else 0.0
+    e_err = ds["e_error"].values.reshape(t.size, -1).max(axis=1)
+    pn_err = ds["p_N_error"].values.max(axis=1)
+    return [
+        Claim(
+            name,
+            "Thm 5.4.1 (ii)",
+            "p_A converges to p_A* (global asymptotic convergence)",
+            f"norm(p_A - p_A*): {err[0]:.4g} at t = 0, {err[-1]:.4g} at t = {t[-1]:g} s, max "
+            f"{err[_last(t)].max():.4g} over the last 50 s; "
+            + (f"below {LEVEL:g} from t = {settle:.4g} s" if np.isfinite(settle) else
+               f"not staying below {LEVEL:g} by t = {t[-1]:g} s"),
+            bool(np.isfinite(settle)),
+        ),
+        Claim(
+            name,
+            "Thm 5.4.1 (assumption)",
+            "covariance resetting stops after some t_rm",
+            f"{int(resets[-1])} resets (5.16), the last before t = {last_reset:.4g} s",
+            bool(resets[-1] == 0 or last_reset < 0.5 * t[-1]),
+        ),
+        Claim(
+            name,
+            "Lemma 5.3.1 (vi)",
+            "with a persistently exciting phi, e_hat_i -> e_i and p_hat_N -> p_N",
+            f"max norm(e_i - e_hat_i): {e_err[0]:.4g} at t = 0, {e_err[-1]:.4g} at the end; "
+            f"norm(p_N - p_hat_N): {pn_err[0]:.4g}, {pn_err[-1]:.4g} at the end",
+            bool(e_err[-1] < LEVEL and pn_err[-1] < LEVEL),
+        ),
+    ]
+
+
+def _invariants(name, ds, params, noisy: bool) -> list[Claim]:
+    t = ds["time"].values
+    p_min, p_max = float(ds["P_lambda_min"].values.min()), float(ds["P_lambda_max"].values.max())
+    a_min = float(ds["A_hat_lambda_min"].values.min())
+    est = float(np.linalg.norm(ds["station_estimate"].values, axis=-1).max())
+    sigma = np.linalg.norm(ds["sigma_a"].values, axis=-1)
+    sigma_dev = float(np.abs(sigma - sigma[0]).max())
+    claims = [
+        Claim(
+            name,
+            "Lemma 5.3.1 (iii), (5.15)-(5.16)",
+            "rho_min I <= P <= rho_max I at all times",
+            f"lambda(P) within [{p_min:.4g}, {p_max:.6g}] at every record; "
+            f"rho_min = {params.rho_min:g}, rho_max = {params.rho_max:g}",
+            bool(p_min >= params.rho_min * (1 - 1e-9) and p_max <= params.rho_max * (1 + 1e-9)),
+        ),
+        Claim(
+            name,
+            "Lemma 5.3.1 (iv), (5.14)",
+            "the projection keeps every estimate in the ball of radius R",
+            f"max norm(p_hat_i) = {est:.4g}, R = {params.R:g}",
+            bool(est <= params.R * (1 + 1e-9)),
+        ),
+        Claim(
+            name,
+            "Lemma 5.3.1 (v), (5.25)",
+            "A_hat is positive definite with lambda_min(A_hat) >= eps_A",
+            f"min lambda_min(A_hat) = {a_min:.6g}, eps_A = {params.eps_A:g}",
+            bool(a_min >= params.eps_A * (1 - 1e-9)),
+        ),
+        Claim(
+            name,
+            "Lemma 5.4.2 (i)",
+            "norm(sigma_a(t)) = norm(sigma_a(0)) for all t",
+            f"max abs(norm(sigma_a(t)) - norm(sigma_a(0))) = {sigma_dev:.3g} over {t[-1]:g} s",
+            bool(sigma_dev < 1e-6),
+        ),
+    ]
+    if not noisy:
+        alpha = float(params.alpha)
+        delta = ds["delta"].values  # (T, V, M)
+        bound = np.abs(delta[0]) * np.exp(-alpha * t)[:, None, None]
+        gap = float(np.abs(np.abs(delta) - bound).max())
+        claims.append(
+            Claim(
+                name,
+                "Lemma 5.3.1 (i)",
+                "delta_i' = -alpha delta_i: the filter errors decay exponentially",
+                f"max abs(delta_i(0)) = {np.abs(delta[0]).max():.4g}; max over t of "
+                f"abs(abs(delta_i(t)) - abs(delta_i(0)) exp(-alpha t)) = {gap:.3g} (alpha = {alpha:g})",
+                bool(gap < 1e-6 * max(1.0, float(np.abs(delta[0]).max()))),
+            )
+        )
+    return claims
+
+
+def _noise(name, ds, sd: float) -> Claim:
+    t = ds["time"].values
+    err = ds["tracking_error"].values.max(axis=1)
+    last = err[_last(t)]
+    return Claim(
+        name,
+        "Sec. 5.5, Cases 5-6",
+        "with range noise the vehicle converges to a close neighbourhood of p_A*",
+        f"range noise standard deviation {sd:.4g}: over the last 50 s norm(p_A - p_A*) has max "
+        f"{last.max():.4g}, mean {last.mean():.4g}; at the end {err[-1]:.4g}",
+        bool(last.max() < NEIGHBOURHOOD),
+    )
+
+
+def _case_claims(name: str):
+    def check(ds, transient: float) -> list[Claim]:
+        sc, params = _scenario(ds)
+        sd = float(sc.sensing.noise.station_range)
+        claims = [] if sd > 0 else _convergence(name, ds)
+        if sd > 0:
+            claims.append(_noise(name, ds, sd))
+        claims += _invariants(name, ds, params, noisy=sd > 0)
+        if name == "fig5.10":
+            bar = float(np.max(np.abs(np.atleast_1d(params.h)))) * float(
+                np.linalg.norm(params.sigma_a0)
+            )
+            claims.insert(
+                0,
+                Claim(
+                    name,
+                    "Assumption 5.4.3",
+                    "kappa > sigma_bar_a (needed by Thm 5.4.1)",
+                    f"kappa = {params.kappa:g}, sigma_bar_a = max abs(h) norm(sigma_a(0)) = "
+                    f"{bar:g}: the assumption fails; see the convergence row for what happens",
+                    bool(params.kappa > bar),
+                ),
+            )
+        if name in ("fig5.14", "ch5-case6-clean", "ch5-case6-sd"):
+            e_err = ds["e_error"].values.reshape(ds.sizes["time"], -1).max(axis=1)
+            claims.append(
+                Claim(
+                    name,
+                    "Sec. 5.5, Case 6",
+                    "with almost collinear stations e_hat_i does not converge to e_i",
+                    f"max norm(e_i - e_hat_i) at the end: {e_err[-1]:.4g}",
+                    bool(e_err[-1] >= LEVEL),
+                )
+            )
+        return claims
+
+    return check
+
+
+CHAPTER5 = (
+    "fig5.4",
+    "fig5.6",
+    "fig5.8",
+    "fig5.10",
+    "fig5.12",
+    "fig5.14",
+    "ch5-case6-clean",
+    "ch5-case5-sd",
+    "ch5-case6-sd",
+    "ch5-3d",
+    "ch5-five-vehicles",
+)
+CLAIMS_CH5 = {name: _case_claims(name) for name in CHAPTER5}

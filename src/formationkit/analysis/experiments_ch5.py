@@ -1,0 +1,110 @@
+"""Chapter 5 experiments that are not one scenario: the cost maps of section 5.2 and the drift
+of Remark 5.1.1. ``make reproduce`` runs both; each writes its figures and returns its claims.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from formationkit.analysis.claims import Claim
+
+STATIONS = [[2.0, 0.0], [10.0, 0.0], [6.0, 6.0]]
+"""The stations of Cases 1-5."""
+INSIDE, OUTSIDE = [8.0, 2.0], [7.0, -2.0]
+"""The targets of Cases 1 and 2: inside and outside the stations' triangle."""
+WEIGHTS = [0.1, 10.0, 2.0]
+"""Unequal lambda_i of (5.9) under which the outside target has a false minimum."""
+
+
+def false_minima(out: Path, n: int = 40) -> list[Claim]:
+    """Where (5.6) and (5.9) end from an ``n x n`` grid of starts on [-20, 30]^2, per target.
+
+    (5.9) runs with equal weights and with :data:`WEIGHTS`. Writes
+    ``out/ch5-false-minima/{inside,outside}.png``.
+    """
+    from formationkit.analysis.cost_maps import critical_points, end_map, grid, hessian_eigenvalues
+    from formationkit.plotting import save_figure
+    from formationkit.plotting.stations import plot_end_maps
+
+    folder = Path(out) / "ch5-false-minima"
+    starts = grid([-20.0, -20.0], [30.0, 30.0], n)
+    claims = []
+    for label, target in (("inside", INSIDE), ("outside", OUTSIDE)):
+        maps = [
+            end_map("convex", STATIONS, target, starts),
+            end_map("nonconvex", STATIONS, target, starts),
+            end_map("nonconvex", STATIONS, target, starts, weights=WEIGHTS),
+        ]
+        titles = [
+            "(5.6), radical-axis cost",
+            "(5.9), equal weights",
+            f"(5.9), weights {WEIGHTS}",
+        ]
+        fig = plot_end_maps(maps, titles, target, STATIONS, f"target {target} ({label})")
+        save_figure(fig, folder / f"{label}.png")
+        convex, equal, weighted = maps
+        claims.append(
+            Claim(
+                "ch5-false-minima",
+                "Prop. 5.2.1, (5.6)",
+                f"the convex law ends at p_A* from every start (target {label} the triangle)",
+                f"{convex.reached().sum()} of {len(starts)} starts end within 1e-3 of p_A* "
+                f"(max miss {convex.miss.max():.2g})",
+                bool(convex.reached().all()),
+            )
+        )
+        for name, m, w in (("equal weights", equal, None), (f"weights {WEIGHTS}", weighted, WEIGHTS)):
+            points = critical_points(m.ends, m.miss)
+            minima = [p for p in points if hessian_eigenvalues(p, STATIONS, target, w).min() > 0]
+            where = ", ".join(f"({p[0]:.3f}, {p[1]:.3f})" for p in minima) or "none"
+            outside = label == "outside"
+            claims.append(
+                Claim(
+                    "ch5-false-minima",
+                    "Sec. 5.2, (5.1), (5.9)",
+                    "the non-convex law has false minima when the target lies outside the "
+                    "stations' region" if outside else "inside the stations' region the "
+                    "non-convex law reaches the target",
+                    f"{name}, target {label}: {(~m.reached()).sum()} of {len(starts)} starts end "
+                    f"away from p_A*; false minima (Hessian of (5.1) positive definite): {where}",
+                    bool(minima) if outside else not minima,
+                )
+            )
+    return claims
+
+
+def drift(out: Path) -> list[Claim]:
+    """Case 1 with drifting stations (the sweep ``scenarios/sweeps/ch5-drift.toml``).
+
+    Writes ``out/ch5-drift/`` (the sweep store) and ``out/ch5-drift/drift.png``:
+    the rms of ``norm(p_A - p_A*(t))`` over the second half of the run against the speed.
+    """
+    from formationkit.plotting import save_figure
+    from formationkit.plotting.stations import plot_drift
+    from formationkit.sweep import open_sweep, run_sweep
+
+    folder = Path(out) / "ch5-drift"
+    sweep = resources.files("formationkit.scenarios") / "sweeps" / "ch5-drift.toml"
+    with resources.as_file(sweep) as path:
+        run_sweep(path, folder, workers=0, quiet=True, progress=lambda done, total: None)
+    ds = open_sweep(folder)
+    speed = np.linalg.norm(np.asarray(ds["world.station_velocity"].values, dtype=float), axis=-1)
+    rms = ds["rms_tracking_error"].values
+    final = ds["final_tracking_error"].values
+    save_figure(plot_drift(speed, rms, final), folder / "drift.png")
+    rows = "; ".join(f"{v:g} m/s: {r:.3g}" for v, r in zip(speed, rms, strict=True))
+    slope = np.polyfit(speed[speed > 0], rms[speed > 0], 1)[0] if np.sum(speed > 0) > 1 else np.nan
+    return [
+        Claim(
+            "ch5-drift",
+            "Remark 5.1.1",
+            "slowly drifting stations: the vehicle keeps station up to an error that grows "
+            "with the drift speed",
+            f"rms norm(p_A - p_A*(t)) over 100-200 s per speed: {rows} (about {slope:.3g} s "
+            "times the speed)",
+            bool(np.all(np.isfinite(rms)) and np.all(np.diff(rms[np.argsort(speed)]) > -1e-3)),
+        )
+    ]

@@ -1,0 +1,336 @@
+"""Chapter 5 station keeping: the dither (5.35)-(5.39), f of Assumption 5.4.1, the localiser
+(5.11)-(5.26) and its two state forms, the law (5.33)-(5.34), its locality, range sensing with
+noise and dropouts, and the invariants of Lemma 5.3.1 at every step.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from formationkit.control.dither import J, DitherGain, DitherMatrix
+from formationkit.errors import FormationError, ScenarioError, SimulationError
+from formationkit.estimation.least_squares import LeastSquares
+from formationkit.scenarios import load_scenario, resolve
+from formationkit.scenarios.build import build
+from formationkit.sim import check_locality, simulate
+
+
+def built(name: str, *overrides: str):
+    source, text = resolve(name)
+    return build(load_scenario(text, source, list(overrides)), source)
+
+
+def run(name: str, *overrides: str, **kwargs):
+    b = built(name, *overrides)
+    args = {**b.run_kwargs, **kwargs}
+    args.pop("seed", None)
+    return b, simulate(b.loop, b.state0, **args)
+
+
+# ------------------------------------------------------------------------------------ dither
+
+
+def test_2d_dither_matrix_is_h_times_j():
+    H = DitherMatrix(2, 5.0)
+    for t in (0.0, 1.3, 100.0):
+        np.testing.assert_array_equal(np.asarray(H(t)), 5.0 * J)
+
+
+def test_3d_dither_matrix_is_skew_periodic_and_switches_between_h1_and_h2():
+    h1, h2, rho = 1.5, -0.7, 0.2
+    H = DitherMatrix(3, [h1, h2], rho)
+    period = 4 * rho + np.pi / abs(h1) + np.pi / abs(h2)  # T_1 of (5.39)
+    assert float(H.period) == pytest.approx(period)
+    ts = np.linspace(0.0, 3 * period, 3001)
+    mats = np.asarray(jax.vmap(H)(jnp.asarray(ts)))
+    np.testing.assert_allclose(mats, -np.swapaxes(mats, -1, -2), atol=0)  # Assumption 5.4.2 ii
+    shifted = np.asarray(jax.vmap(H)(jnp.asarray(ts + period)))
+    np.testing.assert_allclose(shifted, mats, atol=1e-12)  # (5.36)
+    H1 = np.zeros((3, 3))
+    H1[1:, 1:] = h1 * J
+    H2 = np.zeros((3, 3))
+    H2[:2, :2] = h2 * J
+    np.testing.assert_allclose(np.asarray(H(rho + 1.0)), H1, atol=1e-15)  # plateau of H_1
+    t4 = 3 * rho + np.pi / abs(h1)
+    np.testing.assert_allclose(np.asarray(H(t4 + 1.0)), H2, atol=1e-15)  # plateau of H_2
+    np.testing.assert_allclose(np.asarray(H(rho / 2)), 0.5 * H1, atol=1e-12)  # g(1/2) = 1/2
+    # differentiable, so continuous: no jump at any phase boundary
+    eps = 1e-7
+    jumps = np.abs(np.asarray(jax.vmap(H)(jnp.asarray(ts + eps))) - mats).max()
+    assert jumps < 1e-5
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_sigma_a_keeps_its_norm(dim):
+    """Lemma 5.4.2 (i) to integration accuracy; in 2D also the closed form exp(hJt) sigma_a(0)."""
+    import diffrax
+
+    H = DitherMatrix(dim, 1.0 if dim == 2 else [1.0, 2.0], 0.1)
+    s0 = jnp.array([2.0, 0.0]) if dim == 2 else jnp.array([1.0, -0.5, 0.7])
+    ts = jnp.linspace(0.0, 30.0, 301)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(lambda t, s, args: H(t) @ s),
+        diffrax.Tsit5(),
+        0.0,
+        30.0,
+        0.01,
+        s0,
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=1e-12, atol=1e-12),
+        max_steps=100_000,
+    )
+    norms = np.linalg.norm(np.asarray(sol.ys), axis=-1)
+    assert np.abs(norms - float(jnp.linalg.norm(s0))).max() < 1e-9
+    if dim == 2:
+        exact = np.stack([expm(1.0 * J * t) @ np.asarray(s0) for t in np.asarray(ts)])
+        np.testing.assert_allclose(np.asarray(sol.ys), exact, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("dim", "h", "words"),
+    [(2, 0.0, ["law.h", "nonzero"]), (2, [1.0, 2.0], ["law.h", "one scalar"]),
+     (3, 1.0, ["law.h", "[h1, h2]"]), (3, [1.0, 0.0], ["law.h", "nonzero"])],
+)
+def test_dither_matrix_refuses(dim, h, words):
+    with pytest.raises(FormationError) as err:
+        DitherMatrix(dim, h)
+    for word in words:
+        assert word in str(err.value)
+
+
+def test_dither_gain_meets_assumption_5_4_1():
+    f = DitherGain()
+    x = jnp.linspace(0.0, 50.0, 501)
+    np.testing.assert_allclose(np.asarray(jax.vmap(f)(x)), np.tanh(np.asarray(x)))
+    for text in ("x / (1 + x)", "atan(x)", "0.5*tanh(2*x)"):
+        DitherGain(text)
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("2*tanh(x)", ["> x"]),
+        ("tanh(x) + 0.1", ["f(0) = 0.1"]),
+        ("log(1 + x)", ["not bounded"]),
+        ("x", ["not bounded"]),
+        ("-tanh(x)", ["not increasing"]),
+        ("tanh(y)", ["'y'"]),
+    ],
+)
+def test_dither_gain_refuses_what_breaks_assumption_5_4_1(text, words):
+    with pytest.raises(ScenarioError) as err:
+        DitherGain(text)
+    message = str(err.value)
+    assert "law.dither" in message
+    for word in words:
+        assert word in message, message
+
+
+# ------------------------------------------------------------------ least squares, two forms
+
+
+def _ls_pair(estimator, T=40.0, dt=1e-3):
+    """The LS (5.14)-(5.15) on z = theta*^T phi in both state forms, RK4 with one dt."""
+    theta_star = jnp.array([[[1.0, -2.0], [0.5, 3.0]]])
+
+    def signals(t):
+        phi = jnp.array([[0.3 * jnp.sin(t), 0.2 * jnp.cos(2.1 * t) + 0.05]])
+        return jnp.einsum("vjn,vn->vj", theta_star, phi), phi
+
+    theta0 = jnp.zeros((1, 2, 2))
+    P0 = estimator.initial_covariance(theta0)
+
+    def cov_rate(t, s):
+        z, phi = signals(t)
+        return estimator.rate(s[0], s[1], z, phi)
+
+    def info_rate(t, s):
+        z, phi = signals(t)
+        return estimator.information_rate(s[0], s[1], z, phi)
+
+    def rk4(rate, s, t):
+        k1 = rate(t, s)
+        add = lambda a, k, c: jax.tree_util.tree_map(lambda x, y: x + c * y, a, k)  # noqa: E731
+        k2 = rate(t + dt / 2, add(s, k1, dt / 2))
+        k3 = rate(t + dt / 2, add(s, k2, dt / 2))
+        k4 = rate(t + dt, add(s, k3, dt))
+        return jax.tree_util.tree_map(
+            lambda x, a, b, c, d: x + dt / 6 * (a + 2 * b + 2 * c + d), s, k1, k2, k3, k4
+        )
+
+    def go(rate, s0, convert):
+        def body(s, k):
+            s = rk4(rate, s, k * dt)
+            return s, convert(s)
+
+        return jax.lax.scan(body, s0, jnp.arange(int(T / dt)))[1]
+
+    cov = go(cov_rate, (theta0, P0), lambda s: s)
+    info = go(info_rate, estimator.information_state(theta0, P0), lambda s: estimator.from_information(*s))
+    return cov, info, theta_star
+
+
+def test_information_form_is_the_same_estimator():
+    """(r, Q) = (P^-1 theta_hat, P^-1) gives the covariance form's theta_hat and P, bound included."""
+    est = LeastSquares(
+        mu=1e-3, P0=2.0, reset_to="none", normalised=False, forgetting=0.9, rho_max=4.0,
+        layout="vector", weighted_projection=False,
+    )
+    (th_c, P_c), (th_i, P_i), theta_star = _ls_pair(est)
+    # The bound switches inside RK4 stages; rounding may put a switch one stage apart in the
+    # two forms, a difference of order dt * beta * rho_max.
+    np.testing.assert_allclose(np.asarray(th_i), np.asarray(th_c), atol=1e-3)
+    np.testing.assert_allclose(np.asarray(P_i), np.asarray(P_c), atol=4e-3)
+    lam = np.linalg.eigvalsh(np.asarray(P_c))
+    assert lam.max() <= 4.0 + 1e-3 * 0.9 * 4.0  # the bound (5.15), up to one step's growth
+    # (no reset clips it here: the rates alone are integrated)
+    assert lam.max() >= 4.0 * (1 - 1e-3)  # and was reached: the test exercised it
+    # phi is persistently exciting: theta_hat approaches theta* (within 5 % of it in 40 s)
+    assert np.abs(np.asarray(th_c[-1]) - np.asarray(theta_star)).max() < 0.05 * 3.0
+
+
+def test_information_form_without_the_bound_matches_to_rounding():
+    est = LeastSquares(mu=1e-3, P0=2.0, reset_to="none", normalised=False, forgetting=0.9,
+                       layout="vector")
+    (th_c, P_c), (th_i, P_i), _ = _ls_pair(est)
+    np.testing.assert_allclose(np.asarray(th_i), np.asarray(th_c), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(P_i), np.asarray(P_c), rtol=1e-9, atol=1e-8)
+
+
+def test_freeze_releases_when_the_update_would_lower_lambda_max():
+    est = LeastSquares(mu=1e-3, P0=4.0, reset_to="none", normalised=False, forgetting=0.9,
+                       rho_max=4.0, layout="vector")
+    P = 4.0 * jnp.eye(2)
+    theta = jnp.zeros((1, 2))
+    _, dP_out = est.rate(theta, P, jnp.zeros(1), jnp.array([0.01, 0.0]))  # growth wins: frozen
+    np.testing.assert_array_equal(np.asarray(dP_out), 0.0)
+    _, dP_in = est.rate(theta, P, jnp.zeros(1), jnp.array([3.0, 0.0]))  # data wins: released
+    assert float(jnp.linalg.eigvalsh(dP_in)[0]) < 0
+
+
+# ---------------------------------------------------------------- the law on its scenarios
+
+
+def test_localiser_system_with_true_estimates_gives_the_target():
+    """(5.25)-(5.26) at the true e_i, p_N: A_hat^-1 b_hat = p_A* (Lemma 5.2.1)."""
+    b = built("fig5.4")
+    law = b.loop.law
+    stations = np.array([[2.0, 0.0], [10.0, 0.0], [6.0, 6.0]])
+    rows = jnp.asarray(law.localiser.rows_from_positions(stations[None]))
+    A, bb = law.localiser.system(rows, law.d_star)
+    np.testing.assert_allclose(np.linalg.solve(np.asarray(A[0]), np.asarray(bb[0])), [8, 2], atol=1e-9)
+    np.testing.assert_allclose(np.asarray(law.d_star[0]), [6.3246, 2.8284, 4.4721], atol=1e-4)
+
+
+def test_lemma_5_3_1_at_every_step():
+    """(i) delta' = -alpha delta, (iii) rho_min <= lambda(P) <= rho_max, (iv) in the ball,
+    (v) lambda_min(A_hat) >= eps_A, recorded at every step of Case 1's transient."""
+    from formationkit.analysis.stations import with_station_truth
+
+    b, tr = run("fig5.4", "simulation.duration=6", "simulation.save_dt=0.001")
+    ds = with_station_truth(tr.to_dataset(), b.loop)
+    t = ds["time"].values
+    assert ds["P_lambda_min"].values.min() >= 0.001 and ds["P_lambda_max"].values.max() <= 100 * (1 + 1e-12)
+    assert ds["P_lambda_max"].values.max() > 99.0  # the bound was met in these 6 s
+    assert ds["A_hat_lambda_min"].values.min() >= 0.01 * (1 - 1e-12)
+    assert ds["A_hat_lambda_min"].values[0, 0] == pytest.approx(0.01)  # e_hat_1(0) = e_hat_2(0): lifted
+    delta = ds["delta"].values
+    assert np.abs(delta[0]).max() > 1.0  # the zero filter start leaves delta(0) != 0
+    np.testing.assert_allclose(delta, delta[0] * np.exp(-t)[:, None, None], atol=1e-9)
+
+
+def test_the_projection_keeps_the_estimates_in_a_small_ball():
+    """R = 5 < norm(e_1) = 7.2: the estimates of e_1 press on the sphere and never leave it."""
+    b, tr = run("fig5.4", "simulation.duration=5", "simulation.save_dt=0.001", "law.R=5")
+    rows = np.concatenate([tr["e_hat"], tr["p_hat_N"][:, :, None]], axis=2)
+    norms = np.linalg.norm(rows, axis=-1)
+    assert norms.max() <= 5 * (1 + 1e-9)
+    assert norms.max() > 5 * (1 - 1e-6)  # it did reach the sphere
+
+
+def test_five_vehicles_are_decentralised_and_the_law_holds_no_station():
+    """check_locality: each vehicle's command and estimator read only its own rows. And two
+    worlds with the stations moved rigidly (the targets with them) build the same law."""
+    b = built("ch5-five-vehicles")
+    x0, z0 = b.state0
+    z = jax.tree_util.tree_map(lambda a: a + 0.01 * jnp.arange(a.size).reshape(a.shape) / a.size, z0)
+    report = check_locality(b.loop, (x0, z), t=0.7)
+    assert report["dependencies"] == {i: [i] for i in range(1, 6)}
+
+    c, s = np.cos(0.4), np.sin(0.4)
+    R = np.array([[c, -s], [s, c]])
+    stations = np.array([[0, 0], [12, 0], [12, 10], [0, 10]], float) @ R.T + [3.0, -7.0]
+    targets = np.array([[6.0, 8.0], [3.147, 5.927], [4.237, 2.573], [7.763, 2.573], [8.853, 5.927]])
+    moved = built(
+        "ch5-five-vehicles",
+        f"world.stations={stations.tolist()}",
+        f"law.target_points={(targets @ R.T + [3.0, -7.0]).tolist()}",
+    )
+    laws = [eqx.filter(x.loop.law, eqx.is_array) for x in (b, moved)]
+    leaves = [jax.tree_util.tree_leaves(law) for law in laws]
+    assert jax.tree_util.tree_structure(laws[0]) == jax.tree_util.tree_structure(laws[1])
+    for a, bb in zip(*leaves, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(bb), atol=1e-9)
+    assert not np.allclose(np.asarray(b.loop.sensor.stations.positions), stations)
+
+
+def test_range_noise_and_dropouts_are_drawn_as_stated():
+    b = built("fig5.4", "sensing.noise.station_range=0.3", "sensing.dropout.station_range=0.25")
+    loop = b.loop
+    x0 = b.state0[0]
+    noise = loop.noise_of_steps(jax.random.PRNGKey(3), jnp.arange(20000))
+    samples = np.asarray(noise["station_range"])
+    lost = np.asarray(noise["station_range.dropout"])
+    assert samples.shape == lost.shape == (20000, 3)
+    assert np.std(samples) == pytest.approx(0.3, rel=0.02)
+    assert lost.mean() == pytest.approx(0.25, abs=0.01)
+    y = loop.observe(0.0, x0, jax.tree_util.tree_map(lambda a: a[0], noise))
+    ranges = np.asarray(y.take("station_range", np.arange(3)))
+    assert np.array_equal(np.isnan(ranges), lost[0])
+
+
+def test_a_run_with_dropouts_holds_the_last_range_and_still_converges():
+    b, tr = run(
+        "fig5.4", "simulation.duration=40", "sensing.dropout.station_range=0.3", method="rk4"
+    )
+    received = tr["range_received"]
+    assert 0.6 < received.mean() < 0.8  # about 30 % of the recorded samples were lost
+    lost = received == 0
+    true = np.linalg.norm(tr["position"][:, :, None, :] - np.array([[2, 0], [10, 0], [6, 6]]), axis=-1)
+    # a held range is a few steps (1 ms each) old: 20 lost in a row has probability 0.3^20
+    step_travel = np.linalg.norm(tr["control"], axis=-1)[:, :, None] * 1e-3 * np.ones_like(true)
+    error = np.abs(tr["range"][lost] - true[lost])
+    assert np.all(error <= 20 * step_travel[lost] + 1e-9)
+    assert error.max() > 0  # held values were used
+    assert np.all(np.isfinite(tr["position"])) and np.all(np.isfinite(tr["P_lambda_min"]))
+    assert tr["tracking_error"][-1, 0] < 0.1
+
+
+def test_a_step_too_large_for_the_covariance_form_names_time_and_variable():
+    """The covariance form's early transient (P phi phi^T about 5e3 /s) at dt = 1e-3 blows up."""
+    b = built("fig5.4", "law.form=covariance", "simulation.duration=1")
+    with pytest.raises(SimulationError) as err:
+        simulate(b.loop, b.state0, 1.0, 1e-3, save_dt=0.1)
+    assert err.value.time < 0.05
+    assert "of agent 1" in str(err.value)
+    assert err.value.variable
+
+
+def test_located_resets_agree_with_the_fixed_step():
+    """rho_min = 0.5 makes P reset (5.16). The adaptive method locates each reset as an event
+    and jumps; RK4 (information form) resets at step ends. Both keep lambda_min(P) >= rho_min."""
+    b = built("fig5.4", "law.rho_min=0.5", "law.form=covariance", "simulation.duration=10")
+    ad = simulate(b.loop, b.state0, 10.0, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-9, atol=1e-11)
+    jumps = ad.attrs["located_jumps"]
+    assert jumps > 0
+    assert ad["resets"][-1, 0] == jumps
+    assert ad["P_lambda_min"].min() >= 0.5 * (1 - 1e-6)
+    fixed = built("fig5.4", "law.rho_min=0.5", "simulation.duration=10")
+    rk = simulate(fixed.loop, fixed.state0, 10.0, 2.5e-4, save_dt=0.1)
+    assert rk["resets"][-1, 0] == pytest.approx(jumps, abs=2)
+    assert np.abs(rk["position"] - ad["position"]).max() < 0.05
