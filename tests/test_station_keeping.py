@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from formationkit.control.dither import J, DitherGain, DitherMatrix
+from formationkit.control.dither import DitherGain, DitherMatrix, J
 from formationkit.errors import FormationError, ScenarioError, SimulationError
 from formationkit.estimation.least_squares import LeastSquares
 from formationkit.scenarios import load_scenario, resolve
@@ -93,8 +93,12 @@ def test_sigma_a_keeps_its_norm(dim):
 
 @pytest.mark.parametrize(
     ("dim", "h", "words"),
-    [(2, 0.0, ["law.h", "nonzero"]), (2, [1.0, 2.0], ["law.h", "one scalar"]),
-     (3, 1.0, ["law.h", "[h1, h2]"]), (3, [1.0, 0.0], ["law.h", "nonzero"])],
+    [
+        (2, 0.0, ["law.h", "nonzero"]),
+        (2, [1.0, 2.0], ["law.h", "one scalar"]),
+        (3, 1.0, ["law.h", "[h1, h2]"]),
+        (3, [1.0, 0.0], ["law.h", "nonzero"]),
+    ],
 )
 def test_dither_matrix_refuses(dim, h, words):
     with pytest.raises(FormationError) as err:
@@ -171,15 +175,23 @@ def _ls_pair(estimator, T=40.0, dt=1e-3):
         return jax.lax.scan(body, s0, jnp.arange(int(T / dt)))[1]
 
     cov = go(cov_rate, (theta0, P0), lambda s: s)
-    info = go(info_rate, estimator.information_state(theta0, P0), lambda s: estimator.from_information(*s))
+    info = go(
+        info_rate, estimator.information_state(theta0, P0), lambda s: estimator.from_information(*s)
+    )
     return cov, info, theta_star
 
 
 def test_information_form_is_the_same_estimator():
-    """(r, Q) = (P^-1 theta_hat, P^-1) gives the covariance form's theta_hat and P, bound included."""
+    """(r, Q) = (P^-1 theta_hat, P^-1) gives the covariance form's theta_hat and P (and bound)."""
     est = LeastSquares(
-        mu=1e-3, P0=2.0, reset_to="none", normalised=False, forgetting=0.9, rho_max=4.0,
-        layout="vector", weighted_projection=False,
+        mu=1e-3,
+        P0=2.0,
+        reset_to="none",
+        normalised=False,
+        forgetting=0.9,
+        rho_max=4.0,
+        layout="vector",
+        weighted_projection=False,
     )
     (th_c, P_c), (th_i, P_i), theta_star = _ls_pair(est)
     # The bound switches inside RK4 stages; rounding may put a switch one stage apart in the
@@ -195,16 +207,24 @@ def test_information_form_is_the_same_estimator():
 
 
 def test_information_form_without_the_bound_matches_to_rounding():
-    est = LeastSquares(mu=1e-3, P0=2.0, reset_to="none", normalised=False, forgetting=0.9,
-                       layout="vector")
+    est = LeastSquares(
+        mu=1e-3, P0=2.0, reset_to="none", normalised=False, forgetting=0.9, layout="vector"
+    )
     (th_c, P_c), (th_i, P_i), _ = _ls_pair(est)
     np.testing.assert_allclose(np.asarray(th_i), np.asarray(th_c), atol=1e-9)
     np.testing.assert_allclose(np.asarray(P_i), np.asarray(P_c), rtol=1e-9, atol=1e-8)
 
 
 def test_freeze_releases_when_the_update_would_lower_lambda_max():
-    est = LeastSquares(mu=1e-3, P0=4.0, reset_to="none", normalised=False, forgetting=0.9,
-                       rho_max=4.0, layout="vector")
+    est = LeastSquares(
+        mu=1e-3,
+        P0=4.0,
+        reset_to="none",
+        normalised=False,
+        forgetting=0.9,
+        rho_max=4.0,
+        layout="vector",
+    )
     P = 4.0 * jnp.eye(2)
     theta = jnp.zeros((1, 2))
     _, dP_out = est.rate(theta, P, jnp.zeros(1), jnp.array([0.01, 0.0]))  # growth wins: frozen
@@ -223,7 +243,9 @@ def test_localiser_system_with_true_estimates_gives_the_target():
     stations = np.array([[2.0, 0.0], [10.0, 0.0], [6.0, 6.0]])
     rows = jnp.asarray(law.localiser.rows_from_positions(stations[None]))
     A, bb = law.localiser.system(rows, law.d_star)
-    np.testing.assert_allclose(np.linalg.solve(np.asarray(A[0]), np.asarray(bb[0])), [8, 2], atol=1e-9)
+    np.testing.assert_allclose(
+        np.linalg.solve(np.asarray(A[0]), np.asarray(bb[0])), [8, 2], atol=1e-9
+    )
     np.testing.assert_allclose(np.asarray(law.d_star[0]), [6.3246, 2.8284, 4.4721], atol=1e-4)
 
 
@@ -235,10 +257,14 @@ def test_lemma_5_3_1_at_every_step():
     b, tr = run("fig5.4", "simulation.duration=6", "simulation.save_dt=0.001")
     ds = with_station_truth(tr.to_dataset(), b.loop)
     t = ds["time"].values
-    assert ds["P_lambda_min"].values.min() >= 0.001 and ds["P_lambda_max"].values.max() <= 100 * (1 + 1e-12)
+    assert ds["P_lambda_min"].values.min() >= 0.001 and ds["P_lambda_max"].values.max() <= 100 * (
+        1 + 1e-12
+    )
     assert ds["P_lambda_max"].values.max() > 99.0  # the bound was met in these 6 s
     assert ds["A_hat_lambda_min"].values.min() >= 0.01 * (1 - 1e-12)
-    assert ds["A_hat_lambda_min"].values[0, 0] == pytest.approx(0.01)  # e_hat_1(0) = e_hat_2(0): lifted
+    assert ds["A_hat_lambda_min"].values[0, 0] == pytest.approx(
+        0.01
+    )  # e_hat_1(0) = e_hat_2(0): lifted
     delta = ds["delta"].values
     assert np.abs(delta[0]).max() > 1.0  # the zero filter start leaves delta(0) != 0
     np.testing.assert_allclose(delta, delta[0] * np.exp(-t)[:, None, None], atol=1e-9)
@@ -258,7 +284,9 @@ def test_five_vehicles_are_decentralised_and_the_law_holds_no_station():
     worlds with the stations moved rigidly (the targets with them) build the same law."""
     b = built("ch5-five-vehicles")
     x0, z0 = b.state0
-    z = jax.tree_util.tree_map(lambda a: a + 0.01 * jnp.arange(a.size).reshape(a.shape) / a.size, z0)
+    z = jax.tree_util.tree_map(
+        lambda a: a + 0.01 * jnp.arange(a.size).reshape(a.shape) / a.size, z0
+    )
     report = check_locality(b.loop, (x0, z), t=0.7)
     assert report["dependencies"] == {i: [i] for i in range(1, 6)}
 
@@ -301,7 +329,9 @@ def test_a_run_with_dropouts_holds_the_last_range_and_still_converges():
     received = tr["range_received"]
     assert 0.6 < received.mean() < 0.8  # about 30 % of the recorded samples were lost
     lost = received == 0
-    true = np.linalg.norm(tr["position"][:, :, None, :] - np.array([[2, 0], [10, 0], [6, 6]]), axis=-1)
+    true = np.linalg.norm(
+        tr["position"][:, :, None, :] - np.array([[2, 0], [10, 0], [6, 6]]), axis=-1
+    )
     # a held range is a few steps (1 ms each) old: 20 lost in a row has probability 0.3^20
     step_travel = np.linalg.norm(tr["control"], axis=-1)[:, :, None] * 1e-3 * np.ones_like(true)
     error = np.abs(tr["range"][lost] - true[lost])
@@ -325,7 +355,9 @@ def test_located_resets_agree_with_the_fixed_step():
     """rho_min = 0.5 makes P reset (5.16). The adaptive method locates each reset as an event
     and jumps; RK4 (information form) resets at step ends. Both keep lambda_min(P) >= rho_min."""
     b = built("fig5.4", "law.rho_min=0.5", "law.form=covariance", "simulation.duration=10")
-    ad = simulate(b.loop, b.state0, 10.0, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-9, atol=1e-11)
+    ad = simulate(
+        b.loop, b.state0, 10.0, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-9, atol=1e-11
+    )
     jumps = ad.attrs["located_jumps"]
     assert jumps > 0
     assert ad["resets"][-1, 0] == jumps

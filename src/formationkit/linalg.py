@@ -58,7 +58,11 @@ def small_inverse(Q):
         return adj / det[..., None, None]
     if n == 3:
         cols = [Q[..., :, k] for k in range(3)]
-        rows = [jnp.cross(cols[1], cols[2]), jnp.cross(cols[2], cols[0]), jnp.cross(cols[0], cols[1])]
+        rows = [
+            jnp.cross(cols[1], cols[2]),
+            jnp.cross(cols[2], cols[0]),
+            jnp.cross(cols[0], cols[1]),
+        ]
         adj = jnp.stack(rows, -2)  # rows of the adjugate
         det = jnp.sum(cols[0] * rows[0], axis=-1)
         return adj / det[..., None, None]

@@ -10,7 +10,6 @@ from formationkit.atomic import write_text
 from formationkit.runner import run_scenario
 from formationkit.scenarios import builtin_names
 
-
 EXPERIMENTS = (false_minima, drift)
 """Experiments beyond the built-in scenarios, run after them (each writes under ``out``)."""
 

@@ -21,7 +21,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
-
 from formationkit.measurements import (  # noqa: F401  (re-exported: laws import them from here)
     AGENT_KINDS,
     EDGE_KINDS,
@@ -383,9 +382,7 @@ def _dropout_levels(dropout, kinds) -> dict:
     levels = {}
     for name, p in dict(dropout or {}).items():
         if name not in STATION_KINDS:
-            raise FormationError(
-                f"dropout.{name}: dropouts are modelled for {STATION_KINDS} only"
-            )
+            raise FormationError(f"dropout.{name}: dropouts are modelled for {STATION_KINDS} only")
         try:
             ok = np.ndim(p) == 0 and bool(0 <= float(p) < 1)
         except (TypeError, ValueError):

@@ -37,8 +37,11 @@ def _convergence(name, ds) -> list[Claim]:
             "p_A converges to p_A* (global asymptotic convergence)",
             f"norm(p_A - p_A*): {err[0]:.4g} at t = 0, {err[-1]:.4g} at t = {t[-1]:g} s, max "
             f"{err[_last(t)].max():.4g} over the last 50 s; "
-            + (f"below {LEVEL:g} from t = {settle:.4g} s" if np.isfinite(settle) else
-               f"not staying below {LEVEL:g} by t = {t[-1]:g} s"),
+            + (
+                f"below {LEVEL:g} from t = {settle:.4g} s"
+                if np.isfinite(settle)
+                else f"not staying below {LEVEL:g} by t = {t[-1]:g} s"
+            ),
             bool(np.isfinite(settle)),
         ),
         Claim(
@@ -108,7 +111,8 @@ def _invariants(name, ds, params, noisy: bool) -> list[Claim]:
                 "Lemma 5.3.1 (i)",
                 "delta_i' = -alpha delta_i: the filter errors decay exponentially",
                 f"max abs(delta_i(0)) = {np.abs(delta[0]).max():.4g}; max over t of "
-                f"abs(abs(delta_i(t)) - abs(delta_i(0)) exp(-alpha t)) = {gap:.3g} (alpha = {alpha:g})",
+                f"abs(abs(delta_i(t)) - abs(delta_i(0)) exp(-alpha t)) = {gap:.3g} "
+                f"(alpha = {alpha:g})",
                 bool(gap < 1e-6 * max(1.0, float(np.abs(delta[0]).max()))),
             )
         )

@@ -26,7 +26,6 @@ from formationkit.control.radical_axis import (
     radical_gradient_law,
 )
 
-
 SCALE = 1000.0
 """``c`` of the time rescaling: above the largest Hessian eigenvalue at the critical points of
 the thesis's layouts (about 400), so RK4 at ``dt`` <= 1 is stable there."""

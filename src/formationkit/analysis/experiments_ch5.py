@@ -56,7 +56,10 @@ def false_minima(out: Path, n: int = 40) -> list[Claim]:
                 bool(convex.reached().all()),
             )
         )
-        for name, m, w in (("equal weights", equal, None), (f"weights {WEIGHTS}", weighted, WEIGHTS)):
+        for name, m, w in (
+            ("equal weights", equal, None),
+            (f"weights {WEIGHTS}", weighted, WEIGHTS),
+        ):
             points = critical_points(m.ends, m.miss)
             minima = [p for p in points if hessian_eigenvalues(p, STATIONS, target, w).min() > 0]
             where = ", ".join(f"({p[0]:.3f}, {p[1]:.3f})" for p in minima) or "none"
@@ -66,8 +69,9 @@ def false_minima(out: Path, n: int = 40) -> list[Claim]:
                     "ch5-false-minima",
                     "Sec. 5.2, (5.1), (5.9)",
                     "the non-convex law has false minima when the target lies outside the "
-                    "stations' region" if outside else "inside the stations' region the "
-                    "non-convex law reaches the target",
+                    "stations' region"
+                    if outside
+                    else "inside the stations' region the non-convex law reaches the target",
                     f"{name}, target {label}: {(~m.reached()).sum()} of {len(starts)} starts end "
                     f"away from p_A*; false minima (Hessian of (5.1) positive definite): {where}",
                     bool(minima) if outside else not minima,

@@ -23,7 +23,7 @@ import numpy as np
 from formationkit.errors import FormationError, ScenarioError
 
 J = np.array([[0.0, 1.0], [-1.0, 0.0]])
-"""The rotation generator J of (5.37)."""
+"""The rotation generator J of (5.37) and of H_1, H_2 in (5.38)."""
 
 
 def ramp(s):
@@ -57,19 +57,20 @@ class DitherMatrix(eqx.Module):
 
     def __init__(self, dim: int, h, rho=0.1):
         hs = np.atleast_1d(np.asarray(h, dtype=float))
+        shown = [float(v) for v in hs]
         if dim == 2 and hs.shape != (1,):
             raise FormationError(
-                f"law.h: a 2D scenario takes one scalar h (H = hJ, (5.37)), got {list(hs)}"
+                f"law.h: a 2D scenario takes one scalar h (H = hJ, (5.37)), got {shown}"
             )
         if dim == 3 and hs.shape != (2,):
             raise FormationError(
                 "law.h: a 3D scenario needs the pair [h1, h2] of the switching H(t) (5.38), "
-                f"got {list(hs)}"
+                f"got {shown}"
             )
         if dim not in (2, 3):
             raise FormationError(f"dim: must be 2 or 3, got {dim}")
         if not np.all(np.isfinite(hs)) or np.any(hs == 0):
-            raise FormationError(f"law.h: must be finite and nonzero (5.37), got {list(hs)}")
+            raise FormationError(f"law.h: must be finite and nonzero (5.37), got {shown}")
         r = float(rho)
         if not math.isfinite(r) or r <= 0:
             raise FormationError(f"law.rho: must be > 0, got {rho!r}")
@@ -85,7 +86,7 @@ class DitherMatrix(eqx.Module):
         return 4 * self.rho + jnp.pi / jnp.abs(self.h[0]) + jnp.pi / jnp.abs(self.h[1])
 
     def __call__(self, t):
-        """``H(t)``, ``(n, n)``."""
+        """``H(t)``, ``(n, n)``: ``hJ`` (5.37), or the switching matrix of (5.38)-(5.39)."""
         if self.dim == 2:
             return self.h[0] * jnp.asarray(J)  # eq. (5.37): H = hJ
         h1, h2, rho = self.h[0], self.h[1], self.rho
@@ -97,9 +98,13 @@ class DitherMatrix(eqx.Module):
         b4 = 3 * rho + jnp.pi / jnp.abs(h1)
         b5 = b4 + jnp.pi / jnp.abs(h2)
         # eq. (5.38): the weight of H_1 and of H_2 over one period
-        w1 = jnp.select([r <= b1, r <= b2, r <= b3], [ramp(r / rho), 1.0, 1.0 - ramp((r - b2) / rho)], 0.0)
+        w1 = jnp.select(
+            [r <= b1, r <= b2, r <= b3], [ramp(r / rho), 1.0, 1.0 - ramp((r - b2) / rho)], 0.0
+        )
         w2 = jnp.select(
-            [r <= b3, r <= b4, r <= b5], [0.0, ramp((r - b3) / rho), 1.0], 1.0 - ramp((r - b5) / rho)
+            [r <= b3, r <= b4, r <= b5],
+            [0.0, ramp((r - b3) / rho), 1.0],
+            1.0 - ramp((r - b5) / rho),
         )
         H1 = jnp.zeros((3, 3)).at[1:, 1:].set(h1 * jnp.asarray(J))  # H_1 = diag(0, h_1 J)
         H2 = jnp.zeros((3, 3)).at[:2, :2].set(h2 * jnp.asarray(J))  # H_2 = diag(h_2 J, 0)

@@ -29,8 +29,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from formationkit.control.dither import DEFAULT_GAIN, DitherGain, DitherMatrix
 from formationkit.errors import FormationError
-from formationkit.linalg import symmetric_eigh, symmetric_eigvalsh
 from formationkit.estimation.localisation import RangeLocaliser
+from formationkit.linalg import symmetric_eigvalsh
 from formationkit.sensing import Measurements
 from formationkit.sim.system import Law
 
@@ -43,7 +43,9 @@ _Fin = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class StationKeepingLaw(Law):
-    """The adaptive law (5.33)-(5.35) on the localiser (5.21), (5.24), (5.25)-(5.26), per vehicle.
+    """The adaptive law (5.32)-(5.35) on the localiser (5.21), (5.24), (5.25)-(5.26), per vehicle.
+
+    The trajectory generator (5.33) is the gradient flow of the estimated cost (5.32).
 
     State: the localiser's (``zeta``, ``varphi``, ``theta_hat``, ``P``), the
     trajectory generator ``p_hat_A`` ``(V, n)`` and the dither ``sigma_a`` ``(V, n)``.
@@ -80,7 +82,7 @@ class StationKeepingLaw(Law):
         return d, ~jnp.isnan(d)
 
     def _ranges(self, y: Measurements, z):
-        """``(d, received)``: this sample's ranges, the last received one where a sample was lost."""
+        """``(d, received)``: this sample's ranges, the last received where a sample was lost."""
         d, received = self._measured(y)
         return jnp.where(received, d, z["range_held"]), received
 
@@ -103,13 +105,12 @@ class StationKeepingLaw(Law):
         sigma_rate = jnp.einsum("nm,vm->vn", self.H(t), z["sigma_a"])  # eq. (5.35)
         gain = self.f(jnp.max(jnp.abs(self.d_star - d), axis=-1))  # f(||D* - D||_inf)
         u = (
-            p_hat_rate
-            - self.kappa * (p - z["p_hat_A"])
-            + gain[:, None] * sigma_rate  # eq. (5.34)
+            p_hat_rate - self.kappa * (p - z["p_hat_A"]) + gain[:, None] * sigma_rate  # eq. (5.34)
         )
         return p, d, received, u, p_hat_rate, sigma_rate, gain, A_hat
 
     def command(self, t, y, z):
+        """``u = p_hat_A' - kappa (p_A - p_hat_A) + f(||D* - D||_inf) sigma_a'``, eq. (5.34)."""
         return self._parts(t, y, z)[3]
 
     def rate(self, t, y, z):
@@ -133,7 +134,10 @@ class StationKeepingLaw(Law):
         return {**z, **new, "resets": z["resets"] + due, "range_held": held}
 
     def reset_margin(self, t, y, z):
-        """``min_v lambda_min(P_v) - rho_min``: the adaptive method's event (5.16); +inf without resets."""
+        """``min_v lambda_min(P_v) - rho_min``: the adaptive method's event (5.16).
+
+        +inf when resetting is off.
+        """
         return jnp.min(self.localiser.reset_margin(z))
 
     def jump(self, t, y, z):
@@ -195,7 +199,7 @@ class Params(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    target_points: list[list[_Fin]] | None = None
+    target_points: list[_Fin] | list[list[_Fin]] | None = None
     target_distances: list[list[_Fin]] | None = None
     station_guess: list[list[_Fin]] | list[list[list[_Fin]]]
     kappa: _Pos = 10.0
@@ -213,7 +217,7 @@ class Params(BaseModel):
     parametrisation: Literal["relative", "absolute"] = "relative"
     filter_start: Literal["zero", "rest"] = "zero"
     form: Literal["information", "covariance"] = "information"
-    p_hat_A0: list[list[_Fin]] | None = None
+    p_hat_A0: list[_Fin] | list[list[_Fin]] | None = None
     resetting: bool = True
 
 
@@ -241,7 +245,9 @@ def target_distances(params: Params, stations: np.ndarray, n_vehicles: int) -> n
         )
     m = stations.shape[0]
     if params.target_points is not None:
-        pts = _per_vehicle(params.target_points, n_vehicles, (stations.shape[1],), "law.target_points")
+        pts = _per_vehicle(
+            params.target_points, n_vehicles, (stations.shape[1],), "law.target_points"
+        )
         return np.stack([distances_to(p, stations) for p in pts])
     d = np.asarray(params.target_distances, dtype=float)
     if d.ndim != 2 or d.shape[0] != n_vehicles:

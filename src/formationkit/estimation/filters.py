@@ -97,7 +97,6 @@ class LowPassFilter(eqx.Module):
         window = chain[..., r - k :]  # x_{r-k}, ..., x_r
         return self.bandwidth**k * jnp.sum(coeff * window, axis=-1)
 
-
     def washout(self, state, w):
         """``s^r / (s + lambda)^r [w] = s^r F[w] / lambda^r`` from the states and ``w``.
 

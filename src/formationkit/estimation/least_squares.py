@@ -1,4 +1,4 @@
-"""Least squares with projection and covariance resetting: thesis eqs. (4.9)-(4.11) and (5.14)-(5.16).
+"""Least squares with projection and covariance resetting, thesis (4.9)-(4.11) and (5.14)-(5.16).
 
 Per agent, with channels ``j`` sharing the regressor ``phi`` and one covariance ``P``:
 
@@ -25,13 +25,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
+from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet
 from formationkit.linalg import (
     extreme_eigenpair,
     small_inverse,
     symmetric_eigh,
     symmetric_eigvalsh,
 )
-from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet
 
 RESET_TARGETS = ("mu", "P0", "none")
 
@@ -126,7 +126,9 @@ class LeastSquares(eqx.Module):
             )
         top = np.asarray(rho_max, dtype=float)
         if top.shape != () or np.isnan(top) or top <= mu_a:
-            raise FormationError(f"estimator.rho_max: must be > mu = {float(mu_a)}, got {rho_max!r}")
+            raise FormationError(
+                f"estimator.rho_max: must be > mu = {float(mu_a)}, got {rho_max!r}"
+            )
         if layout not in ("alpha_beta", "vector"):
             raise FormationError(
                 f"estimator.layout: must be 'alpha_beta' or 'vector', got {layout!r}"
@@ -208,9 +210,7 @@ class LeastSquares(eqx.Module):
         vector = self.layout == "vector"
         if th.ndim < 2 or (not vector and th.shape[-1] != th.shape[-2] + 1):
             expected = "(..., channels, k)" if vector else "(..., m, m+1)"
-            raise FormationError(
-                f"estimator.theta_hat0: shape must be {expected}, got {th.shape}"
-            )
+            raise FormationError(f"estimator.theta_hat0: shape must be {expected}, got {th.shape}")
         if not np.all(np.isfinite(th)):
             raise FormationError("estimator.theta_hat0: must be finite")
         beta = th[..., 1:]
@@ -340,12 +340,16 @@ class LeastSquares(eqx.Module):
         return dr, dQ
 
     def information_margin(self, Q):
-        """``lambda_min(P) - mu = 1 / lambda_max(Q) - mu`` (:meth:`reset_margin` for ``Q``)."""
+        """``lambda_min(P) - mu = 1 / lambda_max(Q) - mu``: the reset of (4.9) / (5.16) is due at 0.
+
+        :meth:`reset_margin` for the information form.
+        """
         return 1.0 / symmetric_eigvalsh(Q)[..., -1] - self.mu
 
     def information_reset(self, r, Q, due=None):
-        """:meth:`reset` on ``(r, Q)``: ``lambda_min(Q)`` raised to ``1 / rho_max``, the reset
-        ``Q = P0^-1`` where ``lambda_max(Q) > 1 / mu`` (or where ``due``), estimates projected."""
+        """:meth:`reset` on ``(r, Q)``: ``lambda_min(Q)`` raised to ``1 / rho_max`` (5.15), the
+        reset ``Q = P0^-1`` of (5.16) where ``lambda_max(Q) > 1 / mu`` (or where ``due``), and the
+        estimates projected into the set (5.14)."""
         theta, _ = self.from_information(r, Q)
         Q = 0.5 * (Q + jnp.swapaxes(Q, -1, -2))
         if self.bounded:
@@ -381,7 +385,7 @@ class LeastSquares(eqx.Module):
         return symmetric_eigvalsh(P)[..., 0] - self.mu
 
     def reset_now(self, theta_hat, P, due):
-        """The jump of (4.9) / (5.16) where ``due`` (``(...)`` booleans), whatever ``lambda_min``."""
+        """The jump of (4.9) / (5.16) where ``due`` (``(...)`` booleans), whatever lambda_min."""
         n = P.shape[-1]
         target = (
             self.mu * jnp.eye(n) if self.reset_to == "mu" else self.initial_covariance(theta_hat)
@@ -390,7 +394,7 @@ class LeastSquares(eqx.Module):
         return self._project(theta_hat), jnp.where(due[..., None, None], target, P)
 
     def reset(self, theta_hat, P):
-        """Covariance resetting and projection of the state, after a step.
+        """Covariance resetting (4.9) / (5.16) and projection (4.10) / (5.14), after a step.
 
         Where ``lambda_min(P) < mu``, ``P`` becomes ``mu I`` or ``P0`` (``reset_to``);
         ``theta_hat`` is projected onto the set. With ``reset_to="none"`` only
@@ -398,7 +402,9 @@ class LeastSquares(eqx.Module):
         """
         if self.bounded:  # (5.15): a step may overshoot rho_max; clip the eigenvalues back
             lam, vecs = symmetric_eigh(P)
-            clipped = jnp.einsum("...ak,...k,...bk->...ab", vecs, jnp.minimum(lam, self.rho_max), vecs)
+            clipped = jnp.einsum(
+                "...ak,...k,...bk->...ab", vecs, jnp.minimum(lam, self.rho_max), vecs
+            )
             P = jnp.where((lam[..., -1] > self.rho_max)[..., None, None], clipped, P)
         if not self.resets:
             return self._project(theta_hat), P

@@ -32,10 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
-from formationkit.linalg import symmetric_eigh, symmetric_eigvalsh
 from formationkit.estimation.filters import LowPassFilter
 from formationkit.estimation.least_squares import LeastSquares
 from formationkit.estimation.projection import BallSet
+from formationkit.linalg import symmetric_eigvalsh
 
 PARAMETRISATIONS = ("relative", "absolute")
 FILTER_STARTS = ("zero", "rest")
@@ -43,7 +43,7 @@ FORMS = ("information", "covariance")
 
 
 class RangeLocaliser(eqx.Module):
-    """Filtered models (5.11)-(5.13), (5.19)-(5.23) and the LS localiser (5.14)-(5.16), (5.21), (5.24).
+    """Filtered models (5.11)-(5.13), (5.19)-(5.23); the LS localiser (5.14)-(5.16), (5.21), (5.24).
 
     Parameters
     ----------
@@ -210,7 +210,7 @@ class RangeLocaliser(eqx.Module):
         return np.concatenate([g[:, :-1] - g[:, -1:], g[:, -1:]], axis=1)
 
     def model(self, state, p, ranges):
-        """``(z, phi)``: the filtered models, ``(V, M)`` and ``(V, n)``, (5.12)-(5.13), (5.20), (5.23)."""
+        """``(z, phi)``, ``(V, M)``, ``(V, n)``: the filtered models (5.12)-(5.13), (5.20), (5.23)."""
         z = self.filt.washout(state["zeta"], self.signals(p, ranges))  # z = zeta'
         phi = self.filt.washout(state["varphi"], p)  # phi = varphi'
         return z, phi
@@ -280,7 +280,8 @@ class RangeLocaliser(eqx.Module):
     def system(self, theta_hat, d_star):
         """``(A_hat, b_hat)`` of (5.25)-(5.26), ``(V, n, n)`` and ``(V, n)``.
 
-        ``Z_hat_i = e_hat_i^T xi_hat_i = e_hat_i^T p_hat_N + (||e_hat_i||^2 + d_N*^2 - d_i*^2) / 2``,
+        ``Z_hat_i = e_hat_i^T xi_hat_i
+        = e_hat_i^T p_hat_N + (||e_hat_i||^2 + d_N*^2 - d_i*^2) / 2``,
         the product ``a_hat_i ||e_hat_i||^2`` written out so that no ``e_hat_i = 0``
         divides; ``A_hat = E_hat E_hat^T`` raised to ``lambda_min >= eps_A``.
         """

@@ -7,7 +7,6 @@ from formationkit.plotting.figures import (
     plot_zeta,
     save_figure,
 )
-
 from formationkit.plotting.stations import STATION_FIGURES
 
 FIGURES.update(STATION_FIGURES)

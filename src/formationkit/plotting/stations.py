@@ -35,7 +35,13 @@ def plot_station_path(ds, title: str | None = None):
     if moved:
         for i in range(stations.shape[1]):
             ax.plot(*stations[:, i].T, ":", color="tab:red", lw=0.8)
-    ax.plot(*stations[-1].T, "^", color="tab:red", ms=9, label="stations" + (" (at the end)" if moved else ""))
+    ax.plot(
+        *stations[-1].T,
+        "^",
+        color="tab:red",
+        ms=9,
+        label="stations" + (" (at the end)" if moved else ""),
+    )
     for i, p in enumerate(stations[-1], start=1):
         ax.text(*p, f" $S_{i}$", color="tab:red")
     ax.plot([], [], "*", color="black", ms=10, label="target $p_A^*$")
@@ -47,7 +53,9 @@ def plot_station_path(ds, title: str | None = None):
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(title or "Vehicle paths with the stations and the target (circle: start, square: end)")
+    ax.set_title(
+        title or "Vehicle paths with the stations and the target (circle: start, square: end)"
+    )
     fig.tight_layout()
     return fig
 
@@ -99,8 +107,15 @@ def plot_end_maps(maps, titles, target, stations, suptitle: str):
         reached = m.reached()
         ax.scatter(*m.starts[reached].T, s=5, color="tab:green", label="ends at $p_A^*$")
         if np.any(~reached):
-            sc = ax.scatter(*m.starts[~reached].T, s=5, c=m.miss[~reached], cmap="magma_r",
-                            vmin=0.0, vmax=float(m.miss.max()), label="ends elsewhere")
+            sc = ax.scatter(
+                *m.starts[~reached].T,
+                s=5,
+                c=m.miss[~reached],
+                cmap="magma_r",
+                vmin=0.0,
+                vmax=float(m.miss.max()),
+                label="ends elsewhere",
+            )
             fig.colorbar(sc, ax=ax, label=r"$\|p_{end} - p_A^*\|$", shrink=0.8)
             ax.scatter(*m.ends[~reached].T, s=40, marker="x", color="black", label="false minimum")
         ax.plot(*np.asarray(stations).T, "^", color="tab:red", ms=9, label="stations")

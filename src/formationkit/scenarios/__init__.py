@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from importlib import resources
 from pathlib import Path
 
@@ -16,9 +17,17 @@ from formationkit.scenarios.schema import (
 
 
 def builtin_names() -> list[str]:
-    """Names of the built-in thesis scenarios (``scenarios/thesis/*.toml``)."""
+    """Names of the built-in thesis scenarios (``scenarios/thesis/*.toml``), numbers in order.
+
+    Digits sort as numbers, so ``fig5.4`` comes before ``fig5.10`` (the thesis's order).
+    """
     folder = resources.files("formationkit.scenarios") / "thesis"
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    names = (p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return sorted(names, key=_natural)
+
+
+def _natural(name: str) -> list:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
 
 
 def resolve(name_or_file: str) -> tuple[str, str]:

@@ -109,7 +109,11 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
         ) from None
     _check_time_grid(sc, source)
     needs = getattr(module, "NEEDS", "formation")
-    for table, wanted in (("formation", "formation"), ("reference", "formation"), ("world", "world")):
+    for table, wanted in (
+        ("formation", "formation"),
+        ("reference", "formation"),
+        ("world", "world"),
+    ):
         given = getattr(sc, table) is not None
         if given and needs != wanted:
             raise ScenarioError(

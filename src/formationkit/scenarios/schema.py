@@ -176,6 +176,8 @@ def _message(err: dict) -> str:
         return "required field is missing"
     if kind == "greater_than":
         return f"must be > {err['ctx']['gt']:g}, got {got}"
+    if kind == "less_than":
+        return f"must be < {err['ctx']['lt']:g}, got {got}"
     if kind == "greater_than_equal":
         return f"must be >= {err['ctx']['ge']:g}, got {got}"
     if kind == "finite_number":

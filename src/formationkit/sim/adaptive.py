@@ -200,7 +200,9 @@ def _hybrid_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
         saves0,
         jnp.zeros(n, bool),
         jnp.array(0),
-        diffrax.RESULTS.where(jnp.array(True), diffrax.RESULTS.successful, diffrax.RESULTS.successful),
+        diffrax.RESULTS.where(
+            jnp.array(True), diffrax.RESULTS.successful, diffrax.RESULTS.successful
+        ),
         jnp.array(True),
     )
     t_end, y_end, saves, filled, jumps, code, _ = jax.lax.while_loop(

@@ -1,0 +1,63 @@
+"""The shipped fixed step of the chapter-5 scenarios against an adaptive reference.
+
+The reference is diffrax (Tsit5, rtol 1e-10) on the covariance form (5.14)-(5.15) as
+printed, with the resets of (5.16) located as events. The shipped setting is RK4 at
+dt = 0.001 on the information form. Over Case 1's first 50 s (the transient and the
+approach) the largest position gap is measured at three steps, with the order it implies.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formationkit.sim import simulate
+from tests.test_station_keeping import built
+
+T = 50.0
+
+
+@pytest.fixture(scope="module")
+def reference():
+    b = built("fig5.4", "law.form=covariance", f"simulation.duration={T}")
+    return simulate(
+        b.loop, b.state0, T, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-10, atol=1e-12
+    )
+
+
+@pytest.mark.slow
+def test_the_shipped_step_agrees_with_the_adaptive_reference(reference):
+    b = built("fig5.4", f"simulation.duration={T}")
+    assert b.run_kwargs["dt"] == 1e-3  # the shipped setting
+    gaps = {}
+    for dt in (2e-3, 1e-3, 5e-4):
+        run = simulate(b.loop, b.state0, T, dt, save_dt=0.1)
+        gaps[dt] = {
+            name: float(np.abs(run[name] - reference[name]).max())
+            for name in ("position", "tracking_error", "station_estimate", "p_hat_A")
+        }
+    print("largest gaps to the adaptive reference:", gaps)
+    # measured here: 0.055, 0.010, 0.0035 m in position
+    assert gaps[1e-3]["position"] < 0.02
+    assert gaps[1e-3]["tracking_error"] < 0.02
+    assert gaps[1e-3]["station_estimate"] < 0.04
+    order = np.log2(gaps[2e-3]["position"] / gaps[5e-4]["position"]) / 2
+    assert order > 1.5, order  # the bound switches (5.15), so not RK4's 4
+    assert reference.attrs["located_jumps"] == 0  # Case 1 never resets in continuous time
+    np.testing.assert_allclose(
+        reference["tracking_error"][-1], run["tracking_error"][-1], atol=1e-3
+    )
+
+
+@pytest.mark.slow
+def test_case_1_claims():
+    """Theorem 5.4.1's convergence and Lemma 5.3.1's invariants on the whole 200 s of Case 1."""
+    from formationkit.analysis import check_claims
+    from formationkit.runner import run_scenario
+
+    result = run_scenario("fig5.4")
+    claims = check_claims("fig5.4", result.dataset, 10.0)
+    assert len(claims) == 8
+    assert all(c.holds for c in claims), [c.measured for c in claims if not c.holds]
+    err = result.dataset["tracking_error"].values[:, 0]
+    assert err[-1] < 0.05 and err[0] > 28
