@@ -210,7 +210,7 @@ class RangeLocaliser(eqx.Module):
         return np.concatenate([g[:, :-1] - g[:, -1:], g[:, -1:]], axis=1)
 
     def model(self, state, p, ranges):
-        """``(z, phi)``, ``(V, M)``, ``(V, n)``: the filtered models (5.12)-(5.13), (5.20), (5.23)."""
+        """The filtered models ``(z (V, M), phi (V, n))`` of (5.12)-(5.13), (5.20), (5.23)."""
         z = self.filt.washout(state["zeta"], self.signals(p, ranges))  # z = zeta'
         phi = self.filt.washout(state["varphi"], p)  # phi = varphi'
         return z, phi
