@@ -58,6 +58,18 @@ def main(folder: str) -> None:
     for label, mask in (("target inside the triangle", inside), ("target outside", ~inside)):
         sel = mask & good
         print(f"- {label} (quality >= {MIN_QUALITY}): {int(sel.sum())} runs, {ok[sel].mean():.4f}")
+    levels = [0.05, 0.1, 0.2, 0.5, 1.0]
+    fractions = ", ".join(f"{(final[good] < v).mean():.3f} within {v:g} m" for v in levels)
+    print(f"- quality >= {MIN_QUALITY}, at t = 200 s: {fractions}")
+    worst = np.argsort(final)[::-1][:5]
+    print(
+        "- the five largest final errors: "
+        + "; ".join(
+            f"run {k}: {final[k]:.3g} m (quality {quality[k]:.3f}, target "
+            f"{'inside' if inside[k] else 'outside'}, {np.linalg.norm(targets[k]):.1f} m from 0)"
+            for k in worst
+        )
+    )
     finite = np.isfinite(settle) & good
     q = np.percentile(settle[finite], [10, 50, 90, 99]) if finite.any() else [np.nan] * 4
     print(
@@ -97,14 +109,16 @@ def main(folder: str) -> None:
 
     bad = np.flatnonzero(~ok & good)
     if bad.size:
-        shown = min(RERUN, bad.size)
-        print(f"\n## {shown} of the {bad.size} failures of quality >= {MIN_QUALITY}, re-run\n")
+        print(
+            f"\n## {RERUN // 2} of the {bad.size} failures of quality >= {MIN_QUALITY} and the "
+            f"{RERUN - RERUN // 2} worst runs, re-run\n"
+        )
         print("| run | quality | target inside | final error | resets | last reset [s] | e error |")
         print("|---|---|---|---|---|---|---|")
         from formationkit.runner import run_scenario
 
         base = ["simulation.dt=0.002", "simulation.save_dt=0.5"]
-        for k in bad[:RERUN]:
+        for k in np.concatenate([bad[: RERUN // 2], worst[: RERUN - RERUN // 2]]):
             sets = base + [
                 f"world.stations={stations[k].tolist()}",
                 f"law.target_points={[targets[k].tolist()]}",
