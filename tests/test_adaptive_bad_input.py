@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.test_cli import cli
+from tests.test_cli import assert_refused, cli
 
 CASES = [
     # (scenario, --set, words the one line must contain)
@@ -50,11 +50,4 @@ def test_bad_chapter4_setting(case, tmp_path, monkeypatch, capsys):
     scenario, setting, words = case
     out = tmp_path / "out"
     code, _, stderr = cli(monkeypatch, capsys, "run", scenario, "--set", setting, "--out", out)
-    assert code == 2, (code, stderr)
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr
-    assert scenario in lines[0]
-    for word in words:
-        assert word in lines[0], (word, lines[0])
-    assert not out.exists()
+    assert_refused(code, stderr, words, out, source=scenario)

@@ -30,6 +30,20 @@ def cli(monkeypatch, capsys, *args):
     return code, out.out, out.err
 
 
+def assert_refused(code: int, stderr: str, words, out, source: str | None = None) -> None:
+    """A user mistake: exit 2, one line on stderr holding ``words`` (and ``source``), no
+    traceback, and nothing written at ``out``."""
+    assert code == 2, (code, stderr)
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert "Traceback" not in stderr
+    if source is not None:
+        assert source in lines[0]
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+    assert not out.exists()
+
+
 def edit(text: str, old: str, new: str) -> str:
     assert old in text, old
     return text.replace(old, new, 1)

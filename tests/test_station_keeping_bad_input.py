@@ -12,7 +12,7 @@ from importlib import resources
 
 import pytest
 
-from tests.test_cli import cli
+from tests.test_cli import assert_refused, cli
 
 CASES = [
     # (scenario, --set values, words the one line must contain)
@@ -65,14 +65,7 @@ def test_bad_chapter5_setting(case, tmp_path, monkeypatch, capsys):
     out = tmp_path / "out"
     args = [a for s in settings for a in ("--set", s)]
     code, _, stderr = cli(monkeypatch, capsys, "run", scenario, *args, "--out", out)
-    assert code == 2, (code, stderr)
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr
-    assert scenario in lines[0]
-    for word in words:
-        assert word in lines[0], (word, lines[0])
-    assert not out.exists()
+    assert_refused(code, stderr, words, out, source=scenario)
 
 
 def _fig54_with_distances(tmp_path, distances: str):
@@ -97,12 +90,7 @@ def test_bad_target_distances(tmp_path, monkeypatch, capsys, distances, words):
     path = _fig54_with_distances(tmp_path, distances)
     out = tmp_path / "out"
     code, _, stderr = cli(monkeypatch, capsys, "run", path, "--out", out)
-    assert code == 2, (code, stderr)
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in stderr, stderr
-    for word in words:
-        assert word in lines[0], (word, lines[0])
-    assert not out.exists()
+    assert_refused(code, stderr, words, out)
 
 
 def test_target_distances_equal_to_the_points_run(tmp_path, monkeypatch, capsys):

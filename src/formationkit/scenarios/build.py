@@ -182,17 +182,10 @@ def _build_world(sc: Scenario, module, params, source: str):
         )
     try:
         loop, state0 = module.build_world(Stations(stations, velocity), params, p0)
-        noise = {k: v for k, v in sc.sensing.noise.model_dump().items() if v > 0}
+        noise = _scenario_noise(sc, loop.sensor, source)
         dropout = {k: v for k, v in sc.sensing.dropout.model_dump().items() if v > 0}
         if noise or dropout:
             old = loop.sensor
-            unused = sorted(set(noise) - set(old.kinds))
-            if unused:
-                raise ScenarioError(
-                    f"the law does not measure {unused[0]}",
-                    source=source,
-                    field=f"sensing.noise.{unused[0]}",
-                )
             kinds = {k: (k in old.kinds) for k in Sensor.KINDS}
             sensor = Sensor(
                 old.n_agents, (), noise=noise, stations=old.stations, dropout=dropout, **kinds
@@ -297,6 +290,19 @@ def _build_formation(sc: Scenario, module, params, source: str):
     return loop, state0
 
 
+def _scenario_noise(sc: Scenario, sensor, source: str) -> dict:
+    """The non-zero noise deviations; ScenarioError for a kind the law's sensor does not make."""
+    noise = {k: v for k, v in sc.sensing.noise.model_dump().items() if v > 0}
+    unused = sorted(set(noise) - set(sensor.kinds))
+    if unused:
+        raise ScenarioError(
+            f"the law does not measure {unused[0]}",
+            source=source,
+            field=f"sensing.noise.{unused[0]}",
+        )
+    return noise
+
+
 def _with_sensing(loop, sc: Scenario, n: int, source: str):
     """The loop with the scenario's sensing edges and noise on the law's own measurement kinds."""
     import equinox as eqx
@@ -305,14 +311,7 @@ def _with_sensing(loop, sc: Scenario, n: int, source: str):
 
     old = loop.sensor
     edges = old.edges if sc.sensing.edges is None else sc.sensing.edges
-    noise = {k: v for k, v in sc.sensing.noise.model_dump().items() if v > 0}
-    unused = sorted(set(noise) - set(old.kinds))
-    if unused:
-        raise ScenarioError(
-            f"the law does not measure {unused[0]}",
-            source=source,
-            field=f"sensing.noise.{unused[0]}",
-        )
+    noise = _scenario_noise(sc, old, source)
     if tuple(map(tuple, edges)) != old.edges:
         raise ScenarioError(
             "custom sensing edges are not supported by this law yet; "
