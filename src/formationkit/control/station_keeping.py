@@ -47,8 +47,10 @@ class StationKeepingLaw(Law):
 
     The trajectory generator (5.33) is the gradient flow of the estimated cost (5.32).
 
-    State: the localiser's (``zeta``, ``varphi``, ``theta_hat``, ``P``), the
-    trajectory generator ``p_hat_A`` ``(V, n)`` and the dither ``sigma_a`` ``(V, n)``.
+    State: the localiser's (``zeta``, ``varphi`` and ``r``, ``Q``, or ``theta_hat``,
+    ``P``), the trajectory generator ``p_hat_A`` ``(V, n)``, the dither ``sigma_a``
+    ``(V, n)``, the last received ranges ``range_held`` ``(V, M)`` and the count of
+    resets ``resets`` ``(V,)``.
     Vehicle v reads ``own_position[v]`` and ``station_range`` rows ``v M .. v M + M - 1``.
     A range that did not arrive (NaN, a dropout) is replaced by the last one
     received (a zero-order hold, the state ``range_held``, renewed after every
@@ -129,7 +131,7 @@ class StationKeepingLaw(Law):
 
     def reset(self, t, y, z):
         due = self.localiser.reset_margin(z) < 0
-        new = self.localiser.reset(self._localiser_state(z))
+        new = self.localiser.reset(self._localiser_state(z), due)
         held, _ = self._ranges(y, z)  # a received sample replaces the held one
         return {**z, **new, "resets": z["resets"] + due, "range_held": held}
 
@@ -144,7 +146,7 @@ class StationKeepingLaw(Law):
         """The reset of (5.16) at a located event: the vehicles at the bound get ``rho0 I``."""
         margin = self.localiser.reset_margin(z)
         due = margin <= jnp.maximum(jnp.min(margin), 0.0) + 1e-9 * self.localiser.estimator.mu
-        new = self.localiser.jump(self._localiser_state(z), due)
+        new = self.localiser.reset(self._localiser_state(z), due)
         return {**z, **new, "resets": z["resets"] + due}
 
     def record(self, t, y, z) -> dict:

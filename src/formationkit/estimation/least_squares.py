@@ -319,8 +319,9 @@ class LeastSquares(eqx.Module):
     def information_rate(self, r, Q, z, phi, update=None):
         """``(r', Q')``: the rates of :meth:`rate` for ``Q = P^-1``, ``r_j = Q theta_hat_j``.
 
-        ``Q' = -beta Q + phi phi^T / psi^2`` (no decrease of ``lambda_min(Q)`` below
-        ``1 / rho_max``: the bound of (5.15)), ``r_j' = Q' theta_hat_j + Q theta_hat_j'``
+        ``Q' = -beta Q + phi phi^T / psi^2`` (``Q' = 0`` where ``lambda_min(Q)`` is at
+        ``1 / rho_max`` and ``Q'`` would lower it: the bound of (5.15)),
+        ``r_j' = Q' theta_hat_j + Q theta_hat_j'``
         with ``theta_hat_j'`` of (5.14) (projected, and zero where not ``update``).
         """
         theta, P = self.from_information(r, Q)
@@ -393,25 +394,26 @@ class LeastSquares(eqx.Module):
         target = jnp.broadcast_to(target, P.shape)
         return self._project(theta_hat), jnp.where(due[..., None, None], target, P)
 
-    def reset(self, theta_hat, P):
+    def reset(self, theta_hat, P, due=None):
         """Covariance resetting (4.9) / (5.16) and projection (4.10) / (5.14), after a step.
 
-        Where ``lambda_min(P) < mu``, ``P`` becomes ``mu I`` or ``P0`` (``reset_to``);
-        ``theta_hat`` is projected onto the set. With ``reset_to="none"`` only
-        the projection is applied.
+        Where ``lambda_min(P) < mu`` (or where ``due``, ``(...)`` booleans, if given),
+        ``P`` becomes ``mu I`` or ``P0`` (``reset_to``); ``theta_hat`` is projected
+        onto the set. With ``reset_to="none"`` only the projection is applied.
         """
+        P = 0.5 * (P + jnp.swapaxes(P, -1, -2))
         if self.bounded:  # (5.15): a step may overshoot rho_max; clip the eigenvalues back
             lam, vecs = symmetric_eigh(P)
-            clipped = jnp.einsum(
-                "...ak,...k,...bk->...ab", vecs, jnp.minimum(lam, self.rho_max), vecs
-            )
+            kept = jnp.minimum(lam, self.rho_max)
+            clipped = jnp.einsum("...ak,...k,...bk->...ab", vecs, kept, vecs)
             P = jnp.where((lam[..., -1] > self.rho_max)[..., None, None], clipped, P)
+            lam_min = kept[..., 0]
+        else:
+            lam_min = symmetric_eigvalsh(P)[..., 0]
         if not self.resets:
             return self._project(theta_hat), P
-        P = 0.5 * (P + jnp.swapaxes(P, -1, -2))
-        lam_min = symmetric_eigvalsh(P)[..., 0]
         # eq. (4.9): P(t_r+) = mu I; eq. (5.16): P(t_r+) = rho0 I
-        return self.reset_now(theta_hat, P, lam_min < self.mu)
+        return self.reset_now(theta_hat, P, lam_min < self.mu if due is None else due)
 
 
 def _outside(proj, target, inside) -> str:

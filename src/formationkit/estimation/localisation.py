@@ -151,10 +151,6 @@ class RangeLocaliser(eqx.Module):
         self.filter_start = filter_start
         self.form = form
 
-    @property
-    def radius(self):
-        return self.estimator.projection.radius
-
     # ------------------------------------------------------------------ signals
     def signals(self, p, ranges):
         """The unfiltered left sides ``w`` ``(V, M)`` of (5.10), (5.17)-(5.18).
@@ -211,7 +207,10 @@ class RangeLocaliser(eqx.Module):
 
     def model(self, state, p, ranges):
         """The filtered models ``(z (V, M), phi (V, n))`` of (5.12)-(5.13), (5.20), (5.23)."""
-        z = self.filt.washout(state["zeta"], self.signals(p, ranges))  # z = zeta'
+        return self._model(state, p, self.signals(p, ranges))
+
+    def _model(self, state, p, w):
+        z = self.filt.washout(state["zeta"], w)  # z = zeta'
         phi = self.filt.washout(state["varphi"], p)  # phi = varphi'
         return z, phi
 
@@ -221,14 +220,15 @@ class RangeLocaliser(eqx.Module):
         ``received`` ``(V, M)`` booleans (default all True): a station whose range
         did not arrive contributes no update to the rows that use it.
         """
-        z, phi = self.model(state, p, ranges)
+        w = self.signals(p, ranges)
+        z, phi = self._model(state, p, w)
         update = None
         if received is not None:
             update = received
             if self.parametrisation == "relative":  # row i < N uses d_i and d_N
                 update = received & received[:, -1:]
         filters = {
-            "zeta": self.filt.rate(state["zeta"], self.signals(p, ranges)),
+            "zeta": self.filt.rate(state["zeta"], w),
             "varphi": self.filt.rate(state["varphi"], p),
         }
         if self.form == "covariance":
@@ -237,13 +237,16 @@ class RangeLocaliser(eqx.Module):
         dr, dQ = self.estimator.information_rate(state["r"], state["Q"], z, phi, update)
         return {**filters, "r": dr, "Q": dQ}
 
-    def reset(self, state):
-        """After a step: P clipped to rho_max, reset to rho0 I at lambda_min = rho_min (5.16),
-        estimates projected into the ball of radius R."""
+    def reset(self, state, due=None):
+        """The jumps: P clipped to rho_max, reset to rho0 I at lambda_min = rho_min (5.16)
+        (or for the vehicles ``due``, ``(V,)``, if given), estimates projected into the ball R.
+
+        After each fixed step, and at a located event with ``due``.
+        """
         if self.form == "covariance":
-            theta, P = self.estimator.reset(state["theta_hat"], state["P"])
+            theta, P = self.estimator.reset(state["theta_hat"], state["P"], due)
             return {**state, "theta_hat": theta, "P": P}
-        r, Q = self.estimator.information_reset(state["r"], state["Q"])
+        r, Q = self.estimator.information_reset(state["r"], state["Q"], due)
         return {**state, "r": r, "Q": Q}
 
     def reset_margin(self, state):
@@ -254,14 +257,6 @@ class RangeLocaliser(eqx.Module):
         if self.form == "covariance":
             return self.estimator.reset_margin(state["P"])
         return self.estimator.information_margin(state["Q"])
-
-    def jump(self, state, due):
-        """The reset of (5.16) for the vehicles ``due`` ``(V,)``."""
-        if self.form == "covariance":
-            theta, P = self.estimator.reset_now(state["theta_hat"], state["P"], due)
-            return {**state, "theta_hat": theta, "P": P}
-        r, Q = self.estimator.information_reset(state["r"], state["Q"], due)
-        return {**state, "r": r, "Q": Q}
 
     # ---------------------------------------------------------------- estimates
     def relative_estimates(self, theta_hat):

@@ -55,22 +55,16 @@ def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
     ts = jnp.linspace(t0, t1, n_save + 1)
     # A step size collapsing below dtmin ends the solve (instead of grinding to max_steps).
     dtmin = 1e-12 * (t1 - t0)
-    if loop.law.locates_resets:
-        recs, ok, event, message, t_end, bad, biggest, jumps = _hybrid_core(
-            loop, state0, key, ts, dt0, rtol, atol, dtmin, solvers[solver]()
+    recs, ok, event, message, t_end, bad, biggest, jumps = _adaptive_core(
+        loop, state0, key, ts, dt0, rtol, atol, dtmin, solvers[solver]()
+    )
+    jumps = int(jumps)
+    if jumps < 0:
+        raise SimulationError(
+            f"adaptive solver stopped at t = {float(t_end):.6g}: the law's jump did not "
+            f"clear its reset condition, or more than {MAX_JUMPS} jumps were due",
+            time=float(t_end),
         )
-        jumps = int(jumps)
-        if jumps < 0:
-            raise SimulationError(
-                f"adaptive solver stopped at t = {float(t_end):.6g}: the law's jump did not "
-                f"clear its reset condition, or more than {MAX_JUMPS} jumps were due",
-                time=float(t_end),
-            )
-    else:
-        recs, ok, event, message, t_end, bad, biggest = _adaptive_core(
-            loop, state0, key, ts, dt0, rtol, atol, dtmin, solvers[solver]()
-        )
-        jumps = 0
     names = _leaf_names(state0)
     leaf, agent, kind = (int(v) for v in bad)  # kind: 0 state, 1 rate non-finite, 2 largest
     if bool(ok) and kind == 2:
@@ -101,9 +95,15 @@ def _diverged(t, y, args, **kwargs):
 
 
 def _margin(loop, key):
-    """The law's reset margin on a state: the event function of a hybrid run."""
+    """The law's reset margin on a state: the event function of a hybrid run.
+
+    A law that locates no resets has a margin of +inf: its event never fires and
+    the run is one segment.
+    """
 
     def margin(t, y, args, **kwargs):
+        if not loop.law.locates_resets:
+            return jnp.asarray(jnp.inf)
         x, z = y
         return loop.law.reset_margin(t, loop.observe(t, x), z)
 
@@ -131,7 +131,7 @@ def _failure(loop, key, t_end, y_end):
 
 
 @eqx.filter_jit
-def _hybrid_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
+def _adaptive_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
     """Segments between located jumps under ``lax.while_loop``; saves merged by time.
 
     Each segment solves from the current ``(t, y)`` to ``ts[-1]``, stopping at the
@@ -178,8 +178,9 @@ def _hybrid_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
         )
         reset_due = (sol.result == diffrax.RESULTS.event_occurred) & sol.event_mask[1]
         x, z = y_end
-        jumped = (x, loop.law.jump(t_end, loop.observe(t_end, x), z))
-        cleared = loop.law.reset_margin(t_end, loop.observe(t_end, x), jumped[1]) > 0
+        seen = loop.observe(t_end, x)
+        jumped = (x, loop.law.jump(t_end, seen, z) if loop.law.locates_resets else z)
+        cleared = _margin(loop, key)(t_end, jumped, None) > 0
         y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(reset_due, a, b), jumped, y_end)
         stuck = reset_due & (~cleared | (jumps >= MAX_JUMPS))
         go_on = reset_due & ~stuck & (t_end < ts[-1])
@@ -200,6 +201,7 @@ def _hybrid_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
         saves0,
         jnp.zeros(n, bool),
         jnp.array(0),
+        # an array-valued result (the carry's type), as diffrax.RESULTS.where gives
         diffrax.RESULTS.where(
             jnp.array(True), diffrax.RESULTS.successful, diffrax.RESULTS.successful
         ),
@@ -213,35 +215,3 @@ def _hybrid_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
     event = code == diffrax.RESULTS.event_occurred
     bad, biggest = _failure(loop, key, t_end, y_end)
     return recs, ok, event, code, t_end, bad, biggest, jumps
-
-
-@eqx.filter_jit
-def _adaptive_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
-    term = diffrax.ODETerm(lambda t, y, args: loop.rate(t, y, key))
-    sol = diffrax.diffeqsolve(
-        term,
-        solver,
-        t0=ts[0],
-        t1=ts[-1],
-        dt0=dt0,
-        y0=state0,
-        saveat=diffrax.SaveAt(ts=ts, t1=True),
-        stepsize_controller=diffrax.PIDController(
-            rtol=rtol, atol=atol, dtmin=dtmin, force_dtmin=False
-        ),
-        max_steps=2_000_000,
-        event=diffrax.Event(_diverged),
-        throw=False,
-    )
-    n = ts.shape[0]
-    recs = jax.vmap(lambda t, y: loop.record(t, y, key))(
-        ts, jax.tree_util.tree_map(lambda a: a[:n], sol.ys)
-    )
-    # On failure diffrax packs the saves it reached first, then the final state, then infs.
-    last = jnp.argmax(jnp.where(jnp.isfinite(sol.ts), sol.ts, -jnp.inf))
-    t_end = sol.ts[last]
-    y_end = jax.tree_util.tree_map(lambda a: a[last], sol.ys)
-    bad, biggest = _failure(loop, key, t_end, y_end)
-    ok = sol.result == diffrax.RESULTS.successful
-    event = sol.result == diffrax.RESULTS.event_occurred
-    return recs, ok, event, sol.result, t_end, bad, biggest
