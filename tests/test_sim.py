@@ -361,9 +361,10 @@ def test_blow_up_raises_and_writes_nothing(method, tmp_path):
     assert "agent 2" in msg and "plant.position" in msg and f"t = {err.time:.6g}" in msg
     assert err.variable == "plant.position"
     if method == "adaptive":
-        # diffrax stops at the end of the step on which |p| passed the divergence bound
+        # the event locates where |p| = e^(GROWTH t) passes the divergence bound, by bisection
+        # on the solver's dense output (its error, not the bracket's 1e-12, sets the gap)
         t_div = np.log(adaptive_module._DIVERGED) / GROWTH
-        assert t_div <= err.time <= t_div + 0.1, (err.time, t_div)
+        assert err.time == pytest.approx(t_div, rel=1e-8), (err.time, t_div)
     else:
         lo, hi = blow_up_window(method, GROWTH, 0.01)
         print(method, "blow-up window", lo, hi)

@@ -139,7 +139,11 @@ def test_dither_gain_refuses_what_breaks_assumption_5_4_1(text, words):
 
 
 def _ls_pair(estimator, T=40.0, dt=1e-3):
-    """The LS (5.14)-(5.15) on z = theta*^T phi in both state forms, RK4 with one dt."""
+    """The LS (5.14)-(5.15) on z = theta*^T phi in both state forms, RK4 with one dt.
+
+    As the engine runs it: the bound's mode held through a step, then the clip of
+    ``reset`` and the mode decided again from the state.
+    """
     theta_star = jnp.array([[[1.0, -2.0], [0.5, 3.0]]])
 
     def signals(t):
@@ -149,34 +153,47 @@ def _ls_pair(estimator, T=40.0, dt=1e-3):
     theta0 = jnp.zeros((1, 2, 2))
     P0 = estimator.initial_covariance(theta0)
 
-    def cov_rate(t, s):
+    def cov_rate(t, s, held):
         z, phi = signals(t)
-        return estimator.rate(s[0], s[1], z, phi)
+        return estimator.rate(s[0], s[1], z, phi, held=held)
 
-    def info_rate(t, s):
+    def info_rate(t, s, held):
         z, phi = signals(t)
-        return estimator.information_rate(s[0], s[1], z, phi)
+        return estimator.information_rate(s[0], s[1], z, phi, held=held)
 
-    def rk4(rate, s, t):
-        k1 = rate(t, s)
+    def cov_jump(t, s):
+        s = estimator.reset(*s)
+        return s, estimator.bound_hold(s[1], signals(t)[1])
+
+    def info_jump(t, s):
+        s = estimator.information_reset(*s)
+        return s, estimator.information_bound_hold(s[1], signals(t)[1])
+
+    def rk4(rate, s, t, held):
+        k1 = rate(t, s, held)
         add = lambda a, k, c: jax.tree_util.tree_map(lambda x, y: x + c * y, a, k)  # noqa: E731
-        k2 = rate(t + dt / 2, add(s, k1, dt / 2))
-        k3 = rate(t + dt / 2, add(s, k2, dt / 2))
-        k4 = rate(t + dt, add(s, k3, dt))
+        k2 = rate(t + dt / 2, add(s, k1, dt / 2), held)
+        k3 = rate(t + dt / 2, add(s, k2, dt / 2), held)
+        k4 = rate(t + dt, add(s, k3, dt), held)
         return jax.tree_util.tree_map(
             lambda x, a, b, c, d: x + dt / 6 * (a + 2 * b + 2 * c + d), s, k1, k2, k3, k4
         )
 
-    def go(rate, s0, convert):
-        def body(s, k):
-            s = rk4(rate, s, k * dt)
-            return s, convert(s)
+    def go(rate, jump, s0, convert):
+        def body(carry, k):
+            s, held = carry
+            s, held = jump((k + 1) * dt, rk4(rate, s, k * dt, held))
+            return (s, held), (convert(s), held)
 
-        return jax.lax.scan(body, s0, jnp.arange(int(T / dt)))[1]
+        carry0 = jump(0.0, s0)
+        return jax.lax.scan(body, carry0, jnp.arange(int(T / dt)))[1]
 
-    cov = go(cov_rate, (theta0, P0), lambda s: s)
+    cov = go(cov_rate, cov_jump, (theta0, P0), lambda s: s)
     info = go(
-        info_rate, estimator.information_state(theta0, P0), lambda s: estimator.from_information(*s)
+        info_rate,
+        info_jump,
+        estimator.information_state(theta0, P0),
+        lambda s: estimator.from_information(*s),
     )
     return cov, info, theta_star
 
@@ -193,15 +210,13 @@ def test_information_form_is_the_same_estimator():
         layout="vector",
         weighted_projection=False,
     )
-    (th_c, P_c), (th_i, P_i), theta_star = _ls_pair(est)
-    # The bound switches inside RK4 stages; rounding may put a switch one stage apart in the
-    # two forms, a difference of order dt * beta * rho_max.
-    np.testing.assert_allclose(np.asarray(th_i), np.asarray(th_c), atol=1e-3)
-    np.testing.assert_allclose(np.asarray(P_i), np.asarray(P_c), atol=4e-3)
+    ((th_c, P_c), held_c), ((th_i, P_i), held_i), theta_star = _ls_pair(est)
+    np.testing.assert_array_equal(np.asarray(held_i), np.asarray(held_c))  # the same switches
+    assert 0 < float(held_c.mean()) < 1  # the bound was met and left
+    np.testing.assert_allclose(np.asarray(th_i), np.asarray(th_c), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(P_i), np.asarray(P_c), rtol=1e-9, atol=1e-8)
     lam = np.linalg.eigvalsh(np.asarray(P_c))
-    assert lam.max() <= 4.0 + 1e-3 * 0.9 * 4.0  # the bound (5.15), up to one step's growth
-    # (no reset clips it here: the rates alone are integrated)
-    assert lam.max() >= 4.0 * (1 - 1e-3)  # and was reached: the test exercised it
+    assert lam.max() <= 4.0 * (1 + 1e-12)  # the bound (5.15), kept by the clip
     # phi is persistently exciting: theta_hat approaches theta* (within 5 % of it in 40 s)
     assert np.abs(np.asarray(th_c[-1]) - np.asarray(theta_star)).max() < 0.05 * 3.0
 
@@ -210,27 +225,68 @@ def test_information_form_without_the_bound_matches_to_rounding():
     est = LeastSquares(
         mu=1e-3, P0=2.0, reset_to="none", normalised=False, forgetting=0.9, layout="vector"
     )
-    (th_c, P_c), (th_i, P_i), _ = _ls_pair(est)
+    ((th_c, P_c), held), ((th_i, P_i), _), _ = _ls_pair(est)
+    assert not np.any(np.asarray(held))  # unbounded: never held
     np.testing.assert_allclose(np.asarray(th_i), np.asarray(th_c), atol=1e-9)
     np.testing.assert_allclose(np.asarray(P_i), np.asarray(P_c), rtol=1e-9, atol=1e-8)
 
 
-def test_freeze_releases_when_the_update_would_lower_lambda_max():
-    est = LeastSquares(
+def _bounded(rho_max=4.0, beta=0.9):
+    return LeastSquares(
         mu=1e-3,
-        P0=4.0,
+        P0=rho_max,
         reset_to="none",
         normalised=False,
-        forgetting=0.9,
-        rho_max=4.0,
+        forgetting=beta,
+        rho_max=rho_max,
         layout="vector",
     )
-    P = 4.0 * jnp.eye(2)
-    theta = jnp.zeros((1, 2))
-    _, dP_out = est.rate(theta, P, jnp.zeros(1), jnp.array([0.01, 0.0]))  # growth wins: frozen
-    np.testing.assert_array_equal(np.asarray(dP_out), 0.0)
-    _, dP_in = est.rate(theta, P, jnp.zeros(1), jnp.array([3.0, 0.0]))  # data wins: released
-    assert float(jnp.linalg.eigvalsh(dP_in)[0]) < 0
+
+
+@pytest.mark.parametrize("form", ["covariance", "information"])
+def test_the_bound_holds_while_the_update_would_raise_lambda_max(form):
+    """Closed forms of the mode of (5.15) for P = diag(4, p22) at rho_max = 4, phi = (a, 0):
+    the update raises the top direction at beta 4 - 16 a^2; held while some direction of
+    the top eigenspace is raised."""
+    est = _bounded()
+
+    def hold(P, phi):
+        if form == "covariance":
+            return bool(est.bound_hold(P, phi))
+        return bool(est.information_bound_hold(jnp.linalg.inv(P), phi))
+
+    def margin(P, phi, held):
+        if form == "covariance":
+            return float(est.bound_margin(P, phi, jnp.asarray(held)))
+        return float(est.information_bound_margin(jnp.linalg.inv(P), phi, jnp.asarray(held)))
+
+    top = jnp.diag(jnp.array([4.0, 2.0]))
+    assert hold(top, jnp.array([0.01, 0.0]))  # forgetting wins: held
+    assert not hold(top, jnp.array([3.0, 0.0]))  # data wins: the update lowers lambda_max
+    # a repeated top eigenvalue: phi lowers P along phi, but forgetting raises it across phi
+    # (by beta rho_max) whatever phi is: held
+    for phi in ([3.0, 0.0], [3.0, 3.0], [-1.0, 20.0]):
+        assert hold(4.0 * jnp.eye(2), jnp.array(phi))
+    # ... and one a hair (within BOUND_TOL) below the other counts as repeated
+    assert hold(jnp.diag(jnp.array([4.0, 4.0 * (1 - 1e-10)])), jnp.array([3.0, 0.0]))
+    assert not hold(jnp.diag(jnp.array([4.0, 4.0 * (1 - 1e-6)])), jnp.array([3.0, 0.0]))
+    assert not hold(jnp.diag(jnp.array([3.9, 2.0])), jnp.array([0.01, 0.0]))  # off the bound
+    # held, the margin is the rate at which P' would raise lambda_max, in units of rho_max
+    # (covariance: (beta 4 - 16 a^2) / 4; information: Q' = -beta / 4 + a^2 on the bottom
+    # eigenvalue 1/4, over 1/4: the same sign, zero at the same a = sqrt(beta) / 2)
+    a = 0.2
+    expected = (0.9 * 4 - 16 * a**2) / 4 if form == "covariance" else (0.9 / 4 - a**2) * 4
+    assert margin(top, jnp.array([a, 0.0]), True) == pytest.approx(expected, rel=1e-12)
+    a0 = np.sqrt(0.9) / 2
+    for side in (0.999, 1.001):
+        value = margin(top, jnp.array([side * a0, 0.0]), True)
+        assert (value > 0) == (side < 1)  # zero where the update turns
+    # not held: the distance to the bound, relative, zero a hair past it
+    # ((rho_max - 3) / rho_max; information: (1/3 - 1/rho_max) / (1/rho_max))
+    gap = 0.25 if form == "covariance" else 1 / 3
+    assert margin(jnp.diag(jnp.array([3.0, 2.0])), jnp.array([0.0, 0.0]), False) == (
+        pytest.approx(gap + 1e-9, rel=1e-9)
+    )
 
 
 # ---------------------------------------------------------------- the law on its scenarios
@@ -358,11 +414,14 @@ def test_located_resets_agree_with_the_fixed_step():
     ad = simulate(
         b.loop, b.state0, 10.0, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-9, atol=1e-11
     )
-    jumps = ad.attrs["located_jumps"]
-    assert jumps > 0
-    assert ad["resets"][-1, 0] == jumps
+    resets = ad["resets"][-1, 0]
+    assert resets > 0
+    # every located jump is a reset or a switch of the bound's mode (5.15), which switched
+    assert ad.attrs["located_jumps"] > resets
+    assert 0 < ad["bound_held"].mean() < 1
     assert ad["P_lambda_min"].min() >= 0.5 * (1 - 1e-6)
+    assert ad["P_lambda_max"].max() <= 100 * (1 + 1e-8)
     fixed = built("fig5.4", "law.rho_min=0.5", "simulation.duration=10")
     rk = simulate(fixed.loop, fixed.state0, 10.0, 2.5e-4, save_dt=0.1)
-    assert rk["resets"][-1, 0] == pytest.approx(jumps, abs=2)
+    assert rk["resets"][-1, 0] == pytest.approx(resets, abs=2)
     assert np.abs(rk["position"] - ad["position"]).max() < 0.05

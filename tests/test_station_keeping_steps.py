@@ -1,9 +1,12 @@
 """The shipped fixed step of the chapter-5 scenarios against an adaptive reference.
 
 The reference is diffrax (Tsit5, rtol 1e-10) on the covariance form (5.14)-(5.15) as
-printed, with the resets of (5.16) located as events. The shipped setting is RK4 at
-dt = 0.001 on the information form. Over Case 1's first 50 s (the transient and the
-approach) the largest position gap is measured at three steps, with the order it implies.
+printed, with the resets of (5.16) and the switches of the bound (5.15) located as events.
+The shipped setting of the planar cases is RK4 at dt = 0.001 on the information form. Over
+Case 1's first 50 s (the transient and the approach) the largest position gap is measured at
+three steps, with the order it implies. ``ch5-3d`` ships the adaptive method itself (its bound
+switches thousands of times); its setting is checked against the tighter reference.
+examples/ch5_step_study.py gives the table for every scenario.
 """
 
 from __future__ import annotations
@@ -43,7 +46,11 @@ def test_the_shipped_step_agrees_with_the_adaptive_reference(reference):
     assert gaps[1e-3]["station_estimate"] < 0.04
     order = np.log2(gaps[2e-3]["position"] / gaps[5e-4]["position"]) / 2
     assert order > 1.5, order  # the bound switches (5.15), so not RK4's 4
-    assert reference.attrs["located_jumps"] == 0  # Case 1 never resets in continuous time
+    assert reference["resets"][-1, 0] == 0  # Case 1 never resets (5.16) in continuous time
+    # the located jumps are the bound's switches (5.15): reached at t = 2.6 s, then held most
+    # of the time
+    assert reference.attrs["located_jumps"] >= 1
+    assert 0.5 < reference["bound_held"].mean() < 1
     np.testing.assert_allclose(
         reference["tracking_error"][-1], run["tracking_error"][-1], atol=1e-3
     )
@@ -61,3 +68,23 @@ def test_case_1_claims():
     assert all(c.holds for c in claims), [c.measured for c in claims if not c.holds]
     err = result.dataset["tracking_error"].values[:, 0]
     assert err[-1] < 0.05 and err[0] > 28
+
+
+@pytest.mark.slow
+def test_the_shipped_3d_setting_is_the_located_solution():
+    """ch5-3d runs the adaptive method at rtol 1e-8 with the bound's switches located; over the
+    first 20 s (the vehicle leaves station 1 at about 5.4 s, where the bound slides) it agrees
+    with the reference at rtol 1e-10 in every plotted quantity."""
+    T = 20.0
+    b = built("ch5-3d", f"simulation.duration={T}")
+    kwargs = {**b.run_kwargs, "t1": T}
+    kwargs.pop("seed")
+    assert kwargs["method"] == "adaptive" and kwargs["rtol"] == 1e-8
+    shipped = simulate(b.loop, b.state0, **kwargs)
+    tight = simulate(
+        b.loop, b.state0, T, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-10, atol=1e-12
+    )
+    assert tight.attrs["located_jumps"] > 1000  # the sliding of the bound (5.15)
+    for name in ("position", "tracking_error", "p_hat_A", "e_hat", "p_hat_N"):
+        gap = float(np.abs(shipped[name] - tight[name]).max())
+        assert gap < 1e-3, (name, gap)  # measured: 5e-5 over 200 s

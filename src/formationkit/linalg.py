@@ -67,27 +67,3 @@ def small_inverse(Q):
         det = jnp.sum(cols[0] * rows[0], axis=-1)
         return adj / det[..., None, None]
     return jnp.linalg.inv(Q)
-
-
-def extreme_eigenpair(S, which: str):
-    """``(lambda, Pi)``: the smallest (``which="min"``) or largest eigenvalue of symmetric ``S``
-    and the projector ``v v^T`` on its eigenvector, ``(...)`` and ``(..., n, n)``.
-
-    For n = 2 without trigonometry: ``Pi = (S - lambda_other I) / (lambda - lambda_other)``,
-    and ``I / 2`` where the eigenvalues are equal (any unit vector is an eigenvector; the
-    projector is then the average over directions). Other n use ``jnp.linalg.eigh``.
-    """
-    S = 0.5 * (S + jnp.swapaxes(S, -1, -2))
-    if S.shape[-1] != 2:
-        lam, vecs = jnp.linalg.eigh(S)
-        k = 0 if which == "min" else -1
-        v = vecs[..., :, k]
-        return lam[..., k], v[..., :, None] * v[..., None, :]
-    lam = symmetric_eigvalsh(S)
-    mine, other = (lam[..., 0], lam[..., 1]) if which == "min" else (lam[..., 1], lam[..., 0])
-    gap = mine - other
-    eye = jnp.eye(2)
-    distinct = jnp.abs(gap) > 1e-12 * jnp.maximum(jnp.abs(mine), 1e-300)
-    safe = jnp.where(distinct, gap, 1.0)
-    proj = (S - other[..., None, None] * eye) / safe[..., None, None]
-    return mine, jnp.where(distinct[..., None, None], proj, 0.5 * eye)

@@ -49,7 +49,8 @@ class StationKeepingLaw(Law):
 
     State: the localiser's (``zeta``, ``varphi`` and ``r``, ``Q``, or ``theta_hat``,
     ``P``), the trajectory generator ``p_hat_A`` ``(V, n)``, the dither ``sigma_a``
-    ``(V, n)``, the last received ranges ``range_held`` ``(V, M)`` and the count of
+    ``(V, n)``, the last received ranges ``range_held`` ``(V, M)``, the mode of the
+    bound ``bound_held`` ``(V,)`` (1 where (5.15) holds ``P' = 0``) and the count of
     resets ``resets`` ``(V,)``.
     Vehicle v reads ``own_position[v]`` and ``station_range`` rows ``v M .. v M + M - 1``.
     A range that did not arrive (NaN, a dropout) is replaced by the last one
@@ -68,7 +69,8 @@ class StationKeepingLaw(Law):
     has_reset: ClassVar[bool] = True
     """P clipped to rho_max, reset at rho_min, estimates projected, after every fixed step."""
     locates_resets: ClassVar[bool] = True
-    """The adaptive method locates lambda_min(P) = rho_min (5.16) as an event."""
+    """The adaptive method locates lambda_min(P) = rho_min (5.16) and the switches of the
+    bound (5.15) as events."""
 
     @property
     def n_stations(self) -> int:
@@ -130,23 +132,35 @@ class StationKeepingLaw(Law):
         return {k: v for k, v in z.items() if k not in own}
 
     def reset(self, t, y, z):
+        p = y.take("own_position", np.arange(self.n_agents))
         due = self.localiser.reset_margin(z) < 0
-        new = self.localiser.reset(self._localiser_state(z), due)
+        new = self.localiser.reset(self._localiser_state(z), p, due)
         held, _ = self._ranges(y, z)  # a received sample replaces the held one
         return {**z, **new, "resets": z["resets"] + due, "range_held": held}
 
-    def reset_margin(self, t, y, z):
-        """``min_v lambda_min(P_v) - rho_min``: the adaptive method's event (5.16).
+    def _margins(self, y, z):
+        """``(reset, bound)`` margins per vehicle ``(V,)``: (5.16) and the mode of (5.15)."""
+        p = y.take("own_position", np.arange(self.n_agents))
+        state = self._localiser_state(z)
+        return self.localiser.reset_margin(state), self.localiser.bound_margin(state, p)
 
-        +inf when resetting is off.
+    def reset_margin(self, t, y, z):
+        """The adaptive method's event: the smallest margin of every vehicle's reset (5.16),
+        ``(lambda_min(P) - rho_min) / rho_min``, and of its bound's mode (5.15).
+
+        +inf when resetting is off and ``rho_max`` is infinite.
         """
-        return jnp.min(self.localiser.reset_margin(z))
+        reset, bound = self._margins(y, z)
+        return jnp.minimum(jnp.min(reset), jnp.min(bound))
 
     def jump(self, t, y, z):
-        """The reset of (5.16) at a located event: the vehicles at the bound get ``rho0 I``."""
-        margin = self.localiser.reset_margin(z)
-        due = margin <= jnp.maximum(jnp.min(margin), 0.0) + 1e-9 * self.localiser.estimator.mu
-        new = self.localiser.reset(self._localiser_state(z), due)
+        """At a located event: the vehicles whose ``lambda_min(P)`` reached ``rho_min`` get
+        ``rho0 I`` (5.16); those whose bound (5.15) switched, the other mode."""
+        reset, bound = self._margins(y, z)
+        level = jnp.maximum(jnp.minimum(jnp.min(reset), jnp.min(bound)), 0.0) + 1e-9
+        due = reset <= level
+        p = y.take("own_position", np.arange(self.n_agents))
+        new = self.localiser.reset(self._localiser_state(z), p, due, switch=bound <= level)
         return {**z, **new, "resets": z["resets"] + due}
 
     def record(self, t, y, z) -> dict:
@@ -169,6 +183,7 @@ class StationKeepingLaw(Law):
             "P_lambda_min": lam_P[:, 0],
             "P_lambda_max": lam_P[:, -1],
             "A_hat_lambda_min": symmetric_eigvalsh(A_hat)[:, 0],
+            "bound_held": z["bound_held"],
             "resets": z["resets"],
         }
 
@@ -187,6 +202,7 @@ class StationKeepingLaw(Law):
             "P_lambda_min": ("agent",),
             "P_lambda_max": ("agent",),
             "A_hat_lambda_min": ("agent",),
+            "bound_held": ("agent",),
             "resets": ("agent",),
         }
 

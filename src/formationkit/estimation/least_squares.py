@@ -27,13 +27,15 @@ import numpy as np
 from formationkit.errors import FormationError
 from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet
 from formationkit.linalg import (
-    extreme_eigenpair,
     small_inverse,
     symmetric_eigh,
     symmetric_eigvalsh,
 )
 
 RESET_TARGETS = ("mu", "P0", "none")
+
+BOUND_TOL = 1e-9
+"""Relative tolerance of the bound (5.15): eigenvalues within it of the bound are at it."""
 
 
 class LeastSquares(eqx.Module):
@@ -74,13 +76,17 @@ class LeastSquares(eqx.Module):
     forgetting:
         The forgetting factor ``beta >= 0`` of (5.15) (0: none, (4.9)).
     rho_max:
-        Upper bound of (5.15) (default ``inf``: unbounded). :meth:`reset` clips
-        the eigenvalues of ``P`` to ``rho_max`` after each step.
-        Where ``lambda_max(P) >= rho_max`` and the update would raise it (its
-        top-eigenvector component is positive), ``P' = 0``; once the update would
-        lower it, the update applies again. This is the Filippov solution of (5.15)
-        as printed: on the boundary the only velocity between the update (pointing
-        out) and 0 that stays in the set is 0.
+        Upper bound of (5.15) (default ``inf``: unbounded). The bound is a mode,
+        ``held``, passed to :meth:`rate` / :meth:`information_rate`: while held,
+        ``P' = 0``. It is entered where ``lambda_max(P)`` reaches ``rho_max`` and the
+        update would raise it, and left once the update would lower it
+        (:meth:`bound_hold` decides it after a fixed step, :meth:`bound_margin`
+        is the event function that locates both switches). This is the Filippov
+        solution of (5.15) as printed: on the boundary the only velocity between
+        the update (pointing out) and 0 that stays in the set is 0. "Raise" is read
+        on the whole top eigenspace (a repeated top eigenvalue is held while the
+        update would raise it in any direction of it). :meth:`reset` clips the
+        eigenvalues of ``P`` to ``rho_max`` after each step.
     weighted_projection:
         A :class:`BallSet` projects with the covariance ``P`` (True, [82]) or
         orthogonally (False, the operator printed under (5.16)).
@@ -276,21 +282,99 @@ class LeastSquares(eqx.Module):
         return proj.project(theta_hat)
 
     # ---------------------------------------------------------------- dynamics
-    def rate(self, theta_hat, P, z, phi, update=None):
+    def rate(self, theta_hat, P, z, phi, update=None, held=None):
         """``(theta_hat', P')`` of eq. (4.9) / (5.14)-(5.15) with the projection of (4.10).
 
         ``update`` (optional, ``(..., channels)`` booleans) turns the update of a
-        channel off where False (a measurement that did not arrive).
+        channel off where False (a measurement that did not arrive). ``held``
+        (optional, ``(...)`` booleans) is the mode of the bound (5.15): ``P' = 0``
+        where True (:meth:`bound_hold`); without it the bound is kept by
+        :meth:`reset`'s clip alone.
         """
         dtheta = self._estimate_rate(theta_hat, P, z, phi, update)
+        dP = self._covariance_rate(P, phi)
+        if held is not None:
+            dP = jnp.where(held[..., None, None], 0.0, dP)  # eq. (5.15): P' = 0 at the bound
+        return dtheta, dP
+
+    def _covariance_rate(self, P, phi):
+        """``P'`` of (4.9) / (5.15) off the bound: ``beta P - P phi phi^T P / psi^2``."""
         psi2 = self.normaliser(phi)
         Pphi = jnp.einsum("...ab,...b->...a", P, phi)
         dP = -Pphi[..., :, None] * Pphi[..., None, :] / psi2[..., None, None]  # eq. (4.9): P'
         if self.forgets:
             dP = dP + self.forgetting * P  # eq. (5.15): P' = beta P - P phi phi^T P
-        if self.bounded:
-            dP = self._bound_rate(P, dP)
-        return dtheta, dP
+        return dP
+
+    def _information_rate(self, Q, phi):
+        """``Q'`` off the bound: ``-beta Q + phi phi^T / psi^2`` (``Q = P^-1``)."""
+        psi2 = self.normaliser(phi)
+        dQ = phi[..., :, None] * phi[..., None, :] / psi2[..., None, None]  # Q' = phi phi^T / psi^2
+        if self.forgets:
+            dQ = dQ - self.forgetting * Q  # eq. (5.15) for Q = P^-1: Q' = -beta Q + phi phi^T
+        return dQ
+
+    # -------------------------------------------------------- the bound (5.15)
+    # Written once for a matrix M whose smallest eigenvalue must stay >= floor:
+    # M = Q, floor = 1 / rho_max (information form) or M = -P, floor = -rho_max.
+    def _bound_terms(self, M, dM, floor):
+        """``(gap, growth)`` of the bound ``lambda_min(M) >= floor``, both relative to |floor|.
+
+        ``gap = (lambda_min(M) - floor) / |floor|``; ``growth`` is the smallest
+        eigenvalue of ``dM`` restricted to the eigenspace of M at the floor
+        (eigenvalues within ``BOUND_TOL |floor|`` of it), over ``|floor|``:
+        the rate of ``lambda_min(M)`` there; ``+inf`` off the floor.
+        """
+        scale = jnp.abs(floor)
+        lam, vecs = symmetric_eigh(M)
+        G = jnp.einsum("...ak,...ab,...bl->...kl", vecs, dM, vecs)
+        at = lam <= floor + BOUND_TOL * scale  # (..., n): directions at the floor
+        big = 1.0 + 2.0 * jnp.max(jnp.abs(G), axis=(-2, -1))
+        eye = jnp.eye(M.shape[-1], dtype=M.dtype)
+        inside = at[..., :, None] & at[..., None, :]
+        restricted = jnp.where(inside, G, 0.0) + jnp.where(at, 0.0, big[..., None])[..., None] * eye
+        growth = jnp.where(jnp.any(at, -1), symmetric_eigvalsh(restricted)[..., 0], jnp.inf)
+        return (lam[..., 0] - floor) / scale, growth / scale
+
+    def _hold(self, M, dM, floor):
+        gap, growth = self._bound_terms(M, dM, floor)
+        return (gap <= BOUND_TOL) & (growth < 0)
+
+    def _margin(self, M, dM, floor, held):
+        gap, growth = self._bound_terms(M, dM, floor)
+        # entered a hair past the bound, so that the clip at the switch leaves a margin > 0
+        return jnp.where(held, -growth, gap + BOUND_TOL)
+
+    def bound_hold(self, P, phi):
+        """Where the bound (5.15) holds ``P' = 0`` now, ``(...)`` booleans: ``lambda_max(P)``
+        at ``rho_max`` and the update raising it (False everywhere when unbounded)."""
+        if not self.bounded:
+            return jnp.zeros(P.shape[:-2], bool)
+        return self._hold(-P, -self._covariance_rate(P, phi), -self.rho_max)
+
+    def bound_margin(self, P, phi, held):
+        """The event function of the bound's mode ``held`` ``(...)``: zero at a switch.
+
+        Not held: ``(rho_max - lambda_max(P)) / rho_max`` (+ ``BOUND_TOL``), reaching 0
+        as ``lambda_max`` reaches the bound. Held: the rate at which the update would
+        raise ``lambda_max(P)``, over ``rho_max`` (positive while held), reaching 0 as
+        the update turns to lower it. ``+inf`` when unbounded.
+        """
+        if not self.bounded:
+            return jnp.full(P.shape[:-2], jnp.inf)
+        return self._margin(-P, -self._covariance_rate(P, phi), -self.rho_max, held)
+
+    def information_bound_hold(self, Q, phi):
+        """:meth:`bound_hold` for ``Q = P^-1`` (``lambda_min(Q)`` at ``1 / rho_max``)."""
+        if not self.bounded:
+            return jnp.zeros(Q.shape[:-2], bool)
+        return self._hold(Q, self._information_rate(Q, phi), 1.0 / self.rho_max)
+
+    def information_bound_margin(self, Q, phi, held):
+        """:meth:`bound_margin` for ``Q = P^-1``."""
+        if not self.bounded:
+            return jnp.full(Q.shape[:-2], jnp.inf)
+        return self._margin(Q, self._information_rate(Q, phi), 1.0 / self.rho_max, held)
 
     def _estimate_rate(self, theta_hat, P, z, phi, update):
         eps = self.prediction_error(theta_hat, z, phi)
@@ -316,25 +400,19 @@ class LeastSquares(eqx.Module):
         P = small_inverse(Q)
         return jnp.einsum("...ab,...jb->...ja", P, r), P
 
-    def information_rate(self, r, Q, z, phi, update=None):
+    def information_rate(self, r, Q, z, phi, update=None, held=None):
         """``(r', Q')``: the rates of :meth:`rate` for ``Q = P^-1``, ``r_j = Q theta_hat_j``.
 
-        ``Q' = -beta Q + phi phi^T / psi^2`` (``Q' = 0`` where ``lambda_min(Q)`` is at
-        ``1 / rho_max`` and ``Q'`` would lower it: the bound of (5.15)),
+        ``Q' = -beta Q + phi phi^T / psi^2`` (``Q' = 0`` where ``held``, the mode of the
+        bound (5.15), :meth:`information_bound_hold`),
         ``r_j' = Q' theta_hat_j + Q theta_hat_j'``
         with ``theta_hat_j'`` of (5.14) (projected, and zero where not ``update``).
         """
         theta, P = self.from_information(r, Q)
         dtheta = self._estimate_rate(theta, P, z, phi, update)
-        psi2 = self.normaliser(phi)
-        dQ = phi[..., :, None] * phi[..., None, :] / psi2[..., None, None]  # Q' = phi phi^T / psi^2
-        if self.forgets:
-            dQ = dQ - self.forgetting * Q  # eq. (5.15) for Q = P^-1: Q' = -beta Q + phi phi^T
-        if self.bounded:
-            lam_min, low = extreme_eigenpair(Q, "min")  # lambda_max(P) = 1 / lambda_min(Q)
-            shrink = jnp.sum(low * dQ, axis=(-2, -1))  # v^T Q' v on the bottom eigenvector
-            at_bound = (lam_min <= (1.0 + 1e-12) / self.rho_max) & (shrink < 0)
-            dQ = jnp.where(at_bound[..., None, None], 0.0, dQ)  # eq. (5.15): P' = 0 there
+        dQ = self._information_rate(Q, phi)
+        if held is not None:
+            dQ = jnp.where(held[..., None, None], 0.0, dQ)  # eq. (5.15): P' = 0 at the bound
         dr = jnp.einsum("...ab,...jb->...ja", dQ, theta) + jnp.einsum(
             "...ab,...jb->...ja", Q, dtheta
         )
@@ -365,17 +443,6 @@ class LeastSquares(eqx.Module):
             Q = jnp.where(due[..., None, None], jnp.broadcast_to(Q0, Q.shape), Q)  # eq. (5.16)
         theta = self._project(theta)
         return jnp.einsum("...ab,...jb->...ja", Q, theta), Q
-
-    def _bound_rate(self, P, dP):
-        """(5.15)'s bound: ``P' = 0`` at ``lambda_max(P) >= rho_max`` while ``P'`` would raise it.
-
-        "Raise" is read on the top eigenvector (for a double top eigenvalue of a
-        2 x 2 ``P``, on the average over directions, ``tr(P') / 2``).
-        """
-        lam_max, top = extreme_eigenpair(P, "max")
-        growth = jnp.sum(top * dP, axis=(-2, -1))  # v^T P' v on the top eigenvector
-        at_bound = (lam_max >= self.rho_max * (1.0 - 1e-12)) & (growth > 0)
-        return jnp.where(at_bound[..., None, None], 0.0, dP)  # eq. (5.15): P' = 0 there
 
     def reset_margin(self, P):
         """``lambda_min(P) - mu``: the reset of (4.9) / (5.16) is due where it reaches 0.

@@ -21,7 +21,8 @@ All arrays carry a leading vehicle axis ``V``; the state is a dict of
 ``alpha varphi``) and the estimator's: ``theta_hat`` ``(V, M, n)`` and ``P``
 ``(V, n, n)`` (``form="covariance"``), or ``r = Q theta_hat`` and ``Q = P^-1``
 (``form="information"``, the default: the same estimator without the stiffness
-of ``P phi phi^T``, :meth:`LeastSquares.information_rate`).
+of ``P phi phi^T``, :meth:`LeastSquares.information_rate`), and ``bound_held``
+``(V,)``, 1 where the bound (5.15) holds ``P' = 0``.
 :meth:`RangeLocaliser.estimates` gives ``(theta_hat, P)`` of either.
 """
 
@@ -180,7 +181,8 @@ class RangeLocaliser(eqx.Module):
         else:
             zeta = self.filt.init(shape=w.shape)
             varphi = self.filt.init(shape=p0.shape)
-        return {"zeta": zeta, "varphi": varphi, **self._pack(theta, P)}
+        state = {"zeta": zeta, "varphi": varphi, **self._pack(theta, P)}
+        return {**state, "bound_held": self._hold(state, p0).astype(jnp.float64)}
 
     def check_estimates(self, theta_hat0) -> None:
         """Refuse initial estimates of the wrong shape, not finite, or outside the ball R (5.14)."""
@@ -211,8 +213,7 @@ class RangeLocaliser(eqx.Module):
 
     def _model(self, state, p, w):
         z = self.filt.washout(state["zeta"], w)  # z = zeta'
-        phi = self.filt.washout(state["varphi"], p)  # phi = varphi'
-        return z, phi
+        return z, self._regressor(state, p)
 
     def rate(self, state, p, ranges, received=None):
         """d(state)/dt: the filters and the LS update (5.14)-(5.15) / (5.21), (5.24).
@@ -231,32 +232,66 @@ class RangeLocaliser(eqx.Module):
             "zeta": self.filt.rate(state["zeta"], w),
             "varphi": self.filt.rate(state["varphi"], p),
         }
+        held = state["bound_held"] > 0.5
+        filters["bound_held"] = jnp.zeros_like(state["bound_held"])
         if self.form == "covariance":
-            dtheta, dP = self.estimator.rate(state["theta_hat"], state["P"], z, phi, update)
+            dtheta, dP = self.estimator.rate(state["theta_hat"], state["P"], z, phi, update, held)
             return {**filters, "theta_hat": dtheta, "P": dP}
-        dr, dQ = self.estimator.information_rate(state["r"], state["Q"], z, phi, update)
+        dr, dQ = self.estimator.information_rate(state["r"], state["Q"], z, phi, update, held)
         return {**filters, "r": dr, "Q": dQ}
 
-    def reset(self, state, due=None):
-        """The jumps: P clipped to rho_max, reset to rho0 I at lambda_min = rho_min (5.16)
-        (or for the vehicles ``due``, ``(V,)``, if given), estimates projected into the ball R.
+    def _regressor(self, state, p):
+        return self.filt.washout(state["varphi"], p)  # phi = varphi'
 
-        After each fixed step, and at a located event with ``due``.
+    def _hold(self, state, p):
+        """Where the bound (5.15) holds ``P' = 0`` in this state, ``(V,)`` booleans."""
+        phi = self._regressor(state, p)
+        if self.form == "covariance":
+            return self.estimator.bound_hold(state["P"], phi)
+        return self.estimator.information_bound_hold(state["Q"], phi)
+
+    def reset(self, state, p, due=None, switch=None):
+        """The jumps: P clipped to rho_max, reset to rho0 I at lambda_min = rho_min (5.16)
+        (or for the vehicles ``due``, ``(V,)``, if given), estimates projected into the
+        ball R, and the mode of the bound (5.15) set.
+
+        After each fixed step (``switch=None``: the mode is decided from the state,
+        :meth:`LeastSquares.bound_hold`), and at a located event, where ``switch``
+        ``(V,)`` flips the mode of the vehicles whose bound switched.
         """
         if self.form == "covariance":
             theta, P = self.estimator.reset(state["theta_hat"], state["P"], due)
-            return {**state, "theta_hat": theta, "P": P}
-        r, Q = self.estimator.information_reset(state["r"], state["Q"], due)
-        return {**state, "r": r, "Q": Q}
+            new = {**state, "theta_hat": theta, "P": P}
+        else:
+            r, Q = self.estimator.information_reset(state["r"], state["Q"], due)
+            new = {**state, "r": r, "Q": Q}
+        if switch is None:
+            held = self._hold(new, p)
+        else:
+            held = (state["bound_held"] > 0.5) ^ switch
+            if due is not None:
+                held = held & ~due  # a reset P = rho0 I is off the bound
+        return {**new, "bound_held": held.astype(state["bound_held"].dtype)}
 
     def reset_margin(self, state):
-        """``lambda_min(P) - rho_min`` per vehicle ``(V,)``: the reset of (5.16) is due at 0
-        (+inf when resetting is off)."""
+        """``(lambda_min(P) - rho_min) / rho_min`` per vehicle ``(V,)``: the reset of (5.16)
+        is due at 0 (+inf when resetting is off)."""
         if not self.estimator.resets:
             return jnp.full(state["zeta"].shape[:1], jnp.inf)
         if self.form == "covariance":
-            return self.estimator.reset_margin(state["P"])
-        return self.estimator.information_margin(state["Q"])
+            margin = self.estimator.reset_margin(state["P"])
+        else:
+            margin = self.estimator.information_margin(state["Q"])
+        return margin / self.estimator.mu
+
+    def bound_margin(self, state, p):
+        """The event function of the mode of the bound (5.15) per vehicle ``(V,)``: zero where
+        it switches (:meth:`LeastSquares.bound_margin`)."""
+        held = state["bound_held"] > 0.5
+        phi = self._regressor(state, p)
+        if self.form == "covariance":
+            return self.estimator.bound_margin(state["P"], phi, held)
+        return self.estimator.information_bound_margin(state["Q"], phi, held)
 
     # ---------------------------------------------------------------- estimates
     def relative_estimates(self, theta_hat):

@@ -2,10 +2,11 @@
 
 A law whose jumps are due where a continuous margin reaches zero
 (``Law.locates_resets``: covariance resetting at ``lambda_min(P) = rho_min``,
-(5.16)) runs as a hybrid system: each segment is solved until the margin's
-zero, located by root finding (an event), then the law's ``jump`` is applied
-and the solve restarts from the jumped state, up to ``MAX_JUMPS`` times. Other
-laws with jumps after each step are refused.
+(5.16), and the switches of the bound (5.15) of station keeping) runs as a
+hybrid system: each segment is solved until the margin's zero, located by
+bisection on the solver's dense output (an event), then the law's ``jump`` is
+applied and the solve restarts from the jumped state, up to ``MAX_JUMPS`` times.
+Other laws with jumps after each step are refused.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 from formationkit.errors import FormationError, SimulationError
 from formationkit.sim.scan import _first_bad, _leaf_names
@@ -73,7 +75,7 @@ def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
     why = "non-finite state" if bool(ok) else diffrax.RESULTS[message]
     if bool(event):
         why = f"stopped once |state| > {_DIVERGED:.3g}"
-    if kind == 2 and not float(biggest) > _DIVERGED:
+    if kind == 2 and not float(biggest) > _DIVERGED / 2:
         raise SimulationError(
             f"adaptive solver stopped at t = {t_end:.6g} with a bounded state ({why}); "
             "the loop may be stiff or discontinuous: try solver='kvaerno5' or method='rk4'",
@@ -86,6 +88,18 @@ def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
         time=t_end,
         variable=names[leaf],
     )
+
+
+class _SignBisection(optx.Bisection):
+    """Bisection that stops once the bracket is below tolerance, whatever the value there.
+
+    ``optx.Bisection`` also waits for ``|f| < atol``, which a steep margin or the
+    step of the divergence event (a margin, then -1) never reaches in float64.
+    """
+
+    def terminate(self, fn, y, args, options, state, tags):
+        scale = self.atol + self.rtol * jnp.abs(y)
+        return jnp.abs(state.lower - state.upper) < scale, optx.RESULTS.successful
 
 
 def _diverged(t, y, args, **kwargs):
@@ -139,13 +153,19 @@ def _adaptive_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
     saves at ``ts`` in ``(t, t_event]`` are kept. The jump is applied at the
     event and the next segment starts from the jumped state.
     """
-    import optimistix as optx
-
     term = diffrax.ODETerm(lambda t, y, args: loop.rate(t, y, key))
+    margin = _margin(loop, key)
+
+    def condition(t, y, args, **kwargs):
+        """One event, located by bisection: the law's margin, -1 once the state diverged.
+
+        Bisection needs only the sign, so it locates a margin that switches
+        thousands of times (the bound (5.15) sliding) where Newton's method fails.
+        """
+        return jnp.where(_diverged(t, y, args), -1.0, margin(t, y, args))
+
     event = diffrax.Event(
-        [_diverged, _margin(loop, key)],
-        root_finder=optx.Newton(rtol=1e-12, atol=1e-12),
-        direction=[None, False],
+        condition, root_finder=_SignBisection(rtol=1e-12, atol=1e-12), direction=False
     )
     controller = diffrax.PIDController(rtol=rtol, atol=atol, dtmin=dtmin, force_dtmin=False)
     n = ts.shape[0]
@@ -176,11 +196,13 @@ def _adaptive_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
             saves,
             sol.ys,
         )
-        reset_due = (sol.result == diffrax.RESULTS.event_occurred) & sol.event_mask[1]
+        # an event that is not the state's divergence is the law's: a jump is due
+        event_hit = sol.result == diffrax.RESULTS.event_occurred
+        reset_due = event_hit & (_largest(y_end)[2] < _DIVERGED / 2)
         x, z = y_end
         seen = loop.observe(t_end, x)
         jumped = (x, loop.law.jump(t_end, seen, z) if loop.law.locates_resets else z)
-        cleared = _margin(loop, key)(t_end, jumped, None) > 0
+        cleared = margin(t_end, jumped, None) > 0
         y_next = jax.tree_util.tree_map(lambda a, b: jnp.where(reset_due, a, b), jumped, y_end)
         stuck = reset_due & (~cleared | (jumps >= MAX_JUMPS))
         go_on = reset_due & ~stuck & (t_end < ts[-1])
