@@ -17,8 +17,12 @@ AGENT_KINDS = ("own_position", "own_velocity")
 """Measurement kinds with one row per agent."""
 EDGE_KINDS = ("relative_position", "distance", "neighbour_velocity")
 """Measurement kinds with one row per sensing edge."""
-STATION_KINDS = ("station_range",)
-"""Measurement kinds with one row per (agent, station) pair, agent-major: row ``a M + s``."""
+STATION_KINDS = ("station_range", "station_range_slope")
+"""Measurement kinds with one row per (agent, station) pair, agent-major: row ``a M + s``.
+
+``station_range_slope`` is the derivative of the range along the vehicle's heading,
+``dd_i/ds = (p_A - p_i)^T [cos theta_h, sin theta_h] / d_i = -cos(theta_hi)`` (6.3), (6.17):
+what a range-rate sensor reads divided by the vehicle's own speed, for plants with a heading."""
 KINDS = AGENT_KINDS + EDGE_KINDS + STATION_KINDS
 """Every measurement kind, in the order a reading plan lists them."""
 

@@ -6,11 +6,12 @@ from pathlib import Path
 
 from formationkit.analysis import check_claims
 from formationkit.analysis.experiments_ch5 import drift, false_minima
+from formationkit.analysis.experiments_ch6 import capture_times
 from formationkit.atomic import write_text
 from formationkit.runner import run_scenario
 from formationkit.scenarios import builtin_names
 
-EXPERIMENTS = (false_minima, drift)
+EXPERIMENTS = (false_minima, drift, capture_times)
 """Experiments beyond the built-in scenarios, run after them (each writes under ``out``)."""
 
 

@@ -78,6 +78,9 @@ class Sensor(eqx.Module):
         A :class:`formationkit.world.Stations`: the sensor then also measures
         ``station_range``, the range from every agent to every station
         (thesis ch. 5-6), unless ``station_range=False``.
+    station_range_slope:
+        Also measure the derivative of each range along the agent's heading,
+        ``-cos(theta_hi)`` of (6.3), (6.17) (plants with a heading state only).
     dropout:
         Probability in ``[0, 1)`` that a sample of a kind is lost, per row and
         step, keyed by kind (``station_range`` only). A lost sample reads NaN;
@@ -108,6 +111,7 @@ class Sensor(eqx.Module):
         noise: dict[str, float] | None = None,
         stations=None,
         station_range: bool | None = None,
+        station_range_slope: bool = False,
         dropout: dict[str, float] | None = None,
     ):
         self.n_agents = int(n_agents)
@@ -119,9 +123,11 @@ class Sensor(eqx.Module):
             distance=distance,
             neighbour_velocity=neighbour_velocity,
             station_range=(stations is not None) if station_range is None else station_range,
+            station_range_slope=station_range_slope,
         )
-        if flags["station_range"] and stations is None:
-            raise FormationError("station_range: the sensor has no stations to range to")
+        for kind in STATION_KINDS:
+            if flags[kind] and stations is None:
+                raise FormationError(f"{kind}: the sensor has no stations to range to")
         self.stations = stations
         self.kinds = tuple(k for k in self.KINDS if flags[k])
         noise = dict(noise or {})
@@ -232,7 +238,7 @@ class Sensor(eqx.Module):
         for name in self.noise_std:
             if name in plan:
                 n_rows = self.rows(name) if plan[name] is None else len(plan[name])
-                scalar = name in ("distance", "station_range")
+                scalar = name in ("distance", *STATION_KINDS)
                 shapes[name] = (n_rows,) if scalar else (n_rows, dim)
         for name in self.dropout_level:
             if name in plan:
@@ -308,8 +314,12 @@ class Sensor(eqx.Module):
         for kind, rows in plan:
             index = None if rows is None else np.asarray(rows, dtype=np.int64)
             if kind in STATION_KINDS:
-                ranges = self.stations.ranges(t, position).reshape(-1)  # d_i = ||p_A - p_i||
-                out[kind] = ranges if index is None else _rows_of(ranges, index)
+                if kind == "station_range":
+                    value = self.stations.ranges(t, position)  # d_i = ||p_A - p_i||
+                else:
+                    value = self.stations.range_slopes(t, position, _heading(x))
+                value = value.reshape(-1)
+                out[kind] = value if index is None else _rows_of(value, index)
                 continue
             if kind in AGENT_KINDS:
                 value = position if kind == "own_position" else _require(velocity, kind)
@@ -400,3 +410,9 @@ def _require(value, name):
     if value is None:
         raise FormationError(f"{name}: the plant has no velocity state to measure")
     return value
+
+
+def _heading(x):
+    if "heading" not in x:
+        raise FormationError("station_range_slope: the plant has no heading to measure along")
+    return x["heading"]

@@ -68,3 +68,10 @@ class Stations(eqx.Module):
         """``(N, M)`` ranges ``d_i = ||p_a - p_i(t)||`` from vehicles at ``position`` ``(N, n)``."""
         diff = position[:, None, :] - self.at(t)[None, :, :]
         return jnp.linalg.norm(diff, axis=-1)
+
+    def range_slopes(self, t, position, heading):
+        """``(N, M)`` derivatives of the ranges along the headings ``theta_h`` ``(N,)``:
+        ``(p_a - p_i)^T [cos theta_h, sin theta_h] / d_i = -cos(theta_hi)`` (6.3), (6.17)."""
+        diff = position[:, None, :] - self.at(t)[None, :, :]
+        direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1)
+        return jnp.einsum("nmk,nk->nm", diff, direction) / jnp.linalg.norm(diff, axis=-1)

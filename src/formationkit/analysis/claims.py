@@ -368,13 +368,15 @@ def _register_chapter4() -> None:
 _register_chapter4()
 
 
-def _register_chapter5() -> None:
+def _register_chapters_5_6() -> None:
     from formationkit.analysis.claims_ch5 import CLAIMS_CH5
+    from formationkit.analysis.claims_ch6 import CLAIMS_CH6
 
     CLAIMS.update(CLAIMS_CH5)
+    CLAIMS.update(CLAIMS_CH6)
 
 
-_register_chapter5()
+_register_chapters_5_6()
 
 
 def check_claims(name: str, ds, transient: float) -> list[Claim]:

@@ -12,15 +12,18 @@ import numpy as np
 
 
 def with_station_truth(ds, loop):
-    """``ds`` with the stations' and targets' positions and every estimation error.
+    """``ds`` with the stations' and targets' positions and what only the run knows.
 
-    Adds ``station_position (time, station, axis)``, ``target (time, agent,
-    axis)`` and, per vehicle over time: ``generator_error`` ``||p_A - p_hat_A||``,
-    ``e_error (agent, pair)`` ``||e_i - e_hat_i||`` with ``e_i = p_i - p_N``,
-    ``p_N_error`` ``||p_N - p_hat_N||``, ``station_error (agent, station)``
-    ``||p_i - p_hat_i||`` and the filter errors ``delta (agent, station)`` of
+    Adds ``station_position (time, station, axis)`` and ``target (time, agent, axis)``.
+    For a law with a localiser (chapter 5), per vehicle over time: ``generator_error``
+    ``||p_A - p_hat_A||``, ``e_error (agent, pair)`` ``||e_i - e_hat_i||`` with
+    ``e_i = p_i - p_N``, ``p_N_error`` ``||p_N - p_hat_N||``, ``station_error (agent,
+    station)`` ``||p_i - p_hat_i||`` and the filter errors ``delta (agent, station)`` of
     (5.27)-(5.28), ``theta_i^T phi - z_i`` with the true ``theta_i`` (``e_i`` and
     ``p_N``, or every ``p_i``), which Lemma 5.3.1 (i) says obey ``delta' = -alpha delta``.
+    For a vehicle with a heading (chapter 6): ``station_angle (agent, station)``, the
+    angle theta_hi in ``[0, 2 pi)`` from ``p_i - p_A`` to the heading (6.3)-(6.4),
+    (6.17), and ``station_range_rate (agent, station)``, the true ``d_i' = -v cos(theta_hi)``.
     """
     import jax
     import jax.numpy as jnp
@@ -28,12 +31,42 @@ def with_station_truth(ds, loop):
     t = ds["time"].values
     stations = np.asarray(jax.vmap(loop.sensor.stations.at)(jnp.asarray(t)))  # (T, M, n)
     targets = np.asarray(jax.vmap(loop.reference)(jnp.asarray(t)))  # (T, V, n)
+    out = ds.assign(
+        station_position=(("time", "station", "axis"), stations),
+        target=(("time", "agent", "axis"), targets),
+    )
+    if hasattr(loop.law, "localiser"):
+        out = _localisation_errors(out, loop, stations)
+    if "heading" in ds:
+        out = _bearings(out, stations)
+    out = out.assign_coords(station=np.arange(1, stations.shape[1] + 1))
+    if "pair" in out.dims:
+        out = out.assign_coords(pair=np.arange(1, stations.shape[1]))
+    return out
+
+
+def _bearings(ds, stations):
+    """theta_hi and the true range rates of (6.3), (6.17) of unicycles among ``stations``."""
+    from formationkit.control.range_capture import range_coordinates
+
+    pos = ds["position"].values  # (T, V, 2)
+    heading = ds["heading"].values  # (T, V)
+    _, angle = range_coordinates(pos[:, :, None, :], heading[:, :, None], stations[:, None])
+    angle = np.asarray(angle)
+    speed = ds["control"].values[..., 0]  # v, the unicycle's first input
+    dims = ("time", "agent", "station")
+    return ds.assign(
+        station_angle=(dims, angle),
+        station_range_rate=(dims, -speed[:, :, None] * np.cos(angle)),  # eq. (6.3)
+    )
+
+
+def _localisation_errors(ds, loop, stations):
+    """The estimation errors of a chapter-5 localiser (see :func:`with_station_truth`)."""
     pos = ds["position"].values
     p_n = stations[:, -1]
     e_true = stations[:, :-1] - p_n[:, None]  # (T, M-1, n)
     out = ds.assign(
-        station_position=(("time", "station", "axis"), stations),
-        target=(("time", "agent", "axis"), targets),
         generator_error=(("time", "agent"), np.linalg.norm(pos - ds["p_hat_A"].values, axis=-1)),
         e_error=(
             ("time", "agent", "pair"),
@@ -50,8 +83,4 @@ def with_station_truth(ds, loop):
     else:
         rows = stations
     delta = np.einsum("tmn,tvn->tvm", rows, ds["phi"].values) - ds["model_output"].values
-    out = out.assign(delta=(("time", "agent", "station"), delta))
-    out = out.assign_coords(station=np.arange(1, stations.shape[1] + 1))
-    if "pair" in out.dims:
-        out = out.assign_coords(pair=np.arange(1, stations.shape[1]))
-    return out
+    return out.assign(delta=(("time", "agent", "station"), delta))

@@ -9,6 +9,7 @@ from formationkit.control import (
     sliding_mode,
     speed_profile,
     station_keeping,
+    target_capture,
     virtual_leader,
 )
 from formationkit.control.regulation import (
@@ -30,6 +31,7 @@ LAWS = {
     "adaptive_virtual_leader": adaptive,
     "adaptive_cfsfc": adaptive_cfsfc,
     "station_keeping": station_keeping,
+    "target_capture": target_capture,
 }
 """Law name (as in scenario files) -> module exposing ``PLANT``, ``Params`` and ``build_loop``
 (formations), or ``NEEDS = "world"`` and ``build_world`` (vehicles among stations)."""

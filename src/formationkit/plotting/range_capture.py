@@ -47,3 +47,73 @@ def plot_phase_portrait(gamma, eps_theta, v_over_d=(0.05, 0.2, 1.0)):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+def plot_capture_signals(ds, title: str | None = None):
+    """Fig. 6.5: the range ``d_AT`` (top), the true range rate ``d_AT'`` and the filtered
+    ``z`` of (6.15) (bottom), per vehicle, with the capture disc ``eps_d`` if recorded."""
+    plt = _plt()
+    t = ds["time"].values
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
+    for k, agent in enumerate(ds["agent"].values):
+        top.plot(t, ds["range"].values[:, k], lw=1.0, label=f"vehicle {int(agent)}")
+        bottom.plot(t, ds["station_range_rate"].values[:, k, 0], lw=1.0, label="d_AT' (true)")
+        bottom.plot(
+            t, ds["filtered_range_rate"].values[:, k], "--", lw=1.0, label="z, filtered (6.15)"
+        )
+    top.set_ylabel("d_AT [m]")
+    bottom.set_ylabel("[m/s]")
+    bottom.set_xlabel("t [s]")
+    top.set_title(title or "Range and range rate")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_heading_inputs(ds, title: str | None = None):
+    """Fig. 6.6: the heading ``theta_h`` and the inputs ``v``, ``omega`` over time."""
+    plt = _plt()
+    t = ds["time"].values
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 6.5), sharex=True)
+    control = ds["control"].values
+    for k, agent in enumerate(ds["agent"].values):
+        axes[0].plot(t, ds["heading"].values[:, k], lw=1.0, label=f"vehicle {int(agent)}")
+        axes[1].plot(t, control[:, k, 0], lw=1.0)
+        axes[2].plot(t, control[:, k, 1], lw=1.0)
+    for ax, label in zip(axes, ("theta_h [rad]", "v [m/s]", "omega [rad/s]"), strict=True):
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(title or "Heading and inputs")
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    return fig
+
+
+CAPTURE_FIGURES = {"capture_signals": plot_capture_signals, "heading_inputs": plot_heading_inputs}
+
+
+def plot_capture_times(headings, times, alphas, alpha_times, thesis_time=None):
+    """Capture time against the initial heading (one curve per law, ``times`` a dict of
+    arrays) and, beside it, against the filter pole alpha of (6.15)."""
+    plt = _plt()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
+    degrees = np.degrees(np.asarray(headings))
+    for label, values in times.items():
+        left.plot(degrees, values, "o-", ms=3, lw=1.0, label=label)
+    right.semilogx(alphas, alpha_times, "s-", ms=4, lw=1.0, label="filtered (6.16)")
+    for ax in (left, right):
+        if thesis_time is not None:
+            ax.axhline(thesis_time, color="gray", ls=":", lw=1.0, label="thesis: about 22 s")
+        ax.set_ylabel("capture time [s]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    left.set_xlabel("initial heading theta_h(0) [deg]")
+    left.set_xticks(np.arange(0, 361, 45))
+    right.set_xlabel("filter pole alpha [1/s]")
+    left.set_title("Capture time against the initial heading")
+    right.set_title("... and against alpha (theta_h(0) = 0)")
+    fig.tight_layout()
+    return fig

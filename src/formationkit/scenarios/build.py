@@ -180,8 +180,23 @@ def _build_world(sc: Scenario, module, params, source: str):
             source=source,
             field="sensing.edges",
         )
+    extra = {}
+    if sc.initial.headings is not None:
+        if module.PLANT != "unicycle":
+            raise ScenarioError(
+                f"law {sc.law.name!r} drives {module.PLANT} vehicles, which have no heading",
+                source=source,
+                field="initial.headings",
+            )
+        if len(sc.initial.headings) != len(p0):
+            raise ScenarioError(
+                f"need one heading per vehicle ({len(p0)}), got {len(sc.initial.headings)}",
+                source=source,
+                field="initial.headings",
+            )
+        extra["headings"] = np.asarray(sc.initial.headings, dtype=float)
     try:
-        loop, state0 = module.build_world(Stations(stations, velocity), params, p0)
+        loop, state0 = module.build_world(Stations(stations, velocity), params, p0, **extra)
         noise = _scenario_noise(sc, loop.sensor, source)
         dropout = {k: v for k, v in sc.sensing.dropout.model_dump().items() if v > 0}
         if noise or dropout:

@@ -101,6 +101,8 @@ class Initial(_Strict):
 
     positions: list[Vector] | None = None
     velocities: list[Vector] | None = None
+    headings: list[Finite] | None = None
+    """Unicycles' initial headings theta_h(0) in radians, one per vehicle (default 0)."""
 
 
 class Simulation(_Strict):
@@ -127,6 +129,8 @@ class Outputs(_Strict):
             "parameter_error",
             "station_path",
             "station_errors",
+            "capture_signals",
+            "heading_inputs",
         ]
     ] = []
     transient: NonNegative = 10.0

@@ -1,0 +1,93 @@
+"""Thesis chapter 6 claims (Proposition 6.2.1, section 6.5) checked on results.
+
+A run of the capture law records the range; the capture time is the first record time
+with ``d_AT <= eps_d``. The angle theta_T of (6.3)-(6.4) comes from the run's truth
+(:func:`formationkit.analysis.stations.with_station_truth`).
+"""
+
+from __future__ import annotations
+
+import tomllib
+
+import numpy as np
+
+from formationkit.analysis.claims import Claim
+from formationkit.control.range_capture import claim_6_11, theta_epsilon
+
+THESIS_CAPTURE_TIME = 22.0
+"""Section 6.5: "it enters the disc in a finite time (22 seconds)"."""
+
+
+def _law(ds) -> dict:
+    return tomllib.loads(ds.attrs["scenario"])["law"]
+
+
+def capture_time(t, d, eps_d) -> float:
+    """The first time with ``d <= eps_d`` (``inf`` if never)."""
+    inside = np.flatnonzero(d <= eps_d)
+    return float(t[inside[0]]) if inside.size else np.inf
+
+
+def _capture(name, ds) -> list[Claim]:
+    law = _law(ds)
+    eps_d, gamma, eps_theta = law["eps_d"], law["gamma"], law["eps_theta"]
+    vbar = law["vbar"]
+    t = ds["time"].values
+    d = ds["range"].values[:, 0]
+    t_cap = capture_time(t, d, eps_d)
+    after = t >= t_cap
+    still = bool(np.all(ds["control"].values[after, 0, 0] == 0)) if np.any(after) else False
+    kept = bool(np.all(d[after] <= eps_d)) if np.any(after) else False
+    t_eps = theta_epsilon(gamma, eps_theta)
+    angle = ds["station_angle"].values[:, 0, 0]
+    # theta_T over the approach: from 5 s on to 1 s before capture
+    approach = (t >= 5.0) & (t <= t_cap - 1.0)
+    settled = angle[approach] if np.any(approach) else angle[:1]
+    rate = ds["station_range_rate"].values[approach, 0, 0] if np.any(approach) else d[:1]
+    c611 = claim_6_11(gamma, eps_theta)
+    mode = law.get("range_rate", "filtered")
+    return [
+        Claim(
+            name,
+            "Prop. 6.2.1 (ii), Sec. 6.5",
+            f"the vehicle enters B_eps_d(T) in finite time (about {THESIS_CAPTURE_TIME:g} s) "
+            "and stops there",
+            f"{mode} range rate: inside eps_d = {eps_d:g} from t = {t_cap:.4g} s; "
+            + ("stopped (v = 0) and inside from then on" if still and kept else "not kept"),
+            bool(np.isfinite(t_cap) and still and kept),
+        ),
+        Claim(
+            name,
+            "Prop. 6.2.1 (i), (6.10)",
+            "theta_T settles at the stable equilibrium theta_eps in (0, pi/2) (statement); "
+            "at 2 pi - theta_eps (proof, case 6.b)",
+            f"theta_eps = {np.degrees(t_eps):.4g} deg; over the approach (5 s to capture - 1 s) "
+            f"theta_T spans {np.degrees(settled.min()):.4g}-{np.degrees(settled.max()):.4g} deg, "
+            f"ending at {np.degrees(settled[-1]):.4g} deg (2 pi - theta_eps = "
+            f"{360 - np.degrees(t_eps):.4g} deg): the proof's angle, not the statement's",
+            bool(abs(settled[-1] - (2 * np.pi - t_eps)) < np.radians(2.0)),
+        ),
+        Claim(
+            name,
+            "Prop. 6.2.1 (ii) proof",
+            "d_AT' -> -vbar cos(theta_eps)",
+            f"d_AT' at the end of the approach {rate[-1]:.4g} m/s; -vbar cos(theta_eps) = "
+            f"{-vbar * np.cos(t_eps):.4g} m/s",
+            bool(abs(rate[-1] + vbar * np.cos(t_eps)) < 0.02 * vbar),
+        ),
+        Claim(
+            name,
+            "Prop. 6.2.1 (i), (6.11)",
+            "cos(theta_eps) < 1 - theta_eps",
+            f"cos(theta_eps) = {c611['cos_theta_eps']:.4g}, 1 - theta_eps = "
+            f"{1 - c611['theta_eps']:.4g}: false as printed; read as 1 - eps_theta = "
+            f"{1 - eps_theta:g}: {'true' if c611['with_eps_theta'] else 'false'}",
+            bool(c611["as_printed"]),
+        ),
+    ]
+
+
+CLAIMS_CH6 = {
+    "fig6.4": lambda ds, transient: _capture("fig6.4", ds),
+    "ch6-capture-true-rate": lambda ds, transient: _capture("ch6-capture-true-rate", ds),
+}

@@ -1,0 +1,72 @@
+"""Chapter 6 experiments that are not one scenario: the capture time of target capture against
+the initial heading (the thesis gives none) and against the filter pole alpha. ``make
+reproduce`` runs them; each writes its figure and returns its claims.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from formationkit.analysis.claims import Claim
+from formationkit.analysis.claims_ch6 import THESIS_CAPTURE_TIME
+
+
+def _sweep(name: str, folder: Path):
+    from formationkit.sweep import open_sweep, run_sweep
+
+    sweep = resources.files("formationkit.scenarios") / "sweeps" / f"{name}.toml"
+    with resources.as_file(sweep) as path:
+        run_sweep(path, folder, workers=0, quiet=True, progress=lambda done, total: None)
+    return open_sweep(folder)
+
+
+def capture_times(out: Path) -> list[Claim]:
+    """fig6.4 (filtered) and ch6-capture-true-rate from 72 headings, and fig6.4 over alpha.
+
+    Writes ``out/ch6-capture/`` (three sweep stores) and ``out/ch6-capture/capture-times.png``.
+    The capture time is the sweep's settling time of ``norm(p_A - p_T)`` below eps_d.
+    """
+    from formationkit.plotting import save_figure
+    from formationkit.plotting.range_capture import plot_capture_times
+
+    folder = Path(out) / "ch6-capture"
+    times, claims = {}, []
+    headings = None
+    for mode, label in (("filtered", "filtered (6.16)"), ("true", "true rate (6.7)")):
+        ds = _sweep(f"ch6-headings-{mode}", folder / f"headings-{mode}")
+        headings = np.asarray(ds["initial.headings"].values, dtype=float)[:, 0]
+        t = ds["tracking_settling_time"].values
+        times[label] = t
+        captured = np.isfinite(t)
+        claims.append(
+            Claim(
+                "ch6-capture",
+                "Prop. 6.2.1 (ii)",
+                "capture from any initial heading",
+                f"{label}: {int(captured.sum())} of {t.size} headings captured; capture time "
+                f"min {np.nanmin(t):.4g} s (heading {np.degrees(headings[np.argmin(t)]):.0f} "
+                f"deg), median {np.median(t):.4g} s, max {np.max(t):.4g} s (heading "
+                f"{np.degrees(headings[np.argmax(t)]):.0f} deg); thesis: about "
+                f"{THESIS_CAPTURE_TIME:g} s from an unstated heading",
+                bool(np.all(captured)),
+            )
+        )
+    ds = _sweep("ch6-alpha", folder / "alpha")
+    alphas = np.asarray(ds["law.alpha"].values, dtype=float)
+    alpha_times = ds["tracking_settling_time"].values
+    rows = "; ".join(f"{a:g}: {t:.4g} s" for a, t in zip(alphas, alpha_times, strict=True))
+    claims.append(
+        Claim(
+            "ch6-capture",
+            "Sec. 6.3, (6.15)-(6.16)",
+            "the filtered range rate replaces d_AT' (capture without a range-rate sensor)",
+            f"capture time at theta_h(0) = 0 against alpha: {rows}",
+            bool(np.all(np.isfinite(alpha_times))),
+        )
+    )
+    fig = plot_capture_times(headings, times, alphas, alpha_times, THESIS_CAPTURE_TIME)
+    save_figure(fig, folder / "capture-times.png")
+    return claims

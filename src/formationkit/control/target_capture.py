@@ -1,0 +1,178 @@
+"""Range-only target capture by a unicycle, thesis sections 6.2-6.3, (6.5)-(6.8), (6.15)-(6.16).
+
+A unicycle (6.1) that knows neither its position nor the target's measures its range
+``d_AT`` to the target (the one station of the scenario's ``[world]``) and runs
+
+* ``v = vbar`` while ``d_AT > eps_d``, 0 once inside the disc ``B_eps_d(T)`` (6.6);
+* ``omega = (sgn(d_AT') + 1 + 2 v / d_AT) sigma(-d_AT' / v)`` off the disc, 0 on it
+  (6.7), with the penalty ``sigma`` of (6.8) (:mod:`formationkit.control.range_capture`).
+
+``range_rate = "filtered"`` (the default: the thesis's section 6.3) replaces ``d_AT`` and
+``d_AT'`` in (6.7) by the filter (6.15), ``zeta' = z = -alpha zeta + alpha d_AT``: the
+law (6.16) ``omega = (sgn(z) + 1 + 2 v / zeta) sigma(-z / v)``, reading the range alone.
+``range_rate = "true"`` reads ``d_AT'`` as ``v`` times the range's slope along the heading
+(``station_range_slope``, ``-cos(theta_T)``: a range-rate sensor over the vehicle's own
+speed), the law (6.5)-(6.8) of Proposition 6.2.1. The filter runs in both modes, so a
+result holds ``z`` beside the rate the law used.
+
+The thesis gives no ``zeta(0)``. It is the first range, ``zeta(0) = d_AT(0)``: the filter
+starts at rest (``z(0) = 0``), and ``2 v / zeta`` of (6.16) is finite from the start
+(``zeta(0) = 0`` would divide by zero).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, ClassVar, Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from formationkit.control.range_capture import check_capture_gains, steering
+from formationkit.errors import FormationError
+from formationkit.sensing import Measurements
+from formationkit.sim.system import Law
+
+PLANT = "unicycle"
+NEEDS = "world"
+"""This law reads the scenario's ``[world]`` table: its one station is the target T."""
+
+RANGE_RATES = ("filtered", "true")
+
+_Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class TargetCaptureLaw(Law):
+    """The capture law (6.5)-(6.8), or (6.5), (6.6), (6.8), (6.15)-(6.16), per vehicle.
+
+    State ``zeta`` ``(V,)``, the filter (6.15). Vehicle v reads ``station_range`` row v
+    (and ``station_range_slope`` row v with the true range rate). The command is
+    ``[v, omega]`` per vehicle (the unicycle's inputs).
+    """
+
+    vbar: jax.Array
+    eps_d: jax.Array
+    eps_theta: jax.Array
+    gamma: jax.Array
+    alpha: jax.Array
+    range_rate: str = eqx.field(static=True, default="filtered")
+    has_reset: ClassVar[bool] = False
+
+    def reads(self) -> dict:
+        rows = np.arange(self.n_agents)
+        if self.range_rate == "true":
+            return {"station_range": rows, "station_range_slope": rows}
+        return {"station_range": rows}
+
+    def init(self, y0: Measurements):
+        d = y0.take("station_range", np.arange(self.n_agents))
+        return {"zeta": jnp.asarray(d, dtype=jnp.float64)}  # zeta(0) = d_AT(0): z(0) = 0
+
+    def _parts(self, y: Measurements, z):
+        """``(d, v, rate used, distance used, z)`` of (6.6)-(6.7) or (6.15)-(6.16)."""
+        rows = np.arange(self.n_agents)
+        d = y.take("station_range", rows)
+        outside = d > self.eps_d
+        v = jnp.where(outside, self.vbar, 0.0)  # eq. (6.6)
+        filtered = -self.alpha * z["zeta"] + self.alpha * d  # eq. (6.15): z = zeta'
+        if self.range_rate == "true":
+            rate, distance = v * y.take("station_range_slope", rows), d  # d_AT' = -v cos(theta_T)
+        else:
+            rate, distance = filtered, z["zeta"]  # (6.16): z and zeta in place of d_AT', d_AT
+        return d, v, outside, rate, distance, filtered
+
+    def command(self, t, y, z):
+        """``[v, omega]``: (6.6) and (6.7) (true rate) or (6.16) (filtered)."""
+        _, v, outside, rate, distance, _ = self._parts(y, z)
+        omega = steering(distance, rate, self.vbar, self.gamma, self.eps_theta)
+        omega = jnp.where(outside, omega, 0.0)  # eqs. (6.7), (6.16): 0 on the disc
+        return jnp.stack([v, omega], axis=-1)
+
+    def rate(self, t, y, z):
+        return {"zeta": self._parts(y, z)[5]}  # eq. (6.15)
+
+    def record(self, t, y, z) -> dict:
+        d, _, outside, rate, _, filtered = self._parts(y, z)
+        return {
+            "range": d,
+            "range_rate_used": rate,
+            "filtered_range_rate": filtered,
+            "filtered_range": z["zeta"],
+            "captured": (~outside).astype(jnp.float64),
+        }
+
+    def record_dims(self) -> dict:
+        return {
+            name: ("agent",)
+            for name in (
+                "range",
+                "range_rate_used",
+                "filtered_range_rate",
+                "filtered_range",
+                "captured",
+            )
+        }
+
+
+class Params(BaseModel):
+    """The ``[law]`` table of ``target_capture`` (defaults: the thesis's (6.22))."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    vbar: _Pos = 2.0
+    eps_d: _Pos = 0.2
+    eps_theta: float = 0.1
+    gamma: float = 3.0
+    alpha: _Pos = 20.0
+    range_rate: Literal["filtered", "true"] = "filtered"
+
+
+def build_world(world, params: Params, positions: np.ndarray, headings=None):
+    """``(ClosedLoop, state0)`` of ``target_capture`` for unicycles at ``positions`` ``(V, 2)``
+    with ``headings`` ``(V,)`` (default 0), ranging to the one station of ``world``."""
+    from formationkit.control.station_keeping import StationTargets
+    from formationkit.dynamics.unicycle import Unicycle
+    from formationkit.sensing import Sensor
+    from formationkit.sim.system import ClosedLoop
+
+    gamma, eps_theta = check_capture_gains(params.gamma, params.eps_theta)
+    if world.dim != 2 or world.count != 1:
+        raise FormationError(
+            "world.stations: target capture ranges to one target in the plane; give one "
+            f"2D point, got {world.count} of dimension {world.dim}"
+        )
+    n_vehicles = positions.shape[0]
+    target = np.asarray(world.positions)[0]
+    d0 = np.linalg.norm(positions - target, axis=-1)
+    if np.any(d0 <= params.eps_d):
+        v = int(np.argmax(d0 <= params.eps_d))
+        raise FormationError(
+            f"initial.positions: vehicle {v + 1} starts {d0[v]:.6g} from the target, inside "
+            f"B_eps_d (eps_d = {params.eps_d:g}); Problem 6.2.1 assumes d_AT(0) > eps_d"
+        )
+    law = TargetCaptureLaw(
+        n_agents=n_vehicles,
+        vbar=jnp.asarray(params.vbar),
+        eps_d=jnp.asarray(params.eps_d),
+        eps_theta=jnp.asarray(eps_theta),
+        gamma=jnp.asarray(gamma),
+        alpha=jnp.asarray(params.alpha),
+        range_rate=params.range_rate,
+    )
+    sensor = Sensor(
+        n_vehicles,
+        (),
+        own_position=False,
+        relative_position=False,
+        distance=False,
+        stations=world,
+        station_range_slope=params.range_rate == "true",
+    )
+    reference = StationTargets(
+        jnp.broadcast_to(jnp.asarray(target), (n_vehicles, 2)), world.velocity
+    )
+    loop = ClosedLoop(Unicycle(n_vehicles), sensor, law, reference=reference)
+    plant = loop.plant.initial_state(jnp.asarray(positions), heading=headings)
+    return loop, loop.initial_state(plant)
