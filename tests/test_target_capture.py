@@ -13,6 +13,16 @@ from tests.test_cli import assert_refused, cli
 from tests.test_station_keeping import built, run
 
 
+def off_rest(state0, name):
+    """The state with the filter started 0.01 above its input, so z(0) = -0.01 alpha.
+
+    At rest, z(0) = 0 exactly: sgn(z) of (6.16), (6.21) at the first step then hangs on the
+    last bit of the range in each frame, and one step of omega = +-sigma parts two runs that
+    should be equal by rounding alone."""
+    x0, z0 = state0
+    return x0, {**z0, name: z0[name] + 0.01}
+
+
 def test_the_range_slope_is_minus_cos_theta_T():
     """The sensor's station_range_slope is -cos(theta_T) of (6.3), at random states."""
     b = built("ch6-capture-true-rate")
@@ -48,8 +58,8 @@ def test_the_law_reads_the_range_alone(name):
         "initial.headings=[1.0, 2.7]",
     )
     kwargs = dict(t1=10.0, dt=1e-3, save_dt=0.1)
-    a = simulate(b.loop, b.state0, **kwargs)
-    m = simulate(moved.loop, moved.state0, **kwargs)
+    a = simulate(b.loop, off_rest(b.state0, "zeta"), **kwargs)
+    m = simulate(moved.loop, off_rest(moved.state0, "zeta"), **kwargs)
     np.testing.assert_allclose(m["range"], a["range"], atol=1e-9)
     np.testing.assert_allclose(m["control"], a["control"], atol=1e-9)
 
@@ -126,6 +136,95 @@ BAD = [
 
 @pytest.mark.parametrize("case", BAD, ids=[f"{c[0]}:{c[1][0].split('=')[0]}" for c in BAD])
 def test_bad_chapter6_setting(case, tmp_path, monkeypatch, capsys):
+    scenario, settings, words = case
+    out = tmp_path / "out"
+    args = [a for s in settings for a in ("--set", s)]
+    code, _, stderr = cli(monkeypatch, capsys, "run", scenario, *args, "--out", out)
+    assert_refused(code, stderr, words, out, source=scenario)
+
+
+# ------------------------------------------------------------- station keeping (6.17)-(6.21)
+
+
+def test_range_error_closed_forms():
+    """e_A = ||D - D*|| / sqrt(M) (6.18) and ||D - D*||_inf (Remark 6.4.1) at a known point."""
+    stations = np.array([[20.0, 20], [25, 20], [23, 25]])
+    p = np.array([10.0, 5.0])
+    d = np.linalg.norm(p - stations, axis=1)
+    d_star = np.linalg.norm(np.array([23.0, 22]) - stations, axis=1)
+    for norm, expected in (
+        ("2", np.linalg.norm(d - d_star) / np.sqrt(3)),
+        ("inf", np.abs(d - d_star).max()),
+    ):
+        b = built("fig6.7", f"law.norm={norm}", "initial.positions=[[10, 5]]")
+        x0, _ = b.state0
+        assert float(b.loop.law.error(b.loop.observe(0.0, x0))[0]) == pytest.approx(expected)
+
+
+def test_station_keeping_reads_ranges_alone():
+    """check_locality on two vehicles, and the same commands with the stations, the targets
+    and the starts moved rigidly (no position enters the law: it holds d_i* only)."""
+    b = built(
+        "fig6.7",
+        "initial.positions=[[0, 0], [40, 5]]",
+        "initial.headings=[0.3, 2.0]",
+        "law.target_points=[23, 22]",
+    )
+    report = check_locality(b.loop, b.state0, t=0.5)
+    assert report["dependencies"] == {1: [1], 2: [2]}
+    assert {kind for kind, _ in b.loop.plan()} == {"station_range"}
+    c, s = np.cos(-1.1), np.sin(-1.1)
+    R = np.array([[c, -s], [s, c]])
+
+    def moved(points):
+        return (np.asarray(points, float) @ R.T + [7.0, -3.0]).tolist()
+
+    m = built(
+        "fig6.7",
+        f"world.stations={moved([[20, 20], [25, 20], [23, 25]])}",
+        f"law.target_points={moved([[23, 22]])[0]}",
+        f"initial.positions={moved([[0, 0], [40, 5]])}",
+        "initial.headings=[-0.8, 0.9]",
+    )
+    kwargs = dict(t1=10.0, dt=1e-3, save_dt=0.1)
+    a = simulate(b.loop, off_rest(b.state0, "zeta_e"), **kwargs)
+    bb = simulate(m.loop, off_rest(m.state0, "zeta_e"), **kwargs)
+    np.testing.assert_allclose(bb["range_error"], a["range_error"], atol=1e-9)
+    np.testing.assert_allclose(bb["control"], a["control"], atol=1e-9)
+
+
+@pytest.mark.slow
+def test_fig6_7_reaches_the_target_slowly():
+    """From [0, 0] the law reaches e_A <= eps_d at about 257 s and stops 0.28 m from p_A*; on
+    the way v stays near 0.16 m/s, the slow fixed point of (6.20), not vbar = 2."""
+    from formationkit.analysis import check_claims
+    from formationkit.runner import run_scenario
+
+    result = run_scenario("fig6.7")
+    reached, speed = check_claims("fig6.7", result.dataset, 10.0)
+    assert reached.holds and not speed.holds
+    ds = result.dataset
+    t = ds["time"].values
+    t_in = capture_time(t, ds["range_error"].values[:, 0], 0.2)
+    assert 240 < t_in < 275
+    assert ds["tracking_error"].values[-1, 0] < 0.4
+    v = ds["control"].values[(t > 20) & (t < 150), 0, 0]
+    # the slow fixed point: x = 1 - sigma(x) with sigma of (6.8), x = v / vbar, near 0.08
+    assert np.all(np.abs(v / 2.0 - 0.08) < 0.01)
+
+
+BAD_SK = [
+    ("fig6.7", ["world.stations=[[20, 20], [25, 20]]"], ["world.stations", "more than 2"]),
+    ("fig6.7", ["world.stations=[[0, 0], [1, 1], [3, 3]]"], ["world.stations", "collinear"]),
+    ("fig6.7", ["law.target_distances=[[1, 2]]", "law.target_points=null"], ["law.target"]),
+    ("fig6.7", ["initial.positions=[[23, 22]]"], ["initial.positions", "inside"]),
+    ("fig6.7", ["law.norm=1"], ["law.norm"]),
+    ("fig6.7", ["law.eps_theta=-0.1"], ["law.eps_theta", "(0, 1)"]),
+]
+
+
+@pytest.mark.parametrize("case", BAD_SK, ids=[f"{c[0]}:{c[1][0].split('=')[0]}" for c in BAD_SK])
+def test_bad_range_station_keeping_setting(case, tmp_path, monkeypatch, capsys):
     scenario, settings, words = case
     out = tmp_path / "out"
     args = [a for s in settings for a in ("--set", s)]

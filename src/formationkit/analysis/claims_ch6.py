@@ -91,3 +91,42 @@ CLAIMS_CH6 = {
     "fig6.4": lambda ds, transient: _capture("fig6.4", ds),
     "ch6-capture-true-rate": lambda ds, transient: _capture("ch6-capture-true-rate", ds),
 }
+
+
+def _station_keeping(name, ds) -> list[Claim]:
+    law = _law(ds)
+    eps_d, vbar = law["eps_d"], law["vbar"]
+    t = ds["time"].values
+    e = ds["range_error"].values[:, 0]
+    err = ds["tracking_error"].values[:, 0]
+    t_in = capture_time(t, e, eps_d)
+    moving = (t > 20.0) & (t < t_in - 1.0)
+    speed = ds["control"].values[moving, 0, 0] if np.any(moving) else np.array([np.nan])
+    stopped = (
+        bool(np.all(ds["control"].values[t >= t_in, 0, 0] == 0)) if np.isfinite(t_in) else False
+    )
+    return [
+        Claim(
+            name,
+            "Sec. 6.5, Figs 6.7-6.8",
+            "the vehicle reaches p_A* while e_A decays",
+            f"e_A <= eps_d = {eps_d:g} from t = {t_in:.4g} s, then stopped; norm(p_A - p_A*) "
+            f"{err[0]:.4g} at t = 0, {err[-1]:.4g} at the end (within eps_d in range, not in "
+            "position)"
+            if np.isfinite(t_in)
+            else f"e_A stays above eps_d = {eps_d:g}: {e[-1]:.4g} at t = {t[-1]:g} s",
+            bool(np.isfinite(t_in) and stopped),
+        ),
+        Claim(
+            name,
+            "Sec. 6.4.2, (6.20)",
+            "v = vbar unless e_A starts increasing",
+            f"median v over 20 s to capture {np.median(speed):.3g} m/s = "
+            f"{np.median(speed) / vbar:.3g} vbar: with -e_A'/vbar below 1 - eps_theta, sigma of "
+            "(6.20) keeps v near its slow fixed point v = vbar (1 - sigma(v / vbar))",
+            bool(np.median(speed) > 0.5 * vbar),
+        ),
+    ]
+
+
+CLAIMS_CH6["fig6.7"] = lambda ds, transient: _station_keeping("fig6.7", ds)

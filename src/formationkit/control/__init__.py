@@ -5,6 +5,7 @@ from formationkit.control import (
     adaptive_cfsfc,
     cfsfc,
     hierarchical,
+    range_station_keeping,
     regulation,
     sliding_mode,
     speed_profile,
@@ -32,6 +33,7 @@ LAWS = {
     "adaptive_cfsfc": adaptive_cfsfc,
     "station_keeping": station_keeping,
     "target_capture": target_capture,
+    "range_station_keeping": range_station_keeping,
 }
 """Law name (as in scenario files) -> module exposing ``PLANT``, ``Params`` and ``build_loop``
 (formations), or ``NEEDS = "world"`` and ``build_world`` (vehicles among stations)."""

@@ -92,7 +92,32 @@ def plot_heading_inputs(ds, title: str | None = None):
     return fig
 
 
-CAPTURE_FIGURES = {"capture_signals": plot_capture_signals, "heading_inputs": plot_heading_inputs}
+def plot_range_error(ds, title: str | None = None):
+    """Fig. 6.8: the range error ``e_A`` of (6.18) and its filtered derivative over time, with
+    ``norm(p_A - p_A*)`` (which the vehicle does not know) beside ``e_A``."""
+    plt = _plt()
+    t = ds["time"].values
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
+    for k, agent in enumerate(ds["agent"].values):
+        top.plot(t, ds["range_error"].values[:, k], lw=1.0, label=f"e_A, vehicle {int(agent)}")
+        top.plot(t, ds["tracking_error"].values[:, k], ":", lw=1.0, label="norm(p_A - p_A*)")
+        bottom.plot(t, ds["range_error_rate"].values[:, k], lw=1.0, label="e_A', filtered (6.15)")
+    top.set_ylabel("[m]")
+    bottom.set_ylabel("[m/s]")
+    bottom.set_xlabel("t [s]")
+    top.set_title(title or "Range error and its derivative")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+CAPTURE_FIGURES = {
+    "capture_signals": plot_capture_signals,
+    "heading_inputs": plot_heading_inputs,
+    "range_error": plot_range_error,
+}
 
 
 def plot_capture_times(headings, times, alphas, alpha_times, thesis_time=None):

@@ -131,6 +131,7 @@ class Outputs(_Strict):
             "station_errors",
             "capture_signals",
             "heading_inputs",
+            "range_error",
         ]
     ] = []
     transient: NonNegative = 10.0

@@ -1,0 +1,178 @@
+"""Range-only station keeping of a unicycle without self-location, thesis 6.4, (6.17)-(6.21).
+
+A unicycle (6.1) that knows neither its position nor the stations' measures its ranges
+``d_i`` to M >= 3 stations and is given the distances ``d_i*`` that define its target
+``p_A*``. It runs the target-capture law turned on the range error
+
+    e_A = ||D - D*|| / sqrt(M)                      (6.18)   (norm = "2")
+    e_A = ||D - D*||_inf                            (Remark 6.4.1, norm = "inf")
+    v = vbar (1 - sigma(-e_A' / vbar))  while e_A > eps_d, else 0          (6.20)
+    omega = (sgn(e_A') + 1 + 2 v / e_A) sigma(-e_A' / v)  while e_A > eps_d, else 0   (6.21)
+
+with ``sigma`` of (6.8) and ``e_A'`` the output ``z_e = -alpha zeta_e + alpha e_A`` of the
+filter (6.15) run on ``e_A`` ("filtering in a similar way to (6.15)"). The thesis leaves
+the law without proof; formationkit measures where it works.
+
+The filter starts at ``zeta_e(0) = e_A(0)`` (``z_e(0) = 0``), as for target capture.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, ClassVar, Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from formationkit.control.range_capture import check_capture_gains, sigma, steering
+from formationkit.errors import FormationError
+from formationkit.sensing import Measurements
+from formationkit.sim.system import Law
+
+PLANT = "unicycle"
+NEEDS = "world"
+"""This law reads the scenario's ``[world]`` table (the stations)."""
+
+NORMS = ("2", "inf")
+
+_Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+_Fin = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class RangeStationKeepingLaw(Law):
+    """The station-keeping law (6.19)-(6.21) on the error (6.18), per vehicle, on ranges alone.
+
+    State ``zeta_e`` ``(V,)``, the filter (6.15) on ``e_A``. Vehicle v reads
+    ``station_range`` rows ``v M .. v M + M - 1``; the command is ``[v, omega]``.
+    """
+
+    d_star: jax.Array
+    vbar: jax.Array
+    eps_d: jax.Array
+    eps_theta: jax.Array
+    gamma: jax.Array
+    alpha: jax.Array
+    norm: str = eqx.field(static=True, default="2")
+    has_reset: ClassVar[bool] = False
+
+    @property
+    def n_stations(self) -> int:
+        return self.d_star.shape[-1]
+
+    def reads(self) -> dict:
+        return {"station_range": np.arange(self.n_agents * self.n_stations)}
+
+    def error(self, y: Measurements):
+        """``e_A`` ``(V,)``: (6.18), or the infinity norm of Remark 6.4.1."""
+        d = y.take("station_range", np.arange(self.n_agents * self.n_stations))
+        gap = d.reshape(self.n_agents, self.n_stations) - self.d_star
+        if self.norm == "inf":
+            return jnp.max(jnp.abs(gap), axis=-1)  # Remark 6.4.1
+        return jnp.linalg.norm(gap, axis=-1) / np.sqrt(self.n_stations)  # eq. (6.18)
+
+    def init(self, y0: Measurements):
+        return {"zeta_e": jnp.asarray(self.error(y0), dtype=jnp.float64)}  # z_e(0) = 0
+
+    def _parts(self, y: Measurements, z):
+        e = self.error(y)
+        e_rate = -self.alpha * z["zeta_e"] + self.alpha * e  # eq. (6.15) on e_A
+        outside = e > self.eps_d
+        v = self.vbar * (1.0 - sigma(-e_rate / self.vbar, self.gamma, self.eps_theta))  # (6.20)
+        v = jnp.where(outside, v, 0.0)
+        return e, e_rate, outside, v
+
+    def command(self, t, y, z):
+        """``[v, omega]`` of (6.20)-(6.21)."""
+        e, e_rate, outside, v = self._parts(y, z)
+        moving = jnp.where(outside, v, self.vbar)  # any v > 0 off the disc: omega is 0 there
+        omega = steering(e, e_rate, moving, self.gamma, self.eps_theta)  # eq. (6.21)
+        return jnp.stack([v, jnp.where(outside, omega, 0.0)], axis=-1)
+
+    def rate(self, t, y, z):
+        return {"zeta_e": self._parts(y, z)[1]}
+
+    def record(self, t, y, z) -> dict:
+        e, e_rate, outside, _ = self._parts(y, z)
+        return {
+            "range_error": e,
+            "range_error_rate": e_rate,
+            "captured": (~outside).astype(jnp.float64),
+        }
+
+    def record_dims(self) -> dict:
+        return {name: ("agent",) for name in ("range_error", "range_error_rate", "captured")}
+
+
+class Params(BaseModel):
+    """The ``[law]`` table of ``range_station_keeping`` (defaults: the thesis's (6.22)).
+
+    The target of each vehicle is given as ``target_points`` (converted to distances
+    ``d_i*`` when the scenario is built: the law receives only the distances) or
+    directly as ``target_distances``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    target_points: list[_Fin] | list[list[_Fin]] | None = None
+    target_distances: list[list[_Fin]] | None = None
+    vbar: _Pos = 2.0
+    eps_d: _Pos = 0.2
+    eps_theta: float = 0.1
+    gamma: float = 3.0
+    alpha: _Pos = 20.0
+    norm: Literal["2", "inf"] = "2"
+    """``2`` (6.18) or ``inf`` (Remark 6.4.1); TOML's ``2`` and ``inf`` are accepted as written."""
+
+    @field_validator("norm", mode="before")
+    @classmethod
+    def _norm_as_written(cls, value):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return {2.0: "2", float("inf"): "inf"}.get(float(value), value)
+        return value
+
+
+def build_world(world, params: Params, positions: np.ndarray, headings=None):
+    """``(ClosedLoop, state0)`` of ``range_station_keeping`` for unicycles at ``positions``
+    ``(V, 2)`` with ``headings`` ``(V,)`` (default 0) among the stations of ``world``."""
+    from formationkit.control.radical_axis import check_stations, target_point
+    from formationkit.control.station_keeping import StationTargets, target_distances
+    from formationkit.dynamics.unicycle import Unicycle
+    from formationkit.sensing import Sensor
+    from formationkit.sim.system import ClosedLoop
+
+    gamma, eps_theta = check_capture_gains(params.gamma, params.eps_theta)
+    stations = check_stations(np.asarray(world.positions), field="world.stations")
+    if stations.shape[1] != 2:
+        raise FormationError(
+            f"world.dim: range-only station keeping is planar (section 6.4), got {world.dim}"
+        )
+    n_vehicles = positions.shape[0]
+    d_star = target_distances(params, stations, n_vehicles)
+    targets = np.stack([target_point(stations, d) for d in d_star])
+    law = RangeStationKeepingLaw(
+        n_agents=n_vehicles,
+        d_star=jnp.asarray(d_star),
+        vbar=jnp.asarray(params.vbar),
+        eps_d=jnp.asarray(params.eps_d),
+        eps_theta=jnp.asarray(eps_theta),
+        gamma=jnp.asarray(gamma),
+        alpha=jnp.asarray(params.alpha),
+        norm=params.norm,
+    )
+    sensor = Sensor(
+        n_vehicles, (), own_position=False, relative_position=False, distance=False, stations=world
+    )
+    reference = StationTargets(jnp.asarray(targets), world.velocity)
+    loop = ClosedLoop(Unicycle(n_vehicles), sensor, law, reference=reference)
+    x0 = loop.plant.initial_state(jnp.asarray(positions), heading=headings)
+    loop_state = loop.initial_state(x0)
+    e0 = np.asarray(loop_state[1]["zeta_e"])
+    if np.any(e0 <= params.eps_d):
+        v = int(np.argmax(e0 <= params.eps_d))
+        raise FormationError(
+            f"initial.positions: vehicle {v + 1} starts with e_A = {e0[v]:.6g}, inside "
+            f"eps_d = {params.eps_d:g} of its target distances: it would not move"
+        )
+    return loop, loop_state
