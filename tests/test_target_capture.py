@@ -230,3 +230,32 @@ def test_bad_range_station_keeping_setting(case, tmp_path, monkeypatch, capsys):
     args = [a for s in settings for a in ("--set", s)]
     code, _, stderr = cli(monkeypatch, capsys, "run", scenario, *args, "--out", out)
     assert_refused(code, stderr, words, out, source=scenario)
+
+
+def test_a_sampled_range_is_held_between_samples():
+    """sample_period = 0.1: the range the law uses equals the true range at every multiple of
+    0.1 s and is constant in between; the vehicle still captures (at 24.7 s), and the stop
+    waits for a sample, so it ends inside the disc (0.11 m from the target)."""
+    b, tr = run(
+        "fig6.4", "law.sample_period=0.1", "simulation.duration=30", "simulation.save_dt=0.01"
+    )
+    t = tr.time
+    true_d = np.linalg.norm(tr["position"][:, 0] - [20.0, 30.0], axis=-1)
+    held = tr["range"][:, 0]
+    on = np.isclose((t + 1e-9) % 0.1, 0.0, atol=1e-6)
+    np.testing.assert_allclose(held[on], true_d[on], atol=1e-9)
+    changes = t[1:][np.diff(held) != 0]  # record times at which the held range moved
+    assert changes.size > 100
+    assert np.all(np.isclose((changes + 0.05) % 0.1, 0.05, atol=1e-6))  # multiples of 0.1 s
+    inside = np.flatnonzero(true_d <= 0.2)
+    assert inside.size and 24.0 < t[inside[0]] < 26.0
+    assert true_d[-1] < 0.2 - 0.05
+
+
+def test_the_sampled_law_refuses_the_adaptive_method(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "out"
+    code, _, stderr = cli(
+        monkeypatch, capsys, "run", "fig6.4", "--set", "law.sample_period=0.1",
+        "--set", "simulation.method=adaptive", "--out", out,
+    )  # fmt: skip
+    assert_refused(code, stderr, ["method", "rk4"], out)

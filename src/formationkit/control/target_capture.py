@@ -10,10 +10,15 @@ A unicycle (6.1) that knows neither its position nor the target's measures its r
 ``range_rate = "filtered"`` (the default: the thesis's section 6.3) replaces ``d_AT`` and
 ``d_AT'`` in (6.7) by the filter (6.15), ``zeta' = z = -alpha zeta + alpha d_AT``: the
 law (6.16) ``omega = (sgn(z) + 1 + 2 v / zeta) sigma(-z / v)``, reading the range alone.
-``range_rate = "true"`` reads ``d_AT'`` as ``v`` times the range's slope along the heading
+``range_rate = "measured"`` reads ``d_AT'`` as ``v`` times the range's slope along the heading
 (``station_range_slope``, ``-cos(theta_T)``: a range-rate sensor over the vehicle's own
 speed), the law (6.5)-(6.8) of Proposition 6.2.1. The filter runs in both modes, so a
 result holds ``z`` beside the rate the law used.
+
+``sample_period`` (seconds, optional) makes the range a sampled signal, as a range radio
+gives it: the law holds the last sample (a zero-order hold, state ``range_held``) and takes a
+new one every ``sample_period`` at the end of the fixed step that reaches it (the period a
+whole multiple of the step samples exactly).
 
 The thesis gives no ``zeta(0)``. It is the first range, ``zeta(0) = d_AT(0)``: the filter
 starts at rest (``z(0) = 0``), and ``2 v / zeta`` of (6.16) is finite from the start
@@ -22,7 +27,7 @@ starts at rest (``z(0) = 0``), and ``2 v / zeta`` of (6.16) is finite from the s
 
 from __future__ import annotations
 
-from typing import Annotated, ClassVar, Literal
+from typing import Annotated, Literal
 
 import equinox as eqx
 import jax
@@ -39,7 +44,7 @@ PLANT = "unicycle"
 NEEDS = "world"
 """This law reads the scenario's ``[world]`` table: its one station is the target T."""
 
-RANGE_RATES = ("filtered", "true")
+RANGE_RATES = ("filtered", "measured")
 
 _Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
@@ -47,9 +52,10 @@ _Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 class TargetCaptureLaw(Law):
     """The capture law (6.5)-(6.8), or (6.5), (6.6), (6.8), (6.15)-(6.16), per vehicle.
 
-    State ``zeta`` ``(V,)``, the filter (6.15). Vehicle v reads ``station_range`` row v
-    (and ``station_range_slope`` row v with the true range rate). The command is
-    ``[v, omega]`` per vehicle (the unicycle's inputs).
+    State ``zeta`` ``(V,)``, the filter (6.15); with a ``sample_period``, also the held
+    range ``range_held`` and the time since its sample ``sample_age`` ``(V,)``. Vehicle v
+    reads ``station_range`` row v (and ``station_range_slope`` row v with the measured range
+    rate). The command is ``[v, omega]`` per vehicle (the unicycle's inputs).
     """
 
     vbar: jax.Array
@@ -58,26 +64,41 @@ class TargetCaptureLaw(Law):
     gamma: jax.Array
     alpha: jax.Array
     range_rate: str = eqx.field(static=True, default="filtered")
-    has_reset: ClassVar[bool] = False
+    sample_period: float | None = eqx.field(static=True, default=None)
+
+    @property
+    def has_reset(self) -> bool:
+        """A sampled range jumps to its new sample after the step that reaches it."""
+        return self.sample_period is not None
 
     def reads(self) -> dict:
         rows = np.arange(self.n_agents)
-        if self.range_rate == "true":
+        if self.range_rate == "measured":
             return {"station_range": rows, "station_range_slope": rows}
         return {"station_range": rows}
 
     def init(self, y0: Measurements):
-        d = y0.take("station_range", np.arange(self.n_agents))
-        return {"zeta": jnp.asarray(d, dtype=jnp.float64)}  # zeta(0) = d_AT(0): z(0) = 0
+        d = jnp.asarray(y0.take("station_range", np.arange(self.n_agents)), dtype=jnp.float64)
+        state = {"zeta": d}  # zeta(0) = d_AT(0): z(0) = 0
+        if self.sample_period is not None:
+            state["range_held"] = d  # the first sample, at t = 0
+            state["sample_age"] = jnp.zeros_like(d)
+        return state
+
+    def _range(self, y: Measurements, z):
+        """The range the law uses: this instant's, or the held sample."""
+        if self.sample_period is not None:
+            return z["range_held"]
+        return y.take("station_range", np.arange(self.n_agents))
 
     def _parts(self, y: Measurements, z):
         """``(d, v, rate used, distance used, z)`` of (6.6)-(6.7) or (6.15)-(6.16)."""
         rows = np.arange(self.n_agents)
-        d = y.take("station_range", rows)
+        d = self._range(y, z)
         outside = d > self.eps_d
         v = jnp.where(outside, self.vbar, 0.0)  # eq. (6.6)
         filtered = -self.alpha * z["zeta"] + self.alpha * d  # eq. (6.15): z = zeta'
-        if self.range_rate == "true":
+        if self.range_rate == "measured":
             rate, distance = v * y.take("station_range_slope", rows), d  # d_AT' = -v cos(theta_T)
         else:
             rate, distance = filtered, z["zeta"]  # (6.16): z and zeta in place of d_AT', d_AT
@@ -91,7 +112,23 @@ class TargetCaptureLaw(Law):
         return jnp.stack([v, omega], axis=-1)
 
     def rate(self, t, y, z):
-        return {"zeta": self._parts(y, z)[5]}  # eq. (6.15)
+        out = {"zeta": self._parts(y, z)[5]}  # eq. (6.15)
+        if self.sample_period is not None:
+            out["range_held"] = jnp.zeros_like(z["range_held"])
+            out["sample_age"] = jnp.ones_like(z["sample_age"])
+        return out
+
+    def reset(self, t, y, z):
+        """A new range sample where ``sample_age`` reached ``sample_period`` (within 1e-9 s)."""
+        if self.sample_period is None:
+            return z
+        due = z["sample_age"] >= self.sample_period - 1e-9
+        fresh = y.take("station_range", np.arange(self.n_agents))
+        return {
+            **z,
+            "range_held": jnp.where(due, fresh, z["range_held"]),
+            "sample_age": jnp.where(due, z["sample_age"] - self.sample_period, z["sample_age"]),
+        }
 
     def record(self, t, y, z) -> dict:
         d, _, outside, rate, _, filtered = self._parts(y, z)
@@ -126,7 +163,9 @@ class Params(BaseModel):
     eps_theta: float = 0.1
     gamma: float = 3.0
     alpha: _Pos = 20.0
-    range_rate: Literal["filtered", "true"] = "filtered"
+    range_rate: Literal["filtered", "measured"] = "filtered"
+    sample_period: _Pos | None = None
+    """Seconds between range samples, held in between (None: a continuous range)."""
 
 
 def build_world(world, params: Params, positions: np.ndarray, headings=None):
@@ -160,6 +199,7 @@ def build_world(world, params: Params, positions: np.ndarray, headings=None):
         gamma=jnp.asarray(gamma),
         alpha=jnp.asarray(params.alpha),
         range_rate=params.range_rate,
+        sample_period=params.sample_period,
     )
     sensor = Sensor(
         n_vehicles,
@@ -168,7 +208,7 @@ def build_world(world, params: Params, positions: np.ndarray, headings=None):
         relative_position=False,
         distance=False,
         stations=world,
-        station_range_slope=params.range_rate == "true",
+        station_range_slope=params.range_rate == "measured",
     )
     reference = StationTargets(
         jnp.broadcast_to(jnp.asarray(target), (n_vehicles, 2)), world.velocity
