@@ -259,3 +259,33 @@ def test_the_sampled_law_refuses_the_adaptive_method(tmp_path, monkeypatch, caps
         "--set", "simulation.method=adaptive", "--out", out,
     )  # fmt: skip
     assert_refused(code, stderr, ["method", "rk4"], out)
+
+
+def test_a_sweep_of_starts_and_headings_runs_each_with_its_own_heading(tmp_path):
+    """Sweeping initial.positions with initial.headings: every run starts with its own heading
+    (the start is written into that run's plant state), as single runs do."""
+    from formationkit.sweep import open_sweep, run_sweep
+
+    path = tmp_path / "s.toml"
+    path.write_text(
+        'name = "s"\nbase = "fig6.4"\nset = ["simulation.duration=40", "simulation.save_dt=0.05"]\n'
+        "tolerance = 0.2\ntransient = 0.0\n[vary]\n"
+        '"initial.headings" = { values = [[0.0], [2.0]] }\n'
+        '"initial.positions" = { values = [[[0, 0]], [[5, -3]]] }\n'
+    )
+    run_sweep(path, tmp_path / "out", workers=0, quiet=True, progress=lambda done, total: None)
+    ds = open_sweep(tmp_path / "out")
+    got = ds["tracking_settling_time"].values
+    for k in range(got.size):
+        start = np.asarray(ds["initial.positions"].values[k], float).tolist()
+        heading = float(np.asarray(ds["initial.headings"].values[k])[0])
+        _, tr = run(
+            "fig6.4",
+            f"initial.positions={start}",
+            f"initial.headings=[{heading}]",
+            "simulation.duration=40",
+            "simulation.save_dt=0.05",
+        )
+        alone = capture_time(tr.time, tr["tracking_error"][:, 0], 0.2)
+        assert got[k] == pytest.approx(alone, abs=0.051), (start, heading)
+    assert len(set(np.round(got, 2))) == 4  # four different captures

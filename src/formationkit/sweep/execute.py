@@ -90,8 +90,9 @@ def make_task(plan, chunk: int, variables=(), stride: int = 1) -> ChunkTask:
     remap = {int(b): k for k, b in enumerate(used)}
     x0 = None
     if g.starts:
-        x0 = {name: np.asarray(v) for name, v in g.template_x0.items()}
-        x0 = {name: np.broadcast_to(v, (size, *v.shape)).copy() for name, v in x0.items()}
+        # each run's own plant state (a unicycle's heading, say, may be swept too), then its start
+        own = [g.states0[int(b)][0] for b in g.loop_of[local]]
+        x0 = {name: np.stack([np.asarray(s[name]) for s in own]) for name in g.template_x0}
         for key, values in g.starts.items():
             x0["position" if key == "initial.positions" else "velocity"] = values[local]
     return ChunkTask(
