@@ -44,6 +44,14 @@ def assert_refused(code: int, stderr: str, words, out, source: str | None = None
     assert not out.exists()
 
 
+def assert_run_refused(monkeypatch, capsys, tmp_path, scenario: str, settings, words) -> None:
+    """``formationkit run SCENARIO --set ... --out DIR`` is refused (:func:`assert_refused`)."""
+    out = tmp_path / "out"
+    args = [a for s in settings for a in ("--set", s)]
+    code, _, stderr = cli(monkeypatch, capsys, "run", scenario, *args, "--out", out)
+    assert_refused(code, stderr, words, out, source=scenario)
+
+
 def edit(text: str, old: str, new: str) -> str:
     assert old in text, old
     return text.replace(old, new, 1)

@@ -12,7 +12,7 @@ from importlib import resources
 
 import pytest
 
-from tests.test_cli import assert_refused, cli
+from tests.test_cli import assert_refused, assert_run_refused, cli
 
 CASES = [
     # (scenario, --set values, words the one line must contain)
@@ -61,11 +61,7 @@ CASES = [
 
 @pytest.mark.parametrize("case", CASES, ids=[f"{c[0]}:{c[1][0].split('=')[0]}" for c in CASES])
 def test_bad_chapter5_setting(case, tmp_path, monkeypatch, capsys):
-    scenario, settings, words = case
-    out = tmp_path / "out"
-    args = [a for s in settings for a in ("--set", s)]
-    code, _, stderr = cli(monkeypatch, capsys, "run", scenario, *args, "--out", out)
-    assert_refused(code, stderr, words, out, source=scenario)
+    assert_run_refused(monkeypatch, capsys, tmp_path, *case)
 
 
 def _fig54_with_distances(tmp_path, distances: str):

@@ -9,7 +9,7 @@ import pytest
 from formationkit.analysis.claims_ch6 import capture_time
 from formationkit.control.range_capture import range_coordinates, theta_epsilon
 from formationkit.sim import check_locality, simulate
-from tests.test_cli import assert_refused, cli
+from tests.test_cli import assert_refused, assert_run_refused, cli
 from tests.test_station_keeping import built, run
 
 
@@ -21,6 +21,21 @@ def off_rest(state0, name):
     should be equal by rounding alone."""
     x0, z0 = state0
     return x0, {**z0, name: z0[name] + 0.01}
+
+
+def rigid(points, angle, shift):
+    """``points`` rotated by ``angle`` and shifted by ``shift``, as a list for --set."""
+    c, s = np.cos(angle), np.sin(angle)
+    return (np.asarray(points, float) @ np.array([[c, -s], [s, c]]).T + shift).tolist()
+
+
+def assert_same_runs(first, second, state_name, names):
+    """The two built scenarios run alike for 10 s: ``names`` equal to 1e-9 (filters off rest)."""
+    kwargs = dict(t1=10.0, dt=1e-3, save_dt=0.1)
+    a = simulate(first.loop, off_rest(first.state0, state_name), **kwargs)
+    b = simulate(second.loop, off_rest(second.state0, state_name), **kwargs)
+    for name in names:
+        np.testing.assert_allclose(b[name], a[name], atol=1e-9)
 
 
 def test_the_range_slope_is_minus_cos_theta_T():
@@ -49,19 +64,13 @@ def test_the_law_reads_the_range_alone(name):
     x0, z0 = b.state0
     report = check_locality(b.loop, (x0, z0), t=0.5)
     assert report["dependencies"] == {1: [1], 2: [2]}
-    c, s = np.cos(0.7), np.sin(0.7)
-    R = np.array([[c, -s], [s, c]])
     moved = built(
         name,
-        f"world.stations={(np.array([[20.0, 30.0]]) @ R.T + [-4.0, 9.0]).tolist()}",
-        f"initial.positions={(np.array([[0.0, 0], [40, 5]]) @ R.T + [-4.0, 9.0]).tolist()}",
+        f"world.stations={rigid([[20, 30]], 0.7, [-4.0, 9.0])}",
+        f"initial.positions={rigid([[0, 0], [40, 5]], 0.7, [-4.0, 9.0])}",
         "initial.headings=[1.0, 2.7]",
     )
-    kwargs = dict(t1=10.0, dt=1e-3, save_dt=0.1)
-    a = simulate(b.loop, off_rest(b.state0, "zeta"), **kwargs)
-    m = simulate(moved.loop, off_rest(moved.state0, "zeta"), **kwargs)
-    np.testing.assert_allclose(m["range"], a["range"], atol=1e-9)
-    np.testing.assert_allclose(m["control"], a["control"], atol=1e-9)
+    assert_same_runs(b, moved, "zeta", ("range", "control"))
 
 
 def test_fig6_4_captures_and_stops():
@@ -134,15 +143,6 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("case", BAD, ids=[f"{c[0]}:{c[1][0].split('=')[0]}" for c in BAD])
-def test_bad_chapter6_setting(case, tmp_path, monkeypatch, capsys):
-    scenario, settings, words = case
-    out = tmp_path / "out"
-    args = [a for s in settings for a in ("--set", s)]
-    code, _, stderr = cli(monkeypatch, capsys, "run", scenario, *args, "--out", out)
-    assert_refused(code, stderr, words, out, source=scenario)
-
-
 # ------------------------------------------------------------- station keeping (6.17)-(6.21)
 
 
@@ -173,24 +173,15 @@ def test_station_keeping_reads_ranges_alone():
     report = check_locality(b.loop, b.state0, t=0.5)
     assert report["dependencies"] == {1: [1], 2: [2]}
     assert {kind for kind, _ in b.loop.plan()} == {"station_range"}
-    c, s = np.cos(-1.1), np.sin(-1.1)
-    R = np.array([[c, -s], [s, c]])
-
-    def moved(points):
-        return (np.asarray(points, float) @ R.T + [7.0, -3.0]).tolist()
-
+    shift = [7.0, -3.0]
     m = built(
         "fig6.7",
-        f"world.stations={moved([[20, 20], [25, 20], [23, 25]])}",
-        f"law.target_points={moved([[23, 22]])[0]}",
-        f"initial.positions={moved([[0, 0], [40, 5]])}",
+        f"world.stations={rigid([[20, 20], [25, 20], [23, 25]], -1.1, shift)}",
+        f"law.target_points={rigid([[23, 22]], -1.1, shift)[0]}",
+        f"initial.positions={rigid([[0, 0], [40, 5]], -1.1, shift)}",
         "initial.headings=[-0.8, 0.9]",
     )
-    kwargs = dict(t1=10.0, dt=1e-3, save_dt=0.1)
-    a = simulate(b.loop, off_rest(b.state0, "zeta_e"), **kwargs)
-    bb = simulate(m.loop, off_rest(m.state0, "zeta_e"), **kwargs)
-    np.testing.assert_allclose(bb["range_error"], a["range_error"], atol=1e-9)
-    np.testing.assert_allclose(bb["control"], a["control"], atol=1e-9)
+    assert_same_runs(b, m, "zeta_e", ("range_error", "control"))
 
 
 @pytest.mark.slow
@@ -213,7 +204,7 @@ def test_fig6_7_reaches_the_target_slowly():
     assert np.all(np.abs(v / 2.0 - 0.08) < 0.01)
 
 
-BAD_SK = [
+BAD += [  # station keeping (6.18)-(6.21)
     ("fig6.7", ["world.stations=[[20, 20], [25, 20]]"], ["world.stations", "more than 2"]),
     ("fig6.7", ["world.stations=[[0, 0], [1, 1], [3, 3]]"], ["world.stations", "collinear"]),
     ("fig6.7", ["law.target_distances=[[1, 2]]", "law.target_points=null"], ["law.target"]),
@@ -223,13 +214,9 @@ BAD_SK = [
 ]
 
 
-@pytest.mark.parametrize("case", BAD_SK, ids=[f"{c[0]}:{c[1][0].split('=')[0]}" for c in BAD_SK])
-def test_bad_range_station_keeping_setting(case, tmp_path, monkeypatch, capsys):
-    scenario, settings, words = case
-    out = tmp_path / "out"
-    args = [a for s in settings for a in ("--set", s)]
-    code, _, stderr = cli(monkeypatch, capsys, "run", scenario, *args, "--out", out)
-    assert_refused(code, stderr, words, out, source=scenario)
+@pytest.mark.parametrize("case", BAD, ids=[f"{c[0]}:{c[1][0].split('=')[0]}" for c in BAD])
+def test_bad_chapter6_setting(case, tmp_path, monkeypatch, capsys):
+    assert_run_refused(monkeypatch, capsys, tmp_path, *case)
 
 
 def test_a_sampled_range_is_held_between_samples():

@@ -24,9 +24,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
-from formationkit.control.range_capture import check_capture_gains, sigma, steering
+from formationkit.control.range_capture import sigma, steering
+from formationkit.control.target_capture import CaptureGains
 from formationkit.errors import FormationError
 from formationkit.sensing import Measurements
 from formationkit.sim.system import Law
@@ -37,7 +38,6 @@ NEEDS = "world"
 
 NORMS = ("2", "inf")
 
-_Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 _Fin = Annotated[float, Field(allow_inf_nan=False)]
 
 
@@ -105,7 +105,7 @@ class RangeStationKeepingLaw(Law):
         return {name: ("agent",) for name in ("range_error", "range_error_rate", "captured")}
 
 
-class Params(BaseModel):
+class Params(CaptureGains):
     """The ``[law]`` table of ``range_station_keeping`` (defaults: the thesis's (6.22)).
 
     The target of each vehicle is given as ``target_points`` (converted to distances
@@ -113,15 +113,8 @@ class Params(BaseModel):
     directly as ``target_distances``.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
     target_points: list[_Fin] | list[list[_Fin]] | None = None
     target_distances: list[list[_Fin]] | None = None
-    vbar: _Pos = 2.0
-    eps_d: _Pos = 0.2
-    eps_theta: float = 0.1
-    gamma: float = 3.0
-    alpha: _Pos = 20.0
     norm: Literal["2", "inf"] = "2"
     """``2`` (6.18) or ``inf`` (Remark 6.4.1); TOML's ``2`` and ``inf`` are accepted as written."""
 
@@ -142,7 +135,7 @@ def build_world(world, params: Params, positions: np.ndarray, headings=None):
     from formationkit.sensing import Sensor
     from formationkit.sim.system import ClosedLoop
 
-    gamma, eps_theta = check_capture_gains(params.gamma, params.eps_theta)
+    gains = params.law_gains()
     stations = check_stations(np.asarray(world.positions), field="world.stations")
     if stations.shape[1] != 2:
         raise FormationError(
@@ -154,11 +147,7 @@ def build_world(world, params: Params, positions: np.ndarray, headings=None):
     law = RangeStationKeepingLaw(
         n_agents=n_vehicles,
         d_star=jnp.asarray(d_star),
-        vbar=jnp.asarray(params.vbar),
-        eps_d=jnp.asarray(params.eps_d),
-        eps_theta=jnp.asarray(eps_theta),
-        gamma=jnp.asarray(gamma),
-        alpha=jnp.asarray(params.alpha),
+        **gains,
         norm=params.norm,
     )
     sensor = Sensor(

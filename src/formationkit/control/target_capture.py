@@ -153,8 +153,8 @@ class TargetCaptureLaw(Law):
         }
 
 
-class Params(BaseModel):
-    """The ``[law]`` table of ``target_capture`` (defaults: the thesis's (6.22))."""
+class CaptureGains(BaseModel):
+    """The gains of (6.6)-(6.8), (6.15) that chapter 6's laws share (the thesis's (6.22))."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -163,6 +163,18 @@ class Params(BaseModel):
     eps_theta: float = 0.1
     gamma: float = 3.0
     alpha: _Pos = 20.0
+
+    def law_gains(self) -> dict:
+        """The gains as the laws hold them (arrays), refused unless ``gamma > 0`` and
+        ``0 < eps_theta < 1`` (:func:`check_capture_gains`)."""
+        gamma, eps_theta = check_capture_gains(self.gamma, self.eps_theta)
+        values = dict(vbar=self.vbar, eps_d=self.eps_d, eps_theta=eps_theta, gamma=gamma)
+        return {k: jnp.asarray(v) for k, v in {**values, "alpha": self.alpha}.items()}
+
+
+class Params(CaptureGains):
+    """The ``[law]`` table of ``target_capture`` (defaults: the thesis's (6.22))."""
+
     range_rate: Literal["filtered", "measured"] = "filtered"
     sample_period: _Pos | None = None
     """Seconds between range samples, held in between (None: a continuous range)."""
@@ -176,7 +188,7 @@ def build_world(world, params: Params, positions: np.ndarray, headings=None):
     from formationkit.sensing import Sensor
     from formationkit.sim.system import ClosedLoop
 
-    gamma, eps_theta = check_capture_gains(params.gamma, params.eps_theta)
+    gains = params.law_gains()
     if world.dim != 2 or world.count != 1:
         raise FormationError(
             "world.stations: target capture ranges to one target in the plane; give one "
@@ -193,11 +205,7 @@ def build_world(world, params: Params, positions: np.ndarray, headings=None):
         )
     law = TargetCaptureLaw(
         n_agents=n_vehicles,
-        vbar=jnp.asarray(params.vbar),
-        eps_d=jnp.asarray(params.eps_d),
-        eps_theta=jnp.asarray(eps_theta),
-        gamma=jnp.asarray(gamma),
-        alpha=jnp.asarray(params.alpha),
+        **gains,
         range_rate=params.range_rate,
         sample_period=params.sample_period,
     )

@@ -49,68 +49,64 @@ def plot_phase_portrait(gamma, eps_theta, v_over_d=(0.05, 0.2, 1.0)):
     return fig
 
 
-def plot_capture_signals(ds, title: str | None = None):
-    """Fig. 6.5: the range ``d_AT`` (top), the true range rate ``d_AT'`` and the filtered
-    ``z`` of (6.15) (bottom), per vehicle, with the capture disc ``eps_d`` if recorded."""
+def _over_time(t, panels, title: str, figsize=(7.5, 5.5)):
+    """Stacked panels over time: ``panels`` is ``[(ylabel, [(y, style, label), ...]), ...]``."""
     plt = _plt()
-    t = ds["time"].values
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
-    for k, agent in enumerate(ds["agent"].values):
-        top.plot(t, ds["range"].values[:, k], lw=1.0, label=f"vehicle {int(agent)}")
-        bottom.plot(t, ds["station_range_rate"].values[:, k, 0], lw=1.0, label="d_AT' (true)")
-        bottom.plot(
-            t, ds["filtered_range_rate"].values[:, k], "--", lw=1.0, label="z, filtered (6.15)"
-        )
-    top.set_ylabel("d_AT [m]")
-    bottom.set_ylabel("[m/s]")
-    bottom.set_xlabel("t [s]")
-    top.set_title(title or "Range and range rate")
-    for ax in (top, bottom):
+    fig, axes = plt.subplots(len(panels), 1, figsize=figsize, sharex=True)
+    for ax, (ylabel, curves) in zip(axes, panels, strict=True):
+        for y, style, label in curves:
+            ax.plot(t, y, style, lw=1.0, label=label)
+        ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def plot_heading_inputs(ds, title: str | None = None):
-    """Fig. 6.6: the heading ``theta_h`` and the inputs ``v``, ``omega`` over time."""
-    plt = _plt()
-    t = ds["time"].values
-    fig, axes = plt.subplots(3, 1, figsize=(7.5, 6.5), sharex=True)
-    control = ds["control"].values
-    for k, agent in enumerate(ds["agent"].values):
-        axes[0].plot(t, ds["heading"].values[:, k], lw=1.0, label=f"vehicle {int(agent)}")
-        axes[1].plot(t, control[:, k, 0], lw=1.0)
-        axes[2].plot(t, control[:, k, 1], lw=1.0)
-    for ax, label in zip(axes, ("theta_h [rad]", "v [m/s]", "omega [rad/s]"), strict=True):
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    axes[0].set_title(title or "Heading and inputs")
+        if any(label for _, _, label in curves):
+            ax.legend(fontsize=8)
+    axes[0].set_title(title)
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
 
 
+def plot_capture_signals(ds, title: str | None = None):
+    """Fig. 6.5: the range ``d_AT`` (top), the true range rate ``d_AT'`` and the filtered
+    ``z`` of (6.15) (bottom), per vehicle."""
+    agents = list(enumerate(ds["agent"].values))
+    top = [(ds["range"].values[:, k], "-", f"vehicle {int(a)}") for k, a in agents]
+    bottom = []
+    for k, _ in agents:
+        bottom.append((ds["station_range_rate"].values[:, k, 0], "-", "d_AT' (true)"))
+        bottom.append((ds["filtered_range_rate"].values[:, k], "--", "z, filtered (6.15)"))
+    panels = [("d_AT [m]", top), ("[m/s]", bottom)]
+    return _over_time(ds["time"].values, panels, title or "Range and range rate")
+
+
+def plot_heading_inputs(ds, title: str | None = None):
+    """Fig. 6.6: the heading ``theta_h`` and the inputs ``v``, ``omega`` over time."""
+    agents = list(enumerate(ds["agent"].values))
+    control = ds["control"].values
+    panels = [
+        (
+            "theta_h [rad]",
+            [(ds["heading"].values[:, k], "-", f"vehicle {int(a)}") for k, a in agents],
+        ),
+        ("v [m/s]", [(control[:, k, 0], "-", "") for k, _ in agents]),
+        ("omega [rad/s]", [(control[:, k, 1], "-", "") for k, _ in agents]),
+    ]
+    return _over_time(ds["time"].values, panels, title or "Heading and inputs", (7.5, 6.5))
+
+
 def plot_range_error(ds, title: str | None = None):
     """Fig. 6.8: the range error ``e_A`` of (6.18) and its filtered derivative over time, with
     ``norm(p_A - p_A*)`` (which the vehicle does not know) beside ``e_A``."""
-    plt = _plt()
-    t = ds["time"].values
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
-    for k, agent in enumerate(ds["agent"].values):
-        top.plot(t, ds["range_error"].values[:, k], lw=1.0, label=f"e_A, vehicle {int(agent)}")
-        top.plot(t, ds["tracking_error"].values[:, k], ":", lw=1.0, label="norm(p_A - p_A*)")
-        bottom.plot(t, ds["range_error_rate"].values[:, k], lw=1.0, label="e_A', filtered (6.15)")
-    top.set_ylabel("[m]")
-    bottom.set_ylabel("[m/s]")
-    bottom.set_xlabel("t [s]")
-    top.set_title(title or "Range error and its derivative")
-    for ax in (top, bottom):
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
+    agents = list(enumerate(ds["agent"].values))
+    top = []
+    for k, a in agents:
+        top.append((ds["range_error"].values[:, k], "-", f"e_A, vehicle {int(a)}"))
+        top.append((ds["tracking_error"].values[:, k], ":", "norm(p_A - p_A*)"))
+    bottom = [
+        (ds["range_error_rate"].values[:, k], "-", "e_A', filtered (6.15)") for k, _ in agents
+    ]
+    panels = [("[m]", top), ("[m/s]", bottom)]
+    return _over_time(ds["time"].values, panels, title or "Range error and its derivative")
 
 
 CAPTURE_FIGURES = {
