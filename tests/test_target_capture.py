@@ -276,3 +276,25 @@ def test_a_sweep_of_starts_and_headings_runs_each_with_its_own_heading(tmp_path)
         alone = capture_time(tr.time, tr["tracking_error"][:, 0], 0.2)
         assert got[k] == pytest.approx(alone, abs=0.051), (start, heading)
     assert len(set(np.round(got, 2))) == 4  # four different captures
+
+
+@pytest.mark.slow
+def test_the_capture_time_experiment(tmp_path):
+    """make reproduce's chapter-6 experiment: every heading captures; the quickest heading is
+    the one closest to the bearing of the target (56.3 deg) and its time that of a straight
+    run at vbar, (norm(p_T) - eps_d) / vbar = 17.93 s, plus the turn; the figures exist."""
+    from formationkit.analysis.experiments_ch6 import capture_times
+
+    claims = capture_times(tmp_path)
+    assert all(c.holds for c in claims)
+    ds_folder = tmp_path / "ch6-capture"
+    assert (ds_folder / "capture-times.png").stat().st_size > 0
+    assert (ds_folder / "phase-portrait.png").stat().st_size > 0
+    from formationkit.sweep import open_sweep
+
+    ds = open_sweep(ds_folder / "headings-filtered")
+    t = ds["tracking_settling_time"].values
+    headings = np.degrees(np.asarray(ds["initial.headings"].values, float)[:, 0])
+    straight = (np.hypot(20, 30) - 0.2) / 2.0
+    assert straight <= t.min() < straight + 0.5
+    assert abs(headings[np.argmin(t)] - np.degrees(np.arctan2(30, 20))) < 5.1

@@ -13,6 +13,9 @@ import numpy as np
 from formationkit.analysis.claims import Claim
 from formationkit.analysis.claims_ch6 import THESIS_CAPTURE_TIME
 
+GAMMA, EPS_THETA = 3.0, 0.1
+"""fig6.4's gains (the thesis's (6.22)), those of the phase portrait."""
+
 
 def _sweep(name: str, folder: Path):
     from formationkit.sweep import open_sweep, run_sweep
@@ -26,11 +29,12 @@ def _sweep(name: str, folder: Path):
 def capture_times(out: Path) -> list[Claim]:
     """fig6.4 (filtered) and ch6-capture-true-rate from 72 headings, and fig6.4 over alpha.
 
-    Writes ``out/ch6-capture/`` (three sweep stores) and ``out/ch6-capture/capture-times.png``.
-    The capture time is the sweep's settling time of ``norm(p_A - p_T)`` below eps_d.
+    Writes ``out/ch6-capture/`` (three sweep stores), ``out/ch6-capture/capture-times.png`` and
+    the phase portrait of (6.12) for fig6.4's gains, ``out/ch6-capture/phase-portrait.png``
+    (Fig. 6.3). The capture time is the sweep's settling time of ``norm(p_A - p_T)`` below eps_d.
     """
     from formationkit.plotting import save_figure
-    from formationkit.plotting.range_capture import plot_capture_times
+    from formationkit.plotting.range_capture import plot_capture_times, plot_phase_portrait
 
     folder = Path(out) / "ch6-capture"
     times, claims = {}, []
@@ -69,4 +73,5 @@ def capture_times(out: Path) -> list[Claim]:
     )
     fig = plot_capture_times(headings, times, alphas, alpha_times, THESIS_CAPTURE_TIME)
     save_figure(fig, folder / "capture-times.png")
+    save_figure(plot_phase_portrait(GAMMA, EPS_THETA), folder / "phase-portrait.png")
     return claims
