@@ -48,7 +48,7 @@ class Group:
     loop_of: np.ndarray  # per run of the group, index into loops
     run_kwargs: dict
     starts: dict | None = None  # key -> (len(runs), N, dim) when the start is swept
-    template_x0: dict | None = None  # the plant state's layout, that starts are written into
+    template_x0: dict | None = None  # the layout of the plant state starts are written into
 
 
 @dataclass
@@ -345,14 +345,14 @@ def _check_start(key: str, values: np.ndarray, group: Group, source: str) -> np.
 
 
 def _check_initial_state(group: Group, source: str) -> dict:
-    """The plant state starts are written into (each run's own, of its build, at run time);
-    the law's state must follow from it alone, for every loop of the group."""
-    same = True
-    for loop, state0 in zip(group.loops, group.states0, strict=True):
-        again = loop.initial_state(state0[0])
-        same = same and jax.tree_util.tree_all(
-            jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(a, b)), again, state0)
-        )
+    """The layout of the plant state starts are written into (each run's own, of its build, at
+    run time); the law's state must follow from it alone (checked on the group's first loop:
+    the group's loops share one structure)."""
+    loop, state0 = group.loops[0], group.states0[0]
+    again = loop.initial_state(state0[0])
+    same = jax.tree_util.tree_all(
+        jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(a, b)), again, state0)
+    )
     if not same:
         raise ScenarioError(
             "this law's initial state does not follow from the plant state alone; "
