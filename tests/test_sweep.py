@@ -522,3 +522,21 @@ def test_runs_of_several_groups_land_in_their_rows(tmp_path):
         np.testing.assert_allclose(float(run["effort"]), expected, rtol=1e-12)
         worst = np.abs(single["distance_error"].values).max(axis=1)
         np.testing.assert_allclose(float(run["peak_shape_error"]), worst.max(), rtol=1e-12)
+
+
+def test_a_builtin_sweep_runs_afresh_over_a_stale_store(tmp_path):
+    """make reproduce's sweeps: a store another sweep left in the folder (one that could not be
+    resumed) is replaced, not refused."""
+    from formationkit.sweep import open_sweep, run_builtin_sweep, run_sweep
+
+    folder = tmp_path / "alpha"
+    other = tmp_path / "other.toml"
+    other.write_text(
+        'name = "other"\nbase = "fig6.4"\nset = ["simulation.duration=5"]\n'
+        '[vary]\n"law.vbar" = { values = [1.0, 2.0] }\n'
+    )
+    run_sweep(other, folder, workers=0, quiet=True, progress=lambda done, total: None)
+    assert open_sweep(folder).attrs["sweep_name"] == "other"
+    ds = run_builtin_sweep("ch6-alpha", folder)
+    assert ds.attrs["sweep_name"] == "ch6-alpha"
+    assert np.all(np.isfinite(ds["tracking_settling_time"].values))

@@ -4,7 +4,6 @@ of Remark 5.1.1. ``make reproduce`` runs both; each writes its figures and retur
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -88,13 +87,10 @@ def drift(out: Path) -> list[Claim]:
     """
     from formationkit.plotting import save_figure
     from formationkit.plotting.stations import plot_drift
-    from formationkit.sweep import open_sweep, run_sweep
+    from formationkit.sweep import run_builtin_sweep
 
     folder = Path(out) / "ch5-drift"
-    sweep = resources.files("formationkit.scenarios") / "sweeps" / "ch5-drift.toml"
-    with resources.as_file(sweep) as path:
-        run_sweep(path, folder, workers=0, quiet=True, progress=lambda done, total: None)
-    ds = open_sweep(folder)
+    ds = run_builtin_sweep("ch5-drift", folder)
     speed = np.linalg.norm(np.asarray(ds["world.station_velocity"].values, dtype=float), axis=-1)
     rms = ds["rms_tracking_error"].values
     final = ds["final_tracking_error"].values

@@ -5,7 +5,6 @@ reproduce`` runs them; each writes its figure and returns its claims.
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -17,15 +16,6 @@ GAMMA, EPS_THETA = 3.0, 0.1
 """fig6.4's gains (the thesis's (6.22)), those of the phase portrait."""
 
 
-def _sweep(name: str, folder: Path):
-    from formationkit.sweep import open_sweep, run_sweep
-
-    sweep = resources.files("formationkit.scenarios") / "sweeps" / f"{name}.toml"
-    with resources.as_file(sweep) as path:
-        run_sweep(path, folder, workers=0, quiet=True, progress=lambda done, total: None)
-    return open_sweep(folder)
-
-
 def capture_times(out: Path) -> list[Claim]:
     """fig6.4 (filtered) and ch6-capture-true-rate from 72 headings, and fig6.4 over alpha.
 
@@ -35,12 +25,13 @@ def capture_times(out: Path) -> list[Claim]:
     """
     from formationkit.plotting import save_figure
     from formationkit.plotting.range_capture import plot_capture_times, plot_phase_portrait
+    from formationkit.sweep import run_builtin_sweep
 
     folder = Path(out) / "ch6-capture"
     times, claims = {}, []
     headings = None
     for mode, label in (("filtered", "filtered (6.16)"), ("true", "true rate (6.7)")):
-        ds = _sweep(f"ch6-headings-{mode}", folder / f"headings-{mode}")
+        ds = run_builtin_sweep(f"ch6-headings-{mode}", folder / f"headings-{mode}")
         headings = np.asarray(ds["initial.headings"].values, dtype=float)[:, 0]
         t = ds["tracking_settling_time"].values
         times[label] = t
@@ -58,7 +49,7 @@ def capture_times(out: Path) -> list[Claim]:
                 bool(np.all(captured)),
             )
         )
-    ds = _sweep("ch6-alpha", folder / "alpha")
+    ds = run_builtin_sweep("ch6-alpha", folder / "alpha")
     alphas = np.asarray(ds["law.alpha"].values, dtype=float)
     alpha_times = ds["tracking_settling_time"].values
     rows = "; ".join(f"{a:g}: {t:.4g} s" for a, t in zip(alphas, alpha_times, strict=True))

@@ -8,11 +8,12 @@ the same command resumes where it stopped.
 """
 
 from formationkit.sweep.plan import Plan, make_plan
-from formationkit.sweep.run import SweepOutcome, run_sweep, summary_table
+from formationkit.sweep.run import SweepOutcome, run_builtin_sweep, run_sweep, summary_table
 from formationkit.sweep.spec import SweepFile, load_sweep, parse_sweep
 from formationkit.sweep.store import open_sweep
 
 __all__ = [
+    "run_builtin_sweep",
     "Plan",
     "SweepFile",
     "SweepOutcome",

@@ -277,3 +277,24 @@ def summary_table(ds):
         for name, count in zip(names, counts, strict=True):
             table.add_row(f"failed: {name}", "", "", "", "", str(count))
     return table
+
+
+def run_builtin_sweep(name: str, folder):
+    """Run the built-in sweep ``formationkit/scenarios/sweeps/NAME.toml`` into ``folder``, afresh,
+    quietly and in this process; return the store (:func:`open_sweep`).
+
+    ``make reproduce`` regenerates its experiments with it: a store left by an earlier version
+    (whose base scenario has changed, so that it cannot be resumed) is removed first.
+    """
+    import shutil
+    from importlib import resources
+    from pathlib import Path
+
+    from formationkit.sweep.store import open_sweep
+
+    if Path(folder).exists():
+        shutil.rmtree(folder)
+    sweep = resources.files("formationkit.scenarios") / "sweeps" / f"{name}.toml"
+    with resources.as_file(sweep) as path:
+        run_sweep(path, folder, workers=0, quiet=True, progress=lambda done, total: None)
+    return open_sweep(folder)
