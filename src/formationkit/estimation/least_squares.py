@@ -25,17 +25,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
-from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet
-from formationkit.linalg import (
-    small_inverse,
-    symmetric_eigh,
-    symmetric_eigvalsh,
-)
+from formationkit.estimation import bound
+from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet, describe_outside
+from formationkit.linalg import small_inverse, symmetric_eigh, symmetric_eigvalsh
 
 RESET_TARGETS = ("mu", "P0", "none")
-
-BOUND_TOL = 1e-9
-"""Relative tolerance of the bound (5.15): eigenvalues within it of the bound are at it."""
 
 
 class LeastSquares(eqx.Module):
@@ -225,7 +219,8 @@ class LeastSquares(eqx.Module):
             target = beta if isinstance(proj, BetaRowSet) else th
             inside = np.asarray(proj.contains(target))
             if not np.all(inside):
-                raise FormationError(f"estimator.theta_hat0: {_outside(proj, target, inside)}")
+                where = describe_outside(proj, target, inside)
+                raise FormationError(f"estimator.theta_hat0: {where}")
         if vector:
             theta = jnp.asarray(th)
             return theta, self.initial_covariance(theta)
@@ -315,42 +310,12 @@ class LeastSquares(eqx.Module):
         return dQ
 
     # -------------------------------------------------------- the bound (5.15)
-    # Written once for a matrix M whose smallest eigenvalue must stay >= floor:
-    # M = Q, floor = 1 / rho_max (information form) or M = -P, floor = -rho_max.
-    def _bound_terms(self, M, dM, floor):
-        """``(gap, growth)`` of the bound ``lambda_min(M) >= floor``, both relative to |floor|.
-
-        ``gap = (lambda_min(M) - floor) / |floor|``; ``growth`` is the smallest
-        eigenvalue of ``dM`` restricted to the eigenspace of M at the floor
-        (eigenvalues within ``BOUND_TOL |floor|`` of it), over ``|floor|``:
-        the rate of ``lambda_min(M)`` there; ``+inf`` off the floor.
-        """
-        scale = jnp.abs(floor)
-        lam, vecs = symmetric_eigh(M)
-        G = jnp.einsum("...ak,...ab,...bl->...kl", vecs, dM, vecs)
-        at = lam <= floor + BOUND_TOL * scale  # (..., n): directions at the floor
-        big = 1.0 + 2.0 * jnp.max(jnp.abs(G), axis=(-2, -1))
-        eye = jnp.eye(M.shape[-1], dtype=M.dtype)
-        inside = at[..., :, None] & at[..., None, :]
-        restricted = jnp.where(inside, G, 0.0) + jnp.where(at, 0.0, big[..., None])[..., None] * eye
-        growth = jnp.where(jnp.any(at, -1), symmetric_eigvalsh(restricted)[..., 0], jnp.inf)
-        return (lam[..., 0] - floor) / scale, growth / scale
-
-    def _hold(self, M, dM, floor):
-        gap, growth = self._bound_terms(M, dM, floor)
-        return (gap <= BOUND_TOL) & (growth < 0)
-
-    def _margin(self, M, dM, floor, held):
-        gap, growth = self._bound_terms(M, dM, floor)
-        # entered a hair past the bound, so that the clip at the switch leaves a margin > 0
-        return jnp.where(held, -growth, gap + BOUND_TOL)
-
     def bound_hold(self, P, phi):
         """Where the bound (5.15) holds ``P' = 0`` now, ``(...)`` booleans: ``lambda_max(P)``
         at ``rho_max`` and the update raising it (False everywhere when unbounded)."""
         if not self.bounded:
             return jnp.zeros(P.shape[:-2], bool)
-        return self._hold(-P, -self._covariance_rate(P, phi), -self.rho_max)
+        return bound.hold(-P, -self._covariance_rate(P, phi), -self.rho_max)
 
     def bound_margin(self, P, phi, held):
         """The event function of the bound's mode ``held`` ``(...)``: zero at a switch.
@@ -362,19 +327,19 @@ class LeastSquares(eqx.Module):
         """
         if not self.bounded:
             return jnp.full(P.shape[:-2], jnp.inf)
-        return self._margin(-P, -self._covariance_rate(P, phi), -self.rho_max, held)
+        return bound.margin(-P, -self._covariance_rate(P, phi), -self.rho_max, held)
 
     def information_bound_hold(self, Q, phi):
         """:meth:`bound_hold` for ``Q = P^-1`` (``lambda_min(Q)`` at ``1 / rho_max``)."""
         if not self.bounded:
             return jnp.zeros(Q.shape[:-2], bool)
-        return self._hold(Q, self._information_rate(Q, phi), 1.0 / self.rho_max)
+        return bound.hold(Q, self._information_rate(Q, phi), 1.0 / self.rho_max)
 
     def information_bound_margin(self, Q, phi, held):
         """:meth:`bound_margin` for ``Q = P^-1``."""
         if not self.bounded:
             return jnp.full(Q.shape[:-2], jnp.inf)
-        return self._margin(Q, self._information_rate(Q, phi), 1.0 / self.rho_max, held)
+        return bound.margin(Q, self._information_rate(Q, phi), 1.0 / self.rho_max, held)
 
     def _estimate_rate(self, theta_hat, P, z, phi, update):
         eps = self.prediction_error(theta_hat, z, phi)
@@ -481,21 +446,3 @@ class LeastSquares(eqx.Module):
             return self._project(theta_hat), P
         # eq. (4.9): P(t_r+) = mu I; eq. (5.16): P(t_r+) = rho0 I
         return self.reset_now(theta_hat, P, lam_min < self.mu if due is None else due)
-
-
-def _outside(proj, target, inside) -> str:
-    """Which entry of an initial estimate lies outside the projection set, and its bounds."""
-    batch = np.unravel_index(int(np.flatnonzero(~inside.ravel())[0]), inside.shape)
-    if len(batch) == 1:
-        where = f" of agent {batch[0] + 1}"
-    else:
-        where = f" at batch index {tuple(int(i) + 1 for i in batch)}" if batch else ""
-    if isinstance(proj, BetaRowSet):
-        lower, upper = (np.broadcast_to(np.asarray(b), target.shape)[batch] for b in proj.bounds())
-        row = target[batch]
-        j, k = np.argwhere((row < lower) | (row > upper))[0]
-        return (
-            f"beta_hat(0){where}: entry [{j + 1}, {k + 1}] = {row[j, k]:.6g} is outside "
-            f"[{lower[j, k]:.6g}, {upper[j, k]:.6g}], the bounds of the set S (4.10)"
-        )
-    return f"theta_hat(0){where} lies outside the projection set"

@@ -267,3 +267,22 @@ class BetaRowSet(eqx.Module):
         up = (beta >= upper - tol_u) & (v > 0)
         down = (beta <= lower + tol_l) & (v < 0)
         return jnp.where(up | down, 0.0, v)
+
+
+def describe_outside(proj, target, inside) -> str:
+    """Which entry of an initial estimate lies outside the projection set ``proj``, and its
+    bounds: one clause for an error message (``inside`` the set's ``contains`` of ``target``)."""
+    batch = np.unravel_index(int(np.flatnonzero(~inside.ravel())[0]), inside.shape)
+    if len(batch) == 1:
+        where = f" of agent {batch[0] + 1}"
+    else:
+        where = f" at batch index {tuple(int(i) + 1 for i in batch)}" if batch else ""
+    if isinstance(proj, BetaRowSet):
+        lower, upper = (np.broadcast_to(np.asarray(b), target.shape)[batch] for b in proj.bounds())
+        row = target[batch]
+        j, k = np.argwhere((row < lower) | (row > upper))[0]
+        return (
+            f"beta_hat(0){where}: entry [{j + 1}, {k + 1}] = {row[j, k]:.6g} is outside "
+            f"[{lower[j, k]:.6g}, {upper[j, k]:.6g}], the bounds of the set S (4.10)"
+        )
+    return f"theta_hat(0){where} lies outside the projection set"
