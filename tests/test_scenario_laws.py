@@ -1,12 +1,24 @@
-"""Each chapter-3 law from a scenario file, and the bad input a user of each law can give."""
+"""Each chapter-3 law from a scenario file, and the bad input a user of each law can give.
+
+Also the provenance fields of every scenario, ``equations`` and ``choices``: each built-in
+cites the thesis equations it runs (every number listed in docs/equations.md) and says what
+formationkit chose where the thesis is silent; a malformed entry is refused by name.
+"""
 
 from __future__ import annotations
 
+import re
 import sys
+from pathlib import Path
 
 import pytest
 
 from formationkit.cli import main
+from formationkit.errors import ScenarioError
+from formationkit.scenarios import Scenario, builtin_names, load_scenario, resolve, validate
+from formationkit.scenarios.schema import equation_ends
+
+ROOT = Path(__file__).resolve().parents[1]
 
 BASE = """
 name = "t"
@@ -106,3 +118,124 @@ def test_hierarchical_refuses_circles_that_do_not_meet_at_the_start(tmp_path, mo
 )
 def test_gains_and_thresholds_out_of_range(law, params, field, tmp_path, monkeypatch, capsys):
     assert_refused(*run(tmp_path, monkeypatch, capsys, scenario(law, params=params)), field)
+
+
+# ---------------------------------------------------------------------------------------------
+# provenance: the thesis equations a scenario runs and formationkit's choices
+# ---------------------------------------------------------------------------------------------
+
+
+def listed_equations() -> set[str]:
+    """Every equation number in the thesis column of docs/equations.md, e.g. ``(6.5)``."""
+    out = set()
+    for line in (ROOT / "docs" / "equations.md").read_text().splitlines():
+        m = re.match(r"\|\s*([^|]+?)\s*\|\s*`", line)
+        if m:
+            out.update(re.findall(r"\((?:\d+|[A-Z])\.\d+\)", m.group(1)))
+    return out
+
+
+def unlisted(sc: Scenario) -> list[str]:
+    listed = listed_equations()
+    return [end for entry in sc.equations for end in equation_ends(entry) if end not in listed]
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_builtin_cites_its_equations_and_choices(name):
+    source, text = resolve(name)
+    sc = load_scenario(text, source)
+    assert sc.equations, f"{name}: no equations"
+    assert sc.choices and all(c.strip() for c in sc.choices), f"{name}: no choices"
+    assert unlisted(sc) == [], f"{name}: not in docs/equations.md"
+    assert len(set(sc.equations)) == len(sc.equations) and len(set(sc.choices)) == len(sc.choices)
+    if not sc.thesis_figures:
+        assert any("beyond the thesis" in c.lower() for c in sc.choices), name
+    # the fields sit right after thesis_figures, as the other built-ins have them
+    keys = [line.split(" =")[0] for line in text.splitlines() if re.match(r"^\w+ = ", line)]
+    assert keys[:5] == ["name", "description", "thesis_figures", "equations", "choices"], keys
+
+
+def test_a_mistyped_equation_number_is_caught():
+    text = resolve("fig6.4")[1].replace('"(6.5)-(6.8)"', '"(6.5)-(6.80)"', 1)
+    sc = load_scenario(text, "fig6.4")
+    assert sc.equations[2] == "(6.5)-(6.80)" and unlisted(sc) == ["(6.80)"]
+
+
+def test_equation_ends():
+    assert equation_ends("(6.5)") == ("(6.5)",)
+    assert equation_ends("(6.5)-(6.8)") == ("(6.5)", "(6.8)")
+    assert equation_ends("(B.1)-(B.7)") == ("(B.1)", "(B.7)")
+
+
+MINIMAL = """
+name = "t"
+{extra}
+[law]
+name = "regulation"
+[simulation]
+duration = 1.0
+dt = 0.1
+"""
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        "6.5",
+        "(x)",
+        "(6.5)-",
+        "(6.5) ",
+        "6.5-6.8",
+        "(6.5)-(6.8)-(6.9)",
+        "(6.8)-(6.5)",
+        "(5.8)-(6.5)",
+    ],
+)
+def test_a_bad_equation_is_refused_by_name(value):
+    text = MINIMAL.format(extra=f'equations = ["(2.1)", "{value}"]')
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(text, "bad.toml")
+    message = str(info.value)
+    assert message.startswith("bad.toml: equations[1]: "), message
+    assert repr(value) in message and "'(6.5)-(6.8)'" in message, message
+    assert len(message.splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "extra,field",
+    [
+        ('choices = ["A choice.", "  "]', "choices[1]"),
+        ('choices = [""]', "choices[0]"),
+        ("choices = [1]", "choices[0]"),
+        ('equations = "(6.5)"', "equations"),
+    ],
+)
+def test_a_bad_choice_or_a_bare_string_is_refused_by_name(extra, field):
+    with pytest.raises(ScenarioError, match=re.escape(f"bad.toml: {field}: ")):
+        load_scenario(MINIMAL.format(extra=extra), "bad.toml")
+
+
+def test_a_bad_equation_is_refused_on_the_command_line(tmp_path, monkeypatch, capsys):
+    text = scenario("regulation").replace('name = "t"\n', 'name = "t"\nequations = ["6.5"]\n', 1)
+    assert_refused(*run(tmp_path, monkeypatch, capsys, text), "equations[0]", "'6.5'")
+    with pytest.raises(ScenarioError, match=re.escape("equations[0]: ")):
+        load_scenario(scenario("regulation"), "s.toml", overrides=['equations=["(x)"]'])
+
+
+def test_equations_and_choices_round_trip():
+    extra = (
+        'equations = ["(2.1)", "(3.24)-(3.26)", "(B.1)-(B.7)"]\nchoices = ["Gain k = 1.", "RK4."]'
+    )
+    sc = load_scenario(MINIMAL.format(extra=extra))
+    assert sc.equations == ["(2.1)", "(3.24)-(3.26)", "(B.1)-(B.7)"]
+    assert sc.choices == ["Gain k = 1.", "RK4."]
+    assert validate(sc.model_dump()) == sc
+    assert Scenario.model_validate_json(sc.model_dump_json()) == sc
+    default = load_scenario(MINIMAL.format(extra=""))
+    assert default.equations == [] and default.choices == []
+    for name in builtin_names():
+        source, text = resolve(name)
+        built_in = load_scenario(text, source)
+        dumped = built_in.model_dump()
+        assert dumped["equations"] == built_in.equations and dumped["choices"] == built_in.choices
+        assert validate(dumped, source) == built_in

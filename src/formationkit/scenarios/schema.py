@@ -7,11 +7,19 @@ the file and the field, e.g. ``fig.toml: law.gains[2]: must be > 0, got -1``.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+)
 
 from formationkit.errors import ScenarioError
 
@@ -137,12 +145,71 @@ class Outputs(_Strict):
     transient: NonNegative = 10.0
 
 
+_EQUATION_NUMBER = r"\((\d+|[A-Z])\.(\d+)\)"
+_EQUATION = re.compile(rf"{_EQUATION_NUMBER}(?:-{_EQUATION_NUMBER})?")
+
+
+def equation_ends(entry: str) -> tuple[str, ...]:
+    """The equation numbers an ``equations`` entry cites: ``("(6.5)", "(6.8)")`` for a range."""
+    return tuple(f"({chapter}.{number})" for chapter, number in _equation_parts(entry))
+
+
+def _equation_parts(entry: str) -> list[tuple[str, str]]:
+    m = _EQUATION.fullmatch(entry)
+    if m is None:
+        raise ValueError(
+            "must be a thesis equation number like '(6.5)' or a range like '(6.5)-(6.8)', "
+            f"got {entry!r}"
+        )
+    parts = [(m.group(1), m.group(2))]
+    if m.group(3) is not None:
+        parts.append((m.group(3), m.group(4)))
+    return parts
+
+
+def _check_equation(entry: str) -> str:
+    parts = _equation_parts(entry)
+    if len(parts) == 2:
+        (c1, n1), (c2, n2) = parts
+        if c1 != c2 or int(n2) <= int(n1):
+            raise ValueError(
+                f"a range must run upwards within one chapter, like '(6.5)-(6.8)', got {entry!r}"
+            )
+    return entry
+
+
+def _check_choice(entry: str) -> str:
+    if not entry.strip():
+        raise ValueError(f"must be a non-empty sentence, got {entry!r}")
+    return entry
+
+
+Equation = Annotated[str, AfterValidator(_check_equation)]
+Choice = Annotated[str, AfterValidator(_check_choice)]
+
+
 class Scenario(_Strict):
     """A whole run: formation, plant, sensing, law, reference, initial state, simulation, output."""
 
     name: str = Field(min_length=1)
     description: str = ""
     thesis_figures: list[str] = []
+    equations: list[Equation] = Field(
+        default=[],
+        description=(
+            "The thesis equations the scenario runs, each a number '(6.5)' or a range "
+            "'(6.5)-(6.8)' within one chapter (the built-ins cite only numbers that "
+            "docs/equations.md lists)."
+        ),
+    )
+    choices: list[Choice] = Field(
+        default=[],
+        description=(
+            "What formationkit chose where the thesis gives no value (an initial heading, a "
+            "gain, a duration, a reading of an ambiguous or misprinted equation), one "
+            "non-empty sentence each, in formationkit's own words."
+        ),
+    )
     seed: int = Field(default=0, ge=0)
     formation: Formation | None = None
     world: World | None = None
@@ -189,6 +256,8 @@ def _message(err: dict) -> str:
         return f"must be a finite number, got {got}"
     if kind == "literal_error":
         return f"must be one of {err['ctx']['expected']}, got {got!r}"
+    if kind == "value_error":
+        return str(err["ctx"]["error"])  # a validator's own message, naming the value
     return f"{err.get('msg', 'invalid').rstrip('.')}, got {got!r}"
 
 
