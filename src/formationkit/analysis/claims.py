@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -20,11 +20,18 @@ from formationkit.analysis.metrics import after_transient, periodic_mismatch, sh
 
 @dataclass(frozen=True)
 class Claim:
-    """One checked claim: where the thesis makes it, what it says, what was measured."""
+    """One checked claim: where the thesis makes it, what it says, what was measured.
+
+    ``thesis_value`` is what the thesis says the number or outcome is (at most 60
+    characters, no ``|``), "(beyond the thesis)" for formationkit's own checks. It is
+    keyword-only, so a positional construction ``Claim(scenario, where, claim,
+    measured, holds)`` still works.
+    """
 
     scenario: str
     where: str
     claim: str
+    thesis_value: str = field(default="", kw_only=True)
     measured: str
     holds: bool
 
@@ -38,27 +45,31 @@ def _fig36(ds, transient: float) -> list[Claim]:
     shape = shape_error(ds, transient)
     return [
         Claim(
-            "fig3.6",
-            "Thm 3.5.1, Fig. 3.7",
-            "zeta stays bounded under u = K zeta",
-            f"max |zeta| over the run = {zmax:.4f}",
-            bool(np.isfinite(zmax) and zmax < 10),
+            scenario="fig3.6",
+            where="Thm 3.5.1, Fig. 3.7",
+            claim="zeta stays bounded under u = K zeta",
+            thesis_value="bounded",
+            measured=f"max |zeta| over the run = {zmax:.4f}",
+            holds=bool(np.isfinite(zmax) and zmax < 10),
         ),
         Claim(
-            "fig3.6",
-            "Sec. 3.5.2, Fig. 3.7",
-            "after the transient the errors are periodic (period 2 pi of p_1*) and of a few tenths",
-            f"max |zeta| for t >= {transient:g} s = {zss:.4f}; "
+            scenario="fig3.6",
+            where="Sec. 3.5.2, Fig. 3.7",
+            claim="after the transient the errors are periodic (period 2 pi of p_1*) and of a few "
+            "tenths",
+            thesis_value="periodic, period 2 pi; small (a few tenths)",
+            measured=f"max |zeta| for t >= {transient:g} s = {zss:.4f}; "
             f"max |zeta(t + 2 pi) - zeta(t)| = {mismatch:.2e}",
-            bool(zss < 1.0 and mismatch < 1e-3 * max(zss, 1e-12) + 1e-9),
+            holds=bool(zss < 1.0 and mismatch < 1e-3 * max(zss, 1e-12) + 1e-9),
         ),
         Claim(
-            "fig3.6",
-            "Fig. 3.6",
-            "the followers keep the shape while the leader tracks p_1*",
-            f"max |d_ij - d_ij*| for t >= {transient:g} s = {shape['max']:.4f} "
+            scenario="fig3.6",
+            where="Fig. 3.6",
+            claim="the followers keep the shape while the leader tracks p_1*",
+            thesis_value="constraints of G_c kept while A_1 tracks p_1*",
+            measured=f"max |d_ij - d_ij*| for t >= {transient:g} s = {shape['max']:.4f} "
             f"(RMS {shape['rms']:.4f})",
-            bool(shape["max"] < 1.0),
+            holds=bool(shape["max"] < 1.0),
         ),
     ]
 
@@ -123,33 +134,37 @@ def _virtual_leader(ds, transient: float) -> list[Claim]:
     name = "ch3-virtual-leader"
     return [
         Claim(
-            name,
-            "Sec. 3.3.1, eq. (3.2)",
-            "with the feed-forward v_i = p_i*' + k_i (p_i* - p_i) each agent's tracking error "
-            "decays as norm(e_i(0)) exp(-k_i t)",
-            f"max over agents and time of abs(norm(e_i) - norm(e_i(0)) exp(-k_i t)) = {dev:.2e} "
-            f"(norm(e_i(0)) = {_fmt(e[0])}, k_i = {_fmt(k)}, feed-forward {params.feedforward})",
-            bool(params.feedforward and dev <= 1e-6 * max(float(e[0].max()), 1e-12)),
+            scenario=name,
+            where="Sec. 3.3.1, eq. (3.2)",
+            claim="with the feed-forward v_i = p_i*' + k_i (p_i* - p_i) each agent's tracking "
+            "error decays as norm(e_i(0)) exp(-k_i t)",
+            thesis_value="(beyond the thesis) exact exp(-k_i t) decay",
+            measured="max over agents and time of abs(norm(e_i) - norm(e_i(0)) exp(-k_i t)) = "
+            f"{dev:.2e} (norm(e_i(0)) = {_fmt(e[0])}, k_i = {_fmt(k)}, feed-forward "
+            f"{params.feedforward})",
+            holds=bool(params.feedforward and dev <= 1e-6 * max(float(e[0].max()), 1e-12)),
         ),
         Claim(
-            name,
-            "Sec. 3.3.1, eq. (3.2)",
-            f"every agent converges to its trajectory p_i*(t): tracking error below {tol:g} "
+            scenario=name,
+            where="Sec. 3.3.1, eq. (3.2)",
+            claim=f"every agent converges to its trajectory p_i*(t): tracking error below {tol:g} "
             "after the transient",
-            f"below {tol:g} from t = {_fmt(settle)} s (closed form ln(norm(e_i(0))/{tol:g})/k_i "
-            f"= {_fmt(predicted)} s); max for t >= {transient:g} s = {late:.2e}; "
-            f"final {float(e[-1].max()):.2e}",
-            bool(late < tol),
+            thesis_value="each A_i tracks its p_i*(t)",
+            measured=f"below {tol:g} from t = {_fmt(settle)} s (closed form "
+            f"ln(norm(e_i(0))/{tol:g})/k_i = {_fmt(predicted)} s); max for t >= {transient:g} s = "
+            f"{late:.2e}; final {float(e[-1].max()):.2e}",
+            holds=bool(late < tol),
         ),
         Claim(
-            name,
-            "Sec. 3.3.1",
-            "no agent reads a neighbour, so the shape is kept only through the tracking: "
+            scenario=name,
+            where="Sec. 3.3.1",
+            claim="no agent reads a neighbour, so the shape is kept only through the tracking: "
             "abs(d_ij - d_ij*) <= norm(e_i) + norm(e_j) at all times",
-            f"max of abs(d_ij - d_ij*) - (norm(e_i) + norm(e_j)) = {slack:.2e}; largest ratio "
-            f"{ratio:.3f}; max abs(d_ij - d_ij*) = {float(de.max()):.3f} at t = 0, "
+            thesis_value="(beyond the thesis) bound norm(e_i) + norm(e_j)",
+            measured=f"max of abs(d_ij - d_ij*) - (norm(e_i) + norm(e_j)) = {slack:.2e}; largest "
+            f"ratio {ratio:.3f}; max abs(d_ij - d_ij*) = {float(de.max()):.3f} at t = 0, "
             f"{float(de[-1].max()):.2e} at the end",
-            bool(slack <= 1e-9),
+            holds=bool(slack <= 1e-9),
         ),
     ]
 
@@ -171,21 +186,23 @@ def _cfsfc(ds, transient: float) -> list[Claim]:
     name, where = "ch3-cfsfc", "Sec. 3.3.2, eq. (3.5), result of [3]"
     return [
         Claim(
-            name,
-            where,
-            "the followers' velocities converge to the leader's v_1",
-            f"max norm(v_i - v_1): {ve[0]:.3g} at t = 0, {ve[-1]:.2e} at the end; "
+            scenario=name,
+            where=where,
+            claim="the followers' velocities converge to the leader's v_1",
+            thesis_value="v_i -> v_1 (proven in [3])",
+            measured=f"max norm(v_i - v_1): {ve[0]:.3g} at t = 0, {ve[-1]:.2e} at the end; "
             f"{below_from(t, ve, level)}",
-            bool(ve[steady].max() < level and ve[-1] < ve[steady][0]),
+            holds=bool(ve[steady].max() < level and ve[-1] < ve[steady][0]),
         ),
         Claim(
-            name,
-            where,
-            "every distance of the shape graph converges to d_ij*",
-            f"max abs(d_ij - d_ij*): {de[0]:.3g} at t = 0, {de[-1]:.2e} at the end; "
+            scenario=name,
+            where=where,
+            claim="every distance of the shape graph converges to d_ij*",
+            thesis_value="d_ij -> d_ij* (proven in [3])",
+            measured=f"max abs(d_ij - d_ij*): {de[0]:.3g} at t = 0, {de[-1]:.2e} at the end; "
             f"{below_from(t, de, level)}; final d_ij = "
             f"{_fmt(d_final)} against d_ij* = {_fmt(d_star)} from the shape",
-            bool(de[steady].max() < level and de[-1] < de[steady][0]),
+            holds=bool(de[steady].max() < level and de[-1] < de[steady][0]),
         ),
     ]
 
@@ -205,34 +222,41 @@ def _hierarchical(ds, transient: float) -> list[Claim]:
     entered = f"t = {t[entry]:.4g} s" if entry is not None else "never"
     return [
         Claim(
-            name,
-            "Sec. 3.3.3, result of [44]",
-            "the leader enters a small neighbourhood of its final point p_1f and stays there",
-            f"norm(p_1 - p_1f) <= 2 eps_f from {entered}, stays: {stays}; final "
+            scenario=name,
+            where="Sec. 3.3.3, result of [44]",
+            claim="the leader enters a small neighbourhood of its final point p_1f and stays there",
+            thesis_value="a small neighbourhood of p_1f, stays there",
+            measured=f"norm(p_1 - p_1f) <= 2 eps_f from {entered}, stays: {stays}; final "
             f"{r[-1]:.6g} (eps_f = {eps:g}: gamma (3.7) stops it at the edge of its dead zone)",
-            bool(stays and r[-1] <= eps * (1 + 1e-6)),
+            holds=bool(stays and r[-1] <= eps * (1 + 1e-6)),
         ),
         Claim(
-            name,
-            "Sec. 3.3.3, (3.6)-(3.7)",
-            "at rest the shape is kept within the threshold: every abs(d_ij - d_ij*) <= eps_f",
-            f"final max abs(d_ij - d_ij*) = {float(de[-1].max()):.4g} (eps_f = {eps:g})",
-            bool(de[-1].max() <= eps * (1 + 1e-6)),
+            scenario=name,
+            where="Sec. 3.3.3, (3.6)-(3.7)",
+            claim="at rest the shape is kept within the threshold: every abs(d_ij - d_ij*) <= "
+            "eps_f",
+            thesis_value="small acceptable errors (dead zone eps_f of (3.7))",
+            measured=f"final max abs(d_ij - d_ij*) = {float(de[-1].max()):.4g} (eps_f = {eps:g})",
+            holds=bool(de[-1].max() <= eps * (1 + 1e-6)),
         ),
         Claim(
-            name,
-            "Sec. 3.3.3, (3.6)-(3.7) (bound derived here; [44], [45] give none)",
-            "followers faster than the leader keep the shape during the motion: cruise lag "
+            scenario=name,
+            where="Sec. 3.3.3, (3.6)-(3.7) (bound derived here; [44], [45] give none)",
+            claim="followers faster than the leader keep the shape during the motion: cruise lag "
             "eps_f (1 + vbar_1/vbar_i) < 2 eps_f, so abs(d_ij - d_ij*) < 2 eps_f",
-            f"max abs(d_ij - d_ij*) over the run = {float(de.max()):.4g} (2 eps_f = {2 * eps:g})",
-            bool(de.max() < 2 * eps),
+            thesis_value="no bound in [44], [45]; 2 eps_f is beyond the thesis",
+            measured=f"max abs(d_ij - d_ij*) over the run = {float(de.max()):.4g} (2 eps_f = "
+            f"{2 * eps:g})",
+            holds=bool(de.max() < 2 * eps),
         ),
         Claim(
-            name,
-            "(3.1), (3.6)",
-            "every agent's speed stays within its bound of the speed profile: norm(v_i) <= vbar_i",
-            f"max norm(v_i) = {_fmt(speed)} against vbar_i = {_fmt(vbar)}",
-            bool(np.all(speed <= vbar * (1 + 1e-9))),
+            scenario=name,
+            where="(3.1), (3.6)",
+            claim="every agent's speed stays within its bound of the speed profile: norm(v_i) <= "
+            "vbar_i",
+            thesis_value="norm(v_i) <= vbar_i",
+            measured=f"max norm(v_i) = {_fmt(speed)} against vbar_i = {_fmt(vbar)}",
+            holds=bool(np.all(speed <= vbar * (1 + 1e-9))),
         ),
     ]
 
@@ -296,34 +320,48 @@ def _sliding_mode(ds, transient: float) -> list[Claim]:
     entered = f"{t[entry]:.4g} s" if entry is not None else "never"
     return [
         Claim(
-            name,
-            "Sec. 3.3.4, (3.8)-(3.9), law of [31]",
-            "with beta > sup abs(p_1') the first follower reaches its sliding surface e_2 = 0 "
-            "within max abs(e_2(0)) / (beta - sup abs(p_1')) and stays in the chattering band "
-            "dt (beta + sup abs(p_1')) per component",
-            f"beta = {beta:g}, sup abs(p_1') = {_fmt(v1)}; band entered at {entered} "
+            scenario=name,
+            where="Sec. 3.3.4, (3.8)-(3.9), law of [31]",
+            claim="with beta > sup abs(p_1') the first follower reaches its sliding surface "
+            "e_2 = 0 within max abs(e_2(0)) / (beta - sup abs(p_1')) and stays in the "
+            "chattering band dt (beta + sup abs(p_1')) per component",
+            thesis_value="law of [31] only; reach time, band beyond the thesis",
+            measured=f"beta = {beta:g}, sup abs(p_1') = {_fmt(v1)}; band entered at {entered} "
             f"(bound {reach:.4g} s), held: {held}; max abs(e_2) after = {_fmt(after)} "
             f"against the band {_fmt(band[ff])} ({rigorous}, dt = {dt:g})",
-            bool(held and t[entry] <= reach + dt),
+            holds=bool(held and t[entry] <= reach + dt),
         ),
         Claim(
-            name,
-            "Sec. 3.3.4, (3.10)-(3.11), law of [31] (stabilising sign)",
-            "the ordinary followers slide too: after the transient abs(e_i) stays within "
+            scenario=name,
+            where="Sec. 3.3.4, (3.10)-(3.11), law of [31] (stabilising sign)",
+            claim="the ordinary followers slide too: after the transient abs(e_i) stays within "
             "dt (m_i beta + sum_j sup abs(v_j)) per component",
-            "; ".join(f"A_{a}: {_fmt(e_late[a])} vs {_fmt(band[a])}" for a in deeper)
+            thesis_value="law of [31] only; bands beyond the thesis",
+            measured="; ".join(f"A_{a}: {_fmt(e_late[a])} vs {_fmt(band[a])}" for a in deeper)
             + f" (t >= {transient:g} s, heuristic bands)",
-            bool(all(np.all(e_late[a] <= band[a] * (1 + 1e-9)) for a in deeper)),
+            holds=bool(all(np.all(e_late[a] <= band[a] * (1 + 1e-9)) for a in deeper)),
         ),
         Claim(
-            name,
-            "Sec. 3.3.4",
-            "the shape error is brought within the chattering band",
-            f"max abs(d_ij - d_ij*): {float(de[0].max()):.3g} at t = 0, per edge for "
+            scenario=name,
+            where="Sec. 3.3.4",
+            claim="the shape error is brought within the chattering band",
+            thesis_value="shape kept by [31]; band beyond the thesis",
+            measured=f"max abs(d_ij - d_ij*): {float(de[0].max()):.3g} at t = 0, per edge for "
             f"t >= {transient:g} s {_fmt(de_late)} against the band bounds {_fmt(distance)}",
-            bool(np.all(de_late <= distance)),
+            holds=bool(np.all(de_late <= distance)),
         ),
     ]
+
+
+_LEMMA_3_6_2_VALUES = {
+    "(i)": "-> 0, globally asymptotically stable",
+    "(i) band": "(beyond the thesis) a weaker reading: within 2 eps_f",
+    "(ii)": "-> 0, globally asymptotically stable",
+    "(ii) band": "(beyond the thesis) a weaker reading: within 2 eps_f",
+    "(iii)": "-> vbar_1",
+    "(iii) cruise": "(beyond the thesis) about vbar_1 while cruising",
+}
+"""The thesis's value of each claim of :func:`~formationkit.analysis.speed.check_lemma_3_6_2`."""
 
 
 def _speed_profile(ds, transient: float) -> list[Claim]:
@@ -337,11 +375,12 @@ def _speed_profile(ds, transient: float) -> list[Claim]:
     }
     return [
         Claim(
-            "ch3-speed-profile",
-            f"Lemma 3.6.2 {c.claim}, Sec. 3.6.2, (3.37)-(3.40)",
-            _norms(c.statement),
-            _norms(c.measured) + ("" if c.holds else notes.get(c.claim, "")),
-            c.holds,
+            scenario="ch3-speed-profile",
+            where=f"Lemma 3.6.2 {c.claim}, Sec. 3.6.2, (3.37)-(3.40)",
+            claim=_norms(c.statement),
+            thesis_value=_LEMMA_3_6_2_VALUES[c.claim],
+            measured=_norms(c.measured) + ("" if c.holds else notes.get(c.claim, "")),
+            holds=c.holds,
         )
         for c in check_lemma_3_6_2(ds, float(params.vbar_1), float(params.eps_f))
     ]

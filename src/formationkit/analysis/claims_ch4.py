@@ -25,11 +25,12 @@ def _projection(ds, params) -> tuple[bool, float]:
 def _projection_claim(name, ds, params) -> Claim:
     inside, min_det = _projection(ds, params)
     return Claim(
-        name,
-        "Lemma 4.3.1 (ii), Remark 4.3.2, (4.10)",
-        "projection keeps beta_hat in S, hence nonsingular, at every step",
-        f"beta_hat in S at every record: {inside}; min abs(det beta_hat) = {min_det:.4g}",
-        bool(inside and min_det > 0),
+        scenario=name,
+        where="Lemma 4.3.1 (ii), Remark 4.3.2, (4.10)",
+        claim="projection keeps beta_hat in S, hence nonsingular, at every step",
+        thesis_value="beta_hat in S, nonsingular, for all t",
+        measured=f"beta_hat in S at every record: {inside}; min abs(det beta_hat) = {min_det:.4g}",
+        holds=bool(inside and min_det > 0),
     )
 
 
@@ -42,22 +43,25 @@ def fig42(ds, transient: float) -> list[Claim]:
     early = (t > 0) & (t <= 10.0)
     return [
         Claim(
-            "fig4.2",
-            "Thm 4.3.1, Cor. 4.4.1, Sec. 4.5",
-            "every agent tracks p_i* asymptotically despite the uncertainty (tracks perfectly)",
-            f"max over agents of norm(p_i - p_i*): {track[-1]:.3g} at t = {t[-1]:g} s, "
+            scenario="fig4.2",
+            where="Thm 4.3.1, Cor. 4.4.1, Sec. 4.5",
+            claim="every agent tracks p_i* asymptotically despite the uncertainty (tracks "
+            "perfectly)",
+            thesis_value="p_i -> p_i* asymptotically, tracks perfectly",
+            measured=f"max over agents of norm(p_i - p_i*): {track[-1]:.3g} at t = {t[-1]:g} s, "
             f"max over the last 10 s {track[last].max():.3g}, "
             f"{below_from(t, track, 1e-3)} (alpha_i(t) varies slowly; the theorem "
             "treats it as piecewise constant)",
-            bool(track[last].max() < 1e-4),
+            holds=bool(track[last].max() < 1e-4),
         ),
         Claim(
-            "fig4.2",
-            "Thm 4.3.1, Fig. 4.4",
-            "theta_tilde^T phi converges to zero",
-            f"max abs(theta_tilde^T phi): {pred[early].max():.3g} for t <= 10 s, "
+            scenario="fig4.2",
+            where="Thm 4.3.1, Fig. 4.4",
+            claim="theta_tilde^T phi converges to zero",
+            thesis_value="-> 0 asymptotically",
+            measured=f"max abs(theta_tilde^T phi): {pred[early].max():.3g} for t <= 10 s, "
             f"{pred[last].max():.3g} over the last 10 s",
-            bool(pred[last].max() < 1e-4),
+            holds=bool(pred[last].max() < 1e-4),
         ),
         _projection_claim("fig4.2", ds, params),
     ]
@@ -70,20 +74,23 @@ def ch4_pe(ds, transient: float) -> list[Claim]:
     theta_err = ds["parameter_error"].values.max(axis=1)
     return [
         Claim(
-            "ch4-pe",
-            "Thm 4.3.1",
-            "every agent tracks p_i* asymptotically (alpha_i constant)",
-            f"max norm(p_i - p_i*): {track[-1]:.3g} at t = {t[-1]:g} s; "
+            scenario="ch4-pe",
+            where="Thm 4.3.1",
+            claim="every agent tracks p_i* asymptotically (alpha_i constant)",
+            thesis_value="p_i -> p_i* asymptotically",
+            measured=f"max norm(p_i - p_i*): {track[-1]:.3g} at t = {t[-1]:g} s; "
             f"{below_from(t, track, 1e-3)}",
-            bool(track[-1] < 1e-4),
+            holds=bool(track[-1] < 1e-4),
         ),
         Claim(
-            "ch4-pe",
-            "Lemma 4.3.1 (iv)",
-            "with phi / psi persistently exciting, theta_hat -> theta* (the true alpha, beta)",
-            f"max abs(theta_hat - theta*): {theta_err[0]:.3g} at t = 0, {theta_err[-1]:.3g} at "
-            f"t = {t[-1]:g} s; {below_from(t, theta_err, 1e-3)}",
-            bool(theta_err[-1] < 1e-4),
+            scenario="ch4-pe",
+            where="Lemma 4.3.1 (iv)",
+            claim="with phi / psi persistently exciting, theta_hat -> theta* (the true alpha, "
+            "beta)",
+            thesis_value="theta_hat -> theta* under PE",
+            measured=f"max abs(theta_hat - theta*): {theta_err[0]:.3g} at t = 0, "
+            f"{theta_err[-1]:.3g} at t = {t[-1]:g} s; {below_from(t, theta_err, 1e-3)}",
+            holds=bool(theta_err[-1] < 1e-4),
         ),
         _projection_claim("ch4-pe", ds, params),
     ]
@@ -96,20 +103,22 @@ def fig45(ds, transient: float) -> list[Claim]:
     d_err = np.abs(ds["distance_error"].values).max(axis=1)
     return [
         Claim(
-            "fig4.5",
-            "Prop. 4.4.1, Figs 4.6-4.7",
-            "the followers' velocities converge to v_c despite the uncertainty",
-            f"max norm(v_i - v_c): {v_err.max():.3g} over the run, {v_err[-1]:.3g} at t = "
+            scenario="fig4.5",
+            where="Prop. 4.4.1, Figs 4.6-4.7",
+            claim="the followers' velocities converge to v_c despite the uncertainty",
+            thesis_value="v_i -> v_c asymptotically",
+            measured=f"max norm(v_i - v_c): {v_err.max():.3g} over the run, {v_err[-1]:.3g} at t = "
             f"{t[-1]:g} s; {below_from(t, v_err, 1e-3)}",
-            bool(v_err[-1] < 1e-3),
+            holds=bool(v_err[-1] < 1e-3),
         ),
         Claim(
-            "fig4.5",
-            "Prop. 4.4.1, Fig. 4.6",
-            "the desired shape is acquired: every d_ij -> d_ij* = 3",
-            f"max abs(d_ij - d_ij*): {d_err.max():.3g} over the run, {d_err[-1]:.3g} at the end; "
-            f"{below_from(t, d_err, 1e-3)}",
-            bool(d_err[-1] < 1e-3),
+            scenario="fig4.5",
+            where="Prop. 4.4.1, Fig. 4.6",
+            claim="the desired shape is acquired: every d_ij -> d_ij* = 3",
+            thesis_value="3 (equilateral triangle)",
+            measured=f"max abs(d_ij - d_ij*): {d_err.max():.3g} over the run, {d_err[-1]:.3g} at "
+            f"the end; {below_from(t, d_err, 1e-3)}",
+            holds=bool(d_err[-1] < 1e-3),
         ),
         _projection_claim("fig4.5", ds, params),
     ]

@@ -32,32 +32,35 @@ def _convergence(name, ds) -> list[Claim]:
     pn_err = ds["p_N_error"].values.max(axis=1)
     return [
         Claim(
-            name,
-            "Thm 5.4.1 (ii)",
-            "p_A converges to p_A* (global asymptotic convergence)",
-            f"norm(p_A - p_A*): {err[0]:.4g} at t = 0, {err[-1]:.4g} at t = {t[-1]:g} s, max "
-            f"{err[_last(t)].max():.4g} over the last 50 s; "
+            scenario=name,
+            where="Thm 5.4.1 (ii)",
+            claim="p_A converges to p_A* (global asymptotic convergence)",
+            thesis_value="p_A -> p_A* asymptotically (global)",
+            measured=f"norm(p_A - p_A*): {err[0]:.4g} at t = 0, {err[-1]:.4g} at t = {t[-1]:g} s, "
+            f"max {err[_last(t)].max():.4g} over the last 50 s; "
             + (
                 f"below {LEVEL:g} from t = {settle:.4g} s"
                 if np.isfinite(settle)
                 else f"not staying below {LEVEL:g} by t = {t[-1]:g} s"
             ),
-            bool(np.isfinite(settle)),
+            holds=bool(np.isfinite(settle)),
         ),
         Claim(
-            name,
-            "Thm 5.4.1 (assumption)",
-            "covariance resetting stops after some t_rm",
-            f"{int(resets[-1])} resets (5.16), the last before t = {last_reset:.4g} s",
-            bool(resets[-1] == 0 or last_reset < 0.5 * t[-1]),
+            scenario=name,
+            where="Thm 5.4.1 (assumption)",
+            claim="covariance resetting stops after some t_rm",
+            thesis_value="no resetting after some t_rm (assumed)",
+            measured=f"{int(resets[-1])} resets (5.16), the last before t = {last_reset:.4g} s",
+            holds=bool(resets[-1] == 0 or last_reset < 0.5 * t[-1]),
         ),
         Claim(
-            name,
-            "Lemma 5.3.1 (vi)",
-            "with a persistently exciting phi, e_hat_i -> e_i and p_hat_N -> p_N",
-            f"max norm(e_i - e_hat_i): {e_err[0]:.4g} at t = 0, {e_err[-1]:.4g} at the end; "
-            f"norm(p_N - p_hat_N): {pn_err[0]:.4g}, {pn_err[-1]:.4g} at the end",
-            bool(e_err[-1] < LEVEL and pn_err[-1] < LEVEL),
+            scenario=name,
+            where="Lemma 5.3.1 (vi)",
+            claim="with a persistently exciting phi, e_hat_i -> e_i and p_hat_N -> p_N",
+            thesis_value="e_hat_i -> e_i, p_hat_N -> p_N exponentially",
+            measured=f"max norm(e_i - e_hat_i): {e_err[0]:.4g} at t = 0, {e_err[-1]:.4g} at the "
+            f"end; norm(p_N - p_hat_N): {pn_err[0]:.4g}, {pn_err[-1]:.4g} at the end",
+            holds=bool(e_err[-1] < LEVEL and pn_err[-1] < LEVEL),
         ),
     ]
 
@@ -71,33 +74,40 @@ def _invariants(name, ds, params, noisy: bool) -> list[Claim]:
     sigma_dev = float(np.abs(sigma - sigma[0]).max())
     claims = [
         Claim(
-            name,
-            "Lemma 5.3.1 (iii), (5.15)-(5.16)",
-            "rho_min I <= P <= rho_max I at all times",
-            f"lambda(P) within [{p_min:.4g}, {p_max:.6g}] at every record; "
+            scenario=name,
+            where="Lemma 5.3.1 (iii), (5.15)-(5.16)",
+            claim="rho_min I <= P <= rho_max I at all times",
+            thesis_value="rho_min I <= P <= rho_max I for all t",
+            measured=f"lambda(P) within [{p_min:.4g}, {p_max:.6g}] at every record; "
             f"rho_min = {params.rho_min:g}, rho_max = {params.rho_max:g}",
-            bool(p_min >= params.rho_min * (1 - 1e-9) and p_max <= params.rho_max * (1 + 1e-9)),
+            holds=bool(
+                p_min >= params.rho_min * (1 - 1e-9) and p_max <= params.rho_max * (1 + 1e-9)
+            ),
         ),
         Claim(
-            name,
-            "Lemma 5.3.1 (iv), (5.14)",
-            "the projection keeps every estimate in the ball of radius R",
-            f"max norm(p_hat_i) = {est:.4g}, R = {params.R:g}",
-            bool(est <= params.R * (1 + 1e-9)),
+            scenario=name,
+            where="Lemma 5.3.1 (iv), (5.14)",
+            claim="the projection keeps every estimate in the ball of radius R",
+            thesis_value="norm(estimate) <= R for all t",
+            measured=f"max norm(p_hat_i) = {est:.4g}, R = {params.R:g}",
+            holds=bool(est <= params.R * (1 + 1e-9)),
         ),
         Claim(
-            name,
-            "Lemma 5.3.1 (v), (5.25)",
-            "A_hat is positive definite with lambda_min(A_hat) >= eps_A",
-            f"min lambda_min(A_hat) = {a_min:.6g}, eps_A = {params.eps_A:g}",
-            bool(a_min >= params.eps_A * (1 - 1e-9)),
+            scenario=name,
+            where="Lemma 5.3.1 (v), (5.25)",
+            claim="A_hat is positive definite with lambda_min(A_hat) >= eps_A",
+            thesis_value="lambda_min(A_hat) >= eps_A",
+            measured=f"min lambda_min(A_hat) = {a_min:.6g}, eps_A = {params.eps_A:g}",
+            holds=bool(a_min >= params.eps_A * (1 - 1e-9)),
         ),
         Claim(
-            name,
-            "Lemma 5.4.2 (i)",
-            "norm(sigma_a(t)) = norm(sigma_a(0)) for all t",
-            f"max abs(norm(sigma_a(t)) - norm(sigma_a(0))) = {sigma_dev:.3g} over {t[-1]:g} s",
-            bool(sigma_dev < 1e-6),
+            scenario=name,
+            where="Lemma 5.4.2 (i)",
+            claim="norm(sigma_a(t)) = norm(sigma_a(0)) for all t",
+            thesis_value="norm(sigma_a) constant for all t",
+            measured=f"max abs(norm(sigma_a(t)) - norm(sigma_a(0))) = {sigma_dev:.3g} over "
+            f"{t[-1]:g} s",
+            holds=bool(sigma_dev < 1e-6),
         ),
     ]
     if not noisy:
@@ -107,13 +117,14 @@ def _invariants(name, ds, params, noisy: bool) -> list[Claim]:
         gap = float(np.abs(np.abs(delta) - bound).max())
         claims.append(
             Claim(
-                name,
-                "Lemma 5.3.1 (i)",
-                "delta_i' = -alpha delta_i: the filter errors decay exponentially",
-                f"max abs(delta_i(0)) = {np.abs(delta[0]).max():.4g}; max over t of "
+                scenario=name,
+                where="Lemma 5.3.1 (i)",
+                claim="delta_i' = -alpha delta_i: the filter errors decay exponentially",
+                thesis_value="delta_i -> 0 exponentially, rate alpha",
+                measured=f"max abs(delta_i(0)) = {np.abs(delta[0]).max():.4g}; max over t of "
                 f"abs(abs(delta_i(t)) - abs(delta_i(0)) exp(-alpha t)) = {gap:.3g} "
                 f"(alpha = {alpha:g})",
-                bool(gap < 1e-6 * max(1.0, float(np.abs(delta[0]).max()))),
+                holds=bool(gap < 1e-6 * max(1.0, float(np.abs(delta[0]).max()))),
             )
         )
     return claims
@@ -124,12 +135,13 @@ def _noise(name, ds, sd: float) -> Claim:
     err = ds["tracking_error"].values.max(axis=1)
     last = err[_last(t)]
     return Claim(
-        name,
-        "Sec. 5.5, Cases 5-6",
-        "with range noise the vehicle converges to a close neighbourhood of p_A*",
-        f"range noise standard deviation {sd:.4g}: over the last 50 s norm(p_A - p_A*) has max "
-        f"{last.max():.4g}, mean {last.mean():.4g}; at the end {err[-1]:.4g}",
-        bool(last.max() < NEIGHBOURHOOD),
+        scenario=name,
+        where="Sec. 5.5, Cases 5-6",
+        claim="with range noise the vehicle converges to a close neighbourhood of p_A*",
+        thesis_value="within a close neighbourhood of p_A*",
+        measured=f"range noise standard deviation {sd:.4g}: over the last 50 s norm(p_A - p_A*) "
+        f"has max {last.max():.4g}, mean {last.mean():.4g}; at the end {err[-1]:.4g}",
+        holds=bool(last.max() < NEIGHBOURHOOD),
     )
 
 
@@ -148,23 +160,26 @@ def _case_claims(name: str):
             claims.insert(
                 0,
                 Claim(
-                    name,
-                    "Assumption 5.4.3",
-                    "kappa > sigma_bar_a (needed by Thm 5.4.1)",
-                    f"kappa = {params.kappa:g}, sigma_bar_a = max abs(h) norm(sigma_a(0)) = "
-                    f"{bar:g}: the assumption fails; see the convergence row for what happens",
-                    bool(params.kappa > bar),
+                    scenario=name,
+                    where="Assumption 5.4.3",
+                    claim="kappa > sigma_bar_a (needed by Thm 5.4.1)",
+                    thesis_value="kappa > sigma_bar_a (assumed)",
+                    measured=f"kappa = {params.kappa:g}, sigma_bar_a = max abs(h) "
+                    f"norm(sigma_a(0)) = {bar:g}: the assumption fails; see the convergence row "
+                    "for what happens",
+                    holds=bool(params.kappa > bar),
                 ),
             )
         if name in ("fig5.14", "ch5-case6-clean", "ch5-case6-sd"):
             e_err = ds["e_error"].values.reshape(ds.sizes["time"], -1).max(axis=1)
             claims.append(
                 Claim(
-                    name,
-                    "Sec. 5.5, Case 6",
-                    "with almost collinear stations e_hat_i does not converge to e_i",
-                    f"max norm(e_i - e_hat_i) at the end: {e_err[-1]:.4g}",
-                    bool(e_err[-1] >= LEVEL),
+                    scenario=name,
+                    where="Sec. 5.5, Case 6",
+                    claim="with almost collinear stations e_hat_i does not converge to e_i",
+                    thesis_value="e_hat_i does not converge to e_i",
+                    measured=f"max norm(e_i - e_hat_i) at the end: {e_err[-1]:.4g}",
+                    holds=bool(e_err[-1] >= LEVEL),
                 )
             )
         return claims

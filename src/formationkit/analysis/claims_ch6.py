@@ -48,41 +48,46 @@ def _capture(name, ds) -> list[Claim]:
     mode = law.get("range_rate", "filtered")
     return [
         Claim(
-            name,
-            "Prop. 6.2.1 (ii), Sec. 6.5",
-            f"the vehicle enters B_eps_d(T) in finite time (about {THESIS_CAPTURE_TIME:g} s) "
+            scenario=name,
+            where="Prop. 6.2.1 (ii), Sec. 6.5",
+            claim=f"the vehicle enters B_eps_d(T) in finite time (about {THESIS_CAPTURE_TIME:g} s) "
             "and stops there",
-            f"{mode} range rate: inside eps_d = {eps_d:g} from t = {t_cap:.4g} s; "
+            thesis_value=f"about {THESIS_CAPTURE_TIME:g} s, then stops",
+            measured=f"{mode} range rate: inside eps_d = {eps_d:g} from t = {t_cap:.4g} s; "
             + ("stopped (v = 0) and inside from then on" if still and kept else "not kept"),
-            bool(np.isfinite(t_cap) and still and kept),
+            holds=bool(np.isfinite(t_cap) and still and kept),
         ),
         Claim(
-            name,
-            "Prop. 6.2.1 (i), (6.10)",
-            "theta_T settles at the stable equilibrium theta_eps in (0, pi/2) (statement); "
+            scenario=name,
+            where="Prop. 6.2.1 (i), (6.10)",
+            claim="theta_T settles at the stable equilibrium theta_eps in (0, pi/2) (statement); "
             "at 2 pi - theta_eps (proof, case 6.b)",
-            f"theta_eps = {np.degrees(t_eps):.4g} deg; over the approach (5 s to capture - 1 s) "
-            f"theta_T spans {np.degrees(settled.min()):.4g}-{np.degrees(settled.max()):.4g} deg, "
-            f"ending at {np.degrees(settled[-1]):.4g} deg (2 pi - theta_eps = "
-            f"{360 - np.degrees(t_eps):.4g} deg): the proof's angle, not the statement's",
-            bool(abs(settled[-1] - (2 * np.pi - t_eps)) < np.radians(2.0)),
+            thesis_value="theta_eps in (0, pi/2); proof: 2 pi - theta_eps",
+            measured=f"theta_eps = {np.degrees(t_eps):.4g} deg; over the approach (5 s to capture "
+            "- 1 s) theta_T spans "
+            f"{np.degrees(settled.min()):.4g}-{np.degrees(settled.max()):.4g} deg, ending at "
+            f"{np.degrees(settled[-1]):.4g} deg (2 pi - theta_eps = {360 - np.degrees(t_eps):.4g} "
+            "deg): the proof's angle, not the statement's",
+            holds=bool(abs(settled[-1] - (2 * np.pi - t_eps)) < np.radians(2.0)),
         ),
         Claim(
-            name,
-            "Prop. 6.2.1 (ii) proof",
-            "d_AT' -> -vbar cos(theta_eps)",
-            f"d_AT' at the end of the approach {rate[-1]:.4g} m/s; -vbar cos(theta_eps) = "
+            scenario=name,
+            where="Prop. 6.2.1 (ii) proof",
+            claim="d_AT' -> -vbar cos(theta_eps)",
+            thesis_value="-vbar cos(theta_eps)",
+            measured=f"d_AT' at the end of the approach {rate[-1]:.4g} m/s; -vbar cos(theta_eps) = "
             f"{-vbar * np.cos(t_eps):.4g} m/s",
-            bool(abs(rate[-1] + vbar * np.cos(t_eps)) < 0.02 * vbar),
+            holds=bool(abs(rate[-1] + vbar * np.cos(t_eps)) < 0.02 * vbar),
         ),
         Claim(
-            name,
-            "Prop. 6.2.1 (i), (6.11)",
-            "cos(theta_eps) < 1 - theta_eps",
-            f"cos(theta_eps) = {c611['cos_theta_eps']:.4g}, 1 - theta_eps = "
+            scenario=name,
+            where="Prop. 6.2.1 (i), (6.11)",
+            claim="cos(theta_eps) < 1 - theta_eps",
+            thesis_value="cos(theta_eps) < 1 - theta_eps",
+            measured=f"cos(theta_eps) = {c611['cos_theta_eps']:.4g}, 1 - theta_eps = "
             f"{1 - c611['theta_eps']:.4g}: false as printed; read as 1 - eps_theta = "
             f"{1 - eps_theta:g}: {'true' if c611['with_eps_theta'] else 'false'}",
-            bool(c611["as_printed"]),
+            holds=bool(c611["as_printed"]),
         ),
     ]
 
@@ -107,24 +112,26 @@ def _station_keeping(name, ds) -> list[Claim]:
     )
     return [
         Claim(
-            name,
-            "Sec. 6.5, Figs 6.7-6.8",
-            "the vehicle reaches p_A* while e_A decays",
-            f"e_A <= eps_d = {eps_d:g} from t = {t_in:.4g} s, then stopped; norm(p_A - p_A*) "
-            f"{err[0]:.4g} at t = 0, {err[-1]:.4g} at the end (within eps_d in range, not in "
-            "position)"
+            scenario=name,
+            where="Sec. 6.5, Figs 6.7-6.8",
+            claim="the vehicle reaches p_A* while e_A decays",
+            thesis_value="reaches p_A*, e_A decays asymptotically",
+            measured=f"e_A <= eps_d = {eps_d:g} from t = {t_in:.4g} s, then stopped; norm(p_A - "
+            f"p_A*) {err[0]:.4g} at t = 0, {err[-1]:.4g} at the end (within eps_d in range, not "
+            "in position)"
             if np.isfinite(t_in)
             else f"e_A stays above eps_d = {eps_d:g}: {e[-1]:.4g} at t = {t[-1]:g} s",
-            bool(np.isfinite(t_in) and stopped),
+            holds=bool(np.isfinite(t_in) and stopped),
         ),
         Claim(
-            name,
-            "Sec. 6.4.2, (6.20)",
-            "v = vbar unless e_A starts increasing",
-            f"median v over 20 s to capture {np.median(speed):.3g} m/s = "
+            scenario=name,
+            where="Sec. 6.4.2, (6.20)",
+            claim="v = vbar unless e_A starts increasing",
+            thesis_value="v = vbar unless e_A increases",
+            measured=f"median v over 20 s to capture {np.median(speed):.3g} m/s = "
             f"{np.median(speed) / vbar:.3g} vbar: with -e_A'/vbar below 1 - eps_theta, sigma of "
             "(6.20) keeps v near its slow fixed point v = vbar (1 - sigma(v / vbar))",
-            bool(np.median(speed) > 0.5 * vbar),
+            holds=bool(np.median(speed) > 0.5 * vbar),
         ),
     ]
 

@@ -47,12 +47,13 @@ def false_minima(out: Path, n: int = 40) -> list[Claim]:
         convex, equal, weighted = maps
         claims.append(
             Claim(
-                "ch5-false-minima",
-                "Prop. 5.2.1, (5.6)",
-                f"the convex law ends at p_A* from every start (target {label} the triangle)",
-                f"{convex.reached().sum()} of {len(starts)} starts end within 1e-3 of p_A* "
-                f"(max miss {convex.miss.max():.2g})",
-                bool(convex.reached().all()),
+                scenario="ch5-false-minima",
+                where="Prop. 5.2.1, (5.6)",
+                claim=f"the convex law ends at p_A* from every start (target {label} the triangle)",
+                thesis_value="p_A -> p_A* from every start (global)",
+                measured=f"{convex.reached().sum()} of {len(starts)} starts end within 1e-3 of "
+                f"p_A* (max miss {convex.miss.max():.2g})",
+                holds=bool(convex.reached().all()),
             )
         )
         for name, m, w in (
@@ -65,15 +66,19 @@ def false_minima(out: Path, n: int = 40) -> list[Claim]:
             outside = label == "outside"
             claims.append(
                 Claim(
-                    "ch5-false-minima",
-                    "Sec. 5.2, (5.1), (5.9)",
-                    "the non-convex law has false minima when the target lies outside the "
+                    scenario="ch5-false-minima",
+                    where="Sec. 5.2, (5.1), (5.9)",
+                    claim="the non-convex law has false minima when the target lies outside the "
                     "stations' region"
                     if outside
                     else "inside the stations' region the non-convex law reaches the target",
-                    f"{name}, target {label}: {(~m.reached()).sum()} of {len(starts)} starts end "
-                    f"away from p_A*; false minima (Hessian of (5.1) positive definite): {where}",
-                    bool(minima) if outside else not minima,
+                    thesis_value="false stable minima outside the ellipsoidal region"
+                    if outside
+                    else "global convergence inside the ellipsoidal region",
+                    measured=f"{name}, target {label}: {(~m.reached()).sum()} of {len(starts)} "
+                    "starts end away from p_A*; false minima (Hessian of (5.1) positive "
+                    f"definite): {where}",
+                    holds=bool(minima) if outside else not minima,
                 )
             )
     return claims
@@ -99,12 +104,15 @@ def drift(out: Path) -> list[Claim]:
     slope = np.polyfit(speed[speed > 0], rms[speed > 0], 1)[0] if np.sum(speed > 0) > 1 else np.nan
     return [
         Claim(
-            "ch5-drift",
-            "Remark 5.1.1",
-            "slowly drifting stations: the vehicle keeps station up to an error that grows "
+            scenario="ch5-drift",
+            where="Remark 5.1.1",
+            claim="slowly drifting stations: the vehicle keeps station up to an error that grows "
             "with the drift speed",
-            f"rms norm(p_A - p_A*(t)) over 100-200 s per speed: {rows} (about {slope:.3g} s "
-            "times the speed)",
-            bool(np.all(np.isfinite(rms)) and np.all(np.diff(rms[np.argsort(speed)]) > -1e-3)),
+            thesis_value="not studied (beyond the thesis)",
+            measured=f"rms norm(p_A - p_A*(t)) over 100-200 s per speed: {rows} (about "
+            f"{slope:.3g} s times the speed)",
+            holds=bool(
+                np.all(np.isfinite(rms)) and np.all(np.diff(rms[np.argsort(speed)]) > -1e-3)
+            ),
         )
     ]

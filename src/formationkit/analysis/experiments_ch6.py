@@ -38,15 +38,16 @@ def capture_times(out: Path) -> list[Claim]:
         captured = np.isfinite(t)
         claims.append(
             Claim(
-                "ch6-capture",
-                "Prop. 6.2.1 (ii)",
-                "capture from any initial heading",
-                f"{label}: {int(captured.sum())} of {t.size} headings captured; capture time "
-                f"min {np.nanmin(t):.4g} s (heading {np.degrees(headings[np.argmin(t)]):.0f} "
+                scenario="ch6-capture",
+                where="Prop. 6.2.1 (ii)",
+                claim="capture from any initial heading",
+                thesis_value="every heading is captured",
+                measured=f"{label}: {int(captured.sum())} of {t.size} headings captured; capture "
+                f"time min {np.nanmin(t):.4g} s (heading {np.degrees(headings[np.argmin(t)]):.0f} "
                 f"deg), median {np.median(t):.4g} s, max {np.max(t):.4g} s (heading "
                 f"{np.degrees(headings[np.argmax(t)]):.0f} deg); thesis: about "
                 f"{THESIS_CAPTURE_TIME:g} s from an unstated heading",
-                bool(np.all(captured)),
+                holds=bool(np.all(captured)),
             )
         )
     ds = run_builtin_sweep("ch6-alpha", folder / "alpha")
@@ -55,11 +56,12 @@ def capture_times(out: Path) -> list[Claim]:
     rows = "; ".join(f"{a:g}: {t:.4g} s" for a, t in zip(alphas, alpha_times, strict=True))
     claims.append(
         Claim(
-            "ch6-capture",
-            "Sec. 6.3, (6.15)-(6.16)",
-            "the filtered range rate replaces d_AT' (capture without a range-rate sensor)",
-            f"capture time at theta_h(0) = 0 against alpha: {rows}",
-            bool(np.all(np.isfinite(alpha_times))),
+            scenario="ch6-capture",
+            where="Sec. 6.3, (6.15)-(6.16)",
+            claim="the filtered range rate replaces d_AT' (capture without a range-rate sensor)",
+            thesis_value="capture with alpha = 20; other alphas beyond the thesis",
+            measured=f"capture time at theta_h(0) = 0 against alpha: {rows}",
+            holds=bool(np.all(np.isfinite(alpha_times))),
         )
     )
     fig = plot_capture_times(headings, times, alphas, alpha_times, THESIS_CAPTURE_TIME)
