@@ -3,13 +3,15 @@
 #   make test        set up .venv, run the whole test suite (slow tests included)
 #   make quick       the fast loop: tests not marked slow, stop at the first failure
 #   make bench       install the bench extra (numba), run benchmarks/engine_benchmark.py
+#   make browser     install Debian's chromium and chromium-driver (the browser tests use them)
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 RESULTS ?= results
 
-.PHONY: all reproduce test quick bench lint format clean
+.PHONY: all reproduce test quick bench browser lint format clean
 
 all: test
 
@@ -24,8 +26,18 @@ $(STAMP): pyproject.toml | $(BIN)/python
 reproduce: $(STAMP)
 	$(BIN)/formationkit reproduce --out $(RESULTS)
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/python -m pytest -n 2 -q
+
+# tests/test_browser.py opens results pages in headless chromium: Debian's browser and driver
+# (a browser downloaded by a test tool cannot be used here).
+browser:
+	@if [ ! -x /usr/bin/chromium ] || [ ! -x /usr/bin/chromedriver ]; then \
+	  echo "installing Debian's chromium and chromium-driver for the browser tests"; \
+	  export DEBIAN_FRONTEND=noninteractive; \
+	  $(SUDO) apt-get install -y -q chromium chromium-driver \
+	    || { $(SUDO) apt-get update -q && $(SUDO) apt-get install -y -q chromium chromium-driver; }; \
+	fi
 
 quick: $(STAMP)
 	$(BIN)/python -m pytest -q -x -m "not slow"

@@ -264,9 +264,11 @@ def test_claim_texts_fit_the_report_table(results):
 
 
 def test_reproduce_reports_the_failing_lemma_claim(tmp_path):
-    report = reproduce_all(tmp_path, names=["ch3-speed-profile"]).read_text()
+    page = reproduce_all(tmp_path, names=["ch3-speed-profile"], animation=False)
+    assert page == tmp_path / "index.html" and page.stat().st_size > 1000
+    report = (tmp_path / "report.md").read_text()
     rows = [line for line in report.splitlines() if line.startswith("| ch3-speed-profile")]
-    assert len(rows) == 6 and all(row.count("|") == 6 for row in rows)
+    assert len(rows) == 6 and all(row.count("|") == 7 for row in rows)
     assert any("Lemma 3.6.2 (iii)," in row and row.endswith("| NO |") for row in rows)
     assert (tmp_path / "ch3-speed-profile" / "speeds.png").stat().st_size > 1000
 

@@ -1,4 +1,4 @@
-"""The ``formationkit`` command: list, run, graph, compare, sweep, reproduce.
+"""The ``formationkit`` command: list, run, graph, compare, sweep, reproduce, report, show, animate.
 
 A user's mistake (a malformed scenario, an unknown ``--set`` key, a graph a law
 cannot use) prints one line on stderr and exits with status 2; a run that
@@ -203,11 +203,65 @@ def sweep(
 def reproduce(
     out: Path = typer.Option(Path("results"), "--out", help="Folder for every experiment."),
 ) -> None:
-    """Run every built-in thesis scenario; write results, figures and report.md."""
+    """Run every built-in thesis scenario and experiment; write results, index.html, report.md."""
     from formationkit.reproduce import reproduce_all
 
-    report = reproduce_all(out)
-    typer.echo(str(report))
+    page = reproduce_all(out, progress=True)
+    typer.echo(str(page))
+
+
+@app.command()
+def report(
+    results: Path = typer.Argument(..., help="A results folder (of reproduce, or of runs)."),
+) -> None:
+    """Write RESULTS/index.html and RESULTS/report.md from the results already in the folder."""
+    from formationkit.report import write_report
+
+    typer.echo(str(write_report(results)))
+
+
+@app.command()
+def animate(
+    result: Path = typer.Argument(..., help="A result file (result.nc) written by `run`."),
+    out: Path = typer.Option(..., "--out", help="Animation file: FILE.gif or FILE.mp4."),
+    frames: int = typer.Option(120, "--frames", help="Frames, spread evenly over the record."),
+    fps: float = typer.Option(15.0, "--fps", help="Frames per second of playback."),
+    trail: float | None = typer.Option(
+        None, "--trail", help="Seconds of path behind each agent (default: a quarter of the run)."
+    ),
+) -> None:
+    """Animate a result: the agents, their trails, the formation graph, leader and targets."""
+    from formationkit.plotting.animate import animate as write_animation
+    from formationkit.sim.trajectory import load_dataset
+
+    if not result.is_file():
+        raise ScenarioError("no such file", source=str(result))
+    try:
+        ds = load_dataset(result)
+    except Exception as err:  # h5netcdf/h5py raise OSError, ValueError or their own errors
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ScenarioError(f"not a NetCDF result file ({reason})", source=str(result)) from None
+    try:
+        path = write_animation(ds, out, frames=frames, fps=fps, trail=trail)
+    except ScenarioError as err:  # name the result file when the dataset is at fault
+        source = None if (err.field or "").startswith("--") else str(result)
+        raise ScenarioError(err.detail, source=source, field=err.field) from None
+    typer.echo(str(path))
+
+
+@app.command()
+def show(
+    result: Path = typer.Argument(..., help="A result file (result.nc), or its folder."),
+) -> None:
+    """Print a result: the run, its dimensions, variables with units, claims, final errors."""
+    from rich.console import Console
+
+    from formationkit.show import load_result, show_result
+
+    ds = load_result(result)
+    console = Console()
+    for renderable in show_result(ds, str(result)):
+        console.print(renderable)
 
 
 def main() -> None:

@@ -1,42 +1,211 @@
-"""Regenerate every built-in thesis experiment; report each claim beside its measure."""
+"""Regenerate every built-in thesis experiment; report each claim beside its measure.
+
+``formationkit reproduce --out DIR`` runs every built-in scenario into
+``DIR/NAME/`` (``result.nc``, ``scenario.toml``, its figures, an animation and
+``section.json``), then the :data:`EXPERIMENTS`, and writes ``DIR/manifest.json``,
+``DIR/report.md`` and the page ``DIR/index.html``.
+"""
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from formationkit.analysis import check_claims
 from formationkit.analysis.experiments_ch5 import drift, false_minima
 from formationkit.analysis.experiments_ch6 import capture_times
 from formationkit.atomic import write_text
+from formationkit.report import Section, thesis_order, write_manifest, write_report, write_section
+from formationkit.report.sections import ANIMATION_STEM, scenario_section
 from formationkit.runner import run_scenario
 from formationkit.scenarios import builtin_names
 
-EXPERIMENTS = (false_minima, drift, capture_times)
-"""Experiments beyond the built-in scenarios, run after them (each writes under ``out``)."""
+
+@dataclass(frozen=True)
+class Experiment:
+    """An experiment beyond one scenario: its folder, what it reproduces, and its function.
+
+    ``run(out)`` writes under ``out/name/`` and returns its claims.
+    """
+
+    name: str
+    run: Callable
+    description: str
+    thesis_figures: list[str] = field(default_factory=list)
+    equations: list[str] = field(default_factory=list)
+    choices: list[str] = field(default_factory=list)
+    order: tuple = ()
 
 
-def reproduce_all(out: str | Path, names: list[str] | None = None) -> Path:
-    """Run the built-in scenarios into ``out/NAME/``, write ``out/report.md``, return its path.
+EXPERIMENTS = (
+    Experiment(
+        "ch5-false-minima",
+        false_minima,
+        "Section 5.2: where the convex law (5.6) and the gradient law of (5.9) end, from a "
+        "40 x 40 grid of starts, for Case 1's target (inside the stations' triangle) and "
+        "Case 2's (outside)",
+        equations=["(5.6)", "(5.9)"],
+        choices=[
+            "Starts on a 40 x 40 grid over [-20, 30]^2; (5.9) runs with equal weights and with "
+            "the unequal weights (0.1, 10, 2), under which the outside target has a false minimum.",
+            "A critical point is classified by scipy's minimiser and a finite-difference Hessian.",
+        ],
+        order=(5, (5, 2)),
+    ),
+    Experiment(
+        "ch5-drift",
+        drift,
+        "Remark 5.1.1, beyond the thesis: Case 1 with stations drifting at constant speed, the "
+        "rms error of norm(p_A - p_A*) over the second half of the run against the speed",
+        equations=["(5.1)"],
+        choices=["The sweep scenarios/sweeps/ch5-drift.toml: speeds 0 to 0.2 m/s, one direction."],
+        order=(5, (99,)),
+    ),
+    Experiment(
+        "ch6-capture",
+        capture_times,
+        "Proposition 6.2.1: the phase portrait of (6.12) (Fig. 6.3) for the gains of (6.22), and "
+        "the capture time of fig6.4 over 72 initial headings (filtered and true range rate) and "
+        "over the filter pole alpha",
+        thesis_figures=["6.3"],
+        equations=["(6.12)", "(6.15)-(6.16)"],
+        choices=["The thesis gives no initial heading: 72 headings 5 degrees apart are swept."],
+        order=(6, (6, 3)),
+    ),
+)
+"""Experiments beyond the built-in scenarios, run after them."""
 
-    With ``names`` left out, the :data:`EXPERIMENTS` run too.
+
+def _animate(ds, folder: Path) -> float:
+    """Write ``folder/animation.gif`` (and ``.mp4`` when imageio-ffmpeg is installed)."""
+    from formationkit.plotting.animate import animate, animation_formats
+
+    start = time.perf_counter()
+    for kind in animation_formats():
+        animate(ds, folder / f"{ANIMATION_STEM}.{kind}")
+    return time.perf_counter() - start
+
+
+def reproduce_scenario(
+    name: str, out: str | Path, overrides: list[str] | None = None, animation: bool = True
+) -> Section:
+    """Run one built-in scenario into ``out/name/`` with its figures, animation and section.
+
+    The section's time is the run's and its claims'; the animation's is not counted.
+    """
+    folder = Path(out) / name
+    start = time.perf_counter()
+    result = run_scenario(name, folder, overrides)
+    claims = check_claims(name, result.dataset, result.scenario.outputs.transient)
+    seconds = time.perf_counter() - start
+    write_text(folder / "scenario.toml", result.dataset.attrs["scenario"])
+    if animation:
+        _animate(result.dataset, folder)
+    section = scenario_section(result.scenario, claims, seconds)
+    write_section(folder, section)
+    return section
+
+
+def reproduce_experiment(experiment: Experiment, out: str | Path) -> Section:
+    """Run one :class:`Experiment` and write its ``section.json``."""
+    start = time.perf_counter()
+    claims = experiment.run(Path(out))
+    section = Section(
+        name=experiment.name,
+        kind="experiment",
+        description=experiment.description,
+        thesis_figures=list(experiment.thesis_figures),
+        equations=list(experiment.equations),
+        choices=list(experiment.choices),
+        seconds=time.perf_counter() - start,
+        claims=claims,
+        order=experiment.order or thesis_order(experiment.name, experiment.thesis_figures),
+    )
+    write_section(Path(out) / experiment.name, section)
+    return section
+
+
+def reproduce_all(
+    out: str | Path,
+    names: list[str] | None = None,
+    *,
+    overrides: dict[str, list[str]] | None = None,
+    animation: bool = True,
+    progress: bool = False,
+) -> Path:
+    """Run the built-in scenarios (all, or ``names``) into ``out``; write the report; its page.
+
+    With ``names`` left out, the :data:`EXPERIMENTS` run too. ``overrides`` maps a
+    scenario's name to its ``--set`` overrides. With ``progress``, a rich progress
+    bar on stderr shows the scenario running and the claims so far.
     """
     out = Path(out)
-    lines = ["# formationkit: thesis experiments reproduced", ""]
-    lines += ["| scenario | where | thesis claim | measured | holds |", "|---|---|---|---|---|"]
-    claims = []
-    for name in names or builtin_names():
-        result = run_scenario(name, out / name)
-        claims += check_claims(name, result.dataset, result.scenario.outputs.transient)
+    start = time.perf_counter()
+    jobs = [
+        (n, lambda n=n: reproduce_scenario(n, out, (overrides or {}).get(n), animation))
+        for n in names or builtin_names()
+    ]
     if names is None:
-        for experiment in EXPERIMENTS:
-            claims += experiment(out)
-    for c in claims:
-        cells = [c.scenario, c.where, c.claim, c.measured, "yes" if c.holds else "NO"]
-        lines.append("| " + " | ".join(_cell(x) for x in cells) + " |")
-    lines.append("")
-    return write_text(out / "report.md", "\n".join(lines))
+        jobs += [(e.name, lambda e=e: reproduce_experiment(e, out)) for e in EXPERIMENTS]
+    sections = _run_jobs(jobs, progress)
+    write_manifest(out, time.perf_counter() - start)
+    page = write_report(out)
+    if progress:
+        _print_summary(sections, page)
+    return page
 
 
-def _cell(text: str) -> str:
-    """A Markdown table cell: a '|' inside the text would end the cell."""
-    return str(text).replace("|", "\\|")
+def _run_jobs(jobs: list, progress: bool) -> list[Section]:
+    if not progress:
+        return [job() for _, job in jobs]
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    sections: list[Section] = []
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[claims]}"),
+    )
+    with Progress(*columns, console=Console(stderr=True)) as bar:
+        task = bar.add_task("reproduce", total=len(jobs), claims="")
+        for name, job in jobs:
+            bar.update(task, description=f"{name:<22}")
+            sections.append(job())
+            n = sum(len(s.claims) for s in sections)
+            fail = sum(not c.holds for s in sections for c in s.claims)
+            last = sections[-1]
+            bar.console.print(
+                f"  {name:<22} {last.seconds:6.1f} s  "
+                f"{sum(c.holds for c in last.claims)}/{len(last.claims)} claims hold"
+            )
+            bar.update(task, advance=1, claims=f"{n} claims, {fail} do not hold")
+    return sections
+
+
+def _print_summary(sections: list[Section], page: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table("chapter", "sections", "claims", "hold", "do not hold", title="claims checked")
+    chapters = sorted({s.order[0] for s in sections})
+    for chapter in [*chapters, "all"]:
+        part = [s for s in sections if chapter == "all" or s.order[0] == chapter]
+        claims = [c for s in part for c in s.claims]
+        hold = sum(c.holds for c in claims)
+        style = "bold" if chapter == "all" else None
+        table.add_row(
+            str(chapter),
+            str(len(part)),
+            str(len(claims)),
+            f"[green]{hold}",
+            f"[red]{len(claims) - hold}",
+            style=style,
+        )
+    console = Console(stderr=True)
+    console.print(table)
+    console.print(f"report: {page}")

@@ -14,6 +14,7 @@ import numpy as np
 from formationkit.scenarios import load_scenario, resolve
 from formationkit.scenarios.build import build
 from formationkit.sim import estimating_agents, save_dataset, simulate
+from formationkit.sim.variables import annotate, plant_units
 
 
 @dataclass
@@ -41,7 +42,27 @@ def with_true_parameters(ds, plant):
     dims = ds["theta_hat"].dims
     ds = ds.assign(theta_star=(dims, theta_star))
     error = np.abs(ds["theta_hat"].values - theta_star).max(axis=(-2, -1))
-    return ds.assign(parameter_error=(dims[:2], error))
+    ds = ds.assign(parameter_error=(dims[:2], error))
+    return annotate(ds, plant_units(plant), names=("theta_star", "parameter_error"))
+
+
+def with_derived(ds, loop):
+    """``ds`` with what a run adds after the simulation, all with units (:func:`annotate`).
+
+    The smallest ``|det beta_hat|`` (attribute), ``theta_star`` and ``parameter_error``
+    (:func:`with_true_parameters`) and the stations' truth
+    (:func:`formationkit.analysis.stations.with_station_truth`), where the loop has them.
+    """
+    if "det_beta_hat" in ds:  # Remark 4.3.2: the projection keeps beta_hat nonsingular
+        det = estimating_agents(ds)["det_beta_hat"]
+        ds.attrs["min_abs_det_beta_hat"] = float(abs(det).min())
+    if "theta_hat" in ds and hasattr(loop.plant, "alpha"):
+        ds = with_true_parameters(ds, loop.plant)
+    if getattr(loop.sensor, "stations", None) is not None:
+        from formationkit.analysis.stations import with_station_truth
+
+        ds = with_station_truth(ds, loop)
+    return annotate(ds, plant_units(loop.plant))
 
 
 def run_scenario(
@@ -54,16 +75,7 @@ def run_scenario(
     built = build(scenario, source)
     attrs = {"scenario": text, "scenario_name": scenario.name, "overrides": "; ".join(overrides)}
     trajectory = simulate(built.loop, built.state0, **built.run_kwargs, attrs=attrs)
-    ds = trajectory.to_dataset()
-    if "det_beta_hat" in ds:  # Remark 4.3.2: the projection keeps beta_hat nonsingular
-        det = estimating_agents(ds)["det_beta_hat"]
-        ds.attrs["min_abs_det_beta_hat"] = float(abs(det).min())
-    if "theta_hat" in ds and hasattr(built.loop.plant, "alpha"):
-        ds = with_true_parameters(ds, built.loop.plant)
-    if getattr(built.loop.sensor, "stations", None) is not None:
-        from formationkit.analysis.stations import with_station_truth
-
-        ds = with_station_truth(ds, built.loop)
+    ds = with_derived(trajectory.to_dataset(), built.loop)
     result = RunResult(scenario, ds)
     if out_dir is not None:
         out = Path(out_dir)

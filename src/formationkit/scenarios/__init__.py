@@ -23,10 +23,11 @@ def builtin_names() -> list[str]:
     """
     folder = resources.files("formationkit.scenarios") / "thesis"
     names = (p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
-    return sorted(names, key=_natural)
+    return sorted(names, key=natural_key)
 
 
-def _natural(name: str) -> list:
+def natural_key(name: str) -> list:
+    """Sort key in which runs of digits compare as numbers (``fig5.4`` before ``fig5.10``)."""
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
 
 

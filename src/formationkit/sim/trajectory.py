@@ -38,6 +38,9 @@ class Trajectory:
         Coordinate labels (``agent``, ``axis``, ``edge``, ``tracked_agent``).
     attrs:
         Run metadata.
+    units:
+        Name -> units that depend on the plant (``control``, ...), overriding those of
+        :data:`formationkit.sim.variables.VARIABLES`.
     """
 
     time: np.ndarray
@@ -45,10 +48,12 @@ class Trajectory:
     dims: dict[str, tuple[str, ...]]
     coords: dict[str, list]
     attrs: dict = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def from_records(cls, loop, times, recs, meta) -> Trajectory:
         from formationkit import __version__
+        from formationkit.sim.variables import plant_units
 
         data = {k: np.asarray(v) for k, v in recs.items()}
         dims_all = loop.record_dims()
@@ -66,17 +71,22 @@ class Trajectory:
         if loop.reference is not None:
             coords["tracked_agent"] = list(loop.tracked)
         attrs = {"formationkit_version": __version__, "scenario": "", **meta}
-        return cls(np.asarray(times, dtype=float), data, dims, coords, attrs)
+        units = plant_units(loop.plant)
+        return cls(np.asarray(times, dtype=float), data, dims, coords, attrs, units)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[name]
 
     def to_dataset(self) -> xr.Dataset:
-        """The labelled dataset of the result contract."""
+        """The labelled dataset of the result contract, ``units`` and ``long_name`` on each
+        variable of :data:`formationkit.sim.variables.VARIABLES`."""
+        from formationkit.sim.variables import annotate
+
         variables = {name: (("time", *self.dims[name]), arr) for name, arr in self.data.items()}
         used = {d for dims in self.dims.values() for d in dims}
         coords = {"time": self.time, **{k: v for k, v in self.coords.items() if k in used}}
-        return xr.Dataset(variables, coords=coords, attrs=_netcdf_attrs(self.attrs))
+        ds = xr.Dataset(variables, coords=coords, attrs=_netcdf_attrs(self.attrs))
+        return annotate(ds, self.units)
 
 
 def _netcdf_attrs(attrs: dict) -> dict:

@@ -1,0 +1,386 @@
+"""Animations of a result: the artists' data at a frame, the written GIF and MP4, real results,
+and the command line's refusals of bad input."""
+
+from __future__ import annotations
+
+import sys
+
+import imageio_ffmpeg
+import numpy as np
+import pytest
+import xarray as xr
+from PIL import Image
+
+from formationkit.errors import FormationError
+from formationkit.plotting import animate as animate_module
+from formationkit.plotting.animate import (
+    EDGE_ALPHA,
+    EDGE_DIM_RELATIVE,
+    FIGSIZE,
+    MAX_TRAIL_POINTS,
+    AnimationScene,
+    animate,
+    animation_formats,
+)
+from formationkit.runner import run_scenario
+from formationkit.sim.trajectory import save_dataset
+from tests.test_cli import assert_refused, cli
+
+
+def chain(n: int, records: int = 41, dim: int = 2, duration: float = 4.0) -> xr.Dataset:
+    """A chain formation (agent i+1 follows agent i) moving and wobbling; edge "2-1" has a
+    distance error of half its length, edge "3-2" of 0.1 of its length, the others none."""
+    t = np.linspace(0.0, duration, records)
+    base = np.zeros((n, dim))
+    base[:, 0] = np.arange(n)
+    drift = np.zeros((records, dim))
+    drift[:, 0], drift[:, 1] = 0.5 * t, 0.25 * t
+    if dim == 3:
+        drift[:, 2] = 0.1 * t
+    wobble = 0.2 * np.sin(t[:, None, None] + np.arange(n)[None, :, None] + np.arange(dim))
+    pos = base[None] + drift[:, None, :] + wobble
+    length = np.linalg.norm(pos[:, 1:] - pos[:, :-1], axis=2)
+    error = np.zeros((records, n - 1))
+    error[:, 0] = 0.5 * length[:, 0]
+    if n > 2:
+        error[:, 1] = -0.1 * length[:, 1]
+    return xr.Dataset(
+        {
+            "position": (("time", "agent", "axis"), pos),
+            "distance_error": (("time", "edge"), error),
+            "tracking_error": (("time", "tracked_agent"), np.zeros((records, 1))),
+        },
+        coords={
+            "time": t,
+            "agent": np.arange(1, n + 1),
+            "axis": list("xyz"[:dim]),
+            "edge": [f"{i + 1}-{i}" for i in range(1, n)],
+            "tracked_agent": [1],
+        },
+        attrs={"scenario_name": "chain"},
+    )
+
+
+def frames_of(path) -> list[np.ndarray]:
+    with Image.open(path) as im:
+        out = []
+        for k in range(im.n_frames):
+            im.seek(k)
+            out.append(np.asarray(im.convert("RGB")))
+        return out
+
+
+def offsets(scene: AnimationScene, role: str) -> np.ndarray:
+    artist = scene.artists[role]
+    if scene.dim == 3:
+        return np.column_stack(artist._offsets3d)
+    return np.asarray(artist.get_offsets())
+
+
+def segments(scene: AnimationScene, role: str) -> list[np.ndarray]:
+    artist = scene.artists[role]
+    segs = artist._segments3d if scene.dim == 3 else artist.get_segments()
+    return [np.asarray(s) for s in segs]
+
+
+# ---------------------------------------------------------------- the files written
+
+
+def test_gif_has_the_frames_and_size_requested(tmp_path):
+    path = animate(chain(5), tmp_path / "a.gif", frames=12, fps=10, dpi=50)
+    assert path == tmp_path / "a.gif"
+    frames = frames_of(path)
+    assert len(frames) == 12
+    width, height = round(FIGSIZE[0] * 50), round(FIGSIZE[1] * 50)
+    assert frames[0].shape == (height, width, 3)
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).sum() > 1000
+    assert [p.name for p in tmp_path.iterdir()] == ["a.gif"]  # no temporary left
+
+
+def test_frames_are_capped_by_the_records_and_spread_evenly():
+    scene = AnimationScene(chain(4, records=21), frames=500)
+    try:
+        assert scene.records.tolist() == list(range(21))
+    finally:
+        scene.close()
+    for frames, records in ((5, [0, 5, 10, 15, 20]), (4, [0, 7, 13, 20]), (1, [20])):
+        scene = AnimationScene(chain(4, records=21), frames=frames)
+        try:
+            assert scene.records.tolist() == records
+        finally:
+            scene.close()
+
+
+def test_mp4_has_the_frames_requested(tmp_path):
+    path = animate(chain(5), tmp_path / "a.mp4", frames=15, fps=10, dpi=40)
+    count, seconds = imageio_ffmpeg.count_frames_and_secs(str(path))
+    assert count == 15
+    assert seconds == pytest.approx(1.5, abs=0.11)
+    assert [p.name for p in tmp_path.iterdir()] == ["a.mp4"]
+
+
+def test_a_failed_write_leaves_nothing_and_keeps_the_old_file(tmp_path, monkeypatch):
+    from matplotlib.animation import PillowWriter
+
+    grab = PillowWriter.grab_frame
+
+    def boom(self, **kwargs):  # the second frame fails, after one was grabbed
+        if self._frames:
+            raise RuntimeError("disk on fire")
+        grab(self, **kwargs)
+
+    monkeypatch.setattr(PillowWriter, "grab_frame", boom)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        animate(chain(5), tmp_path / "new.gif", frames=3)
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "old.gif").write_bytes(b"previous animation")
+    with pytest.raises(RuntimeError):
+        animate(chain(5), tmp_path / "old.gif", frames=3)
+    assert (tmp_path / "old.gif").read_bytes() == b"previous animation"
+    assert [p.name for p in tmp_path.iterdir()] == ["old.gif"]
+
+
+# ---------------------------------------------------------------- the artists at a frame
+
+
+def test_scene_artists_hold_the_positions_of_the_frame():
+    ds = chain(6, records=81, duration=8.0)
+    pos = ds["position"].values
+    t = ds["time"].values
+    scene = AnimationScene(ds, frames=10, trail=1.5)
+    try:
+        k = 7
+        scene.set_frame(k)
+        r = int(scene.records[k])
+        assert r == round(7 * 80 / 9)
+        np.testing.assert_allclose(offsets(scene, "agents"), pos[r])
+        np.testing.assert_allclose(offsets(scene, "tracked"), pos[r, [0]])
+        # edge "i-j": one segment from agent i to agent j
+        edges = segments(scene, "edges")
+        assert len(edges) == 5
+        for e, seg in enumerate(edges):
+            np.testing.assert_allclose(seg, [pos[r, e + 1], pos[r, e]])
+        alpha = scene.artists["edges"].get_colors()[:, 3]
+        assert alpha[0] == pytest.approx(EDGE_ALPHA[0])  # error 0.5 * length: dimmest
+        low, high = EDGE_ALPHA
+        level = 0.1 / EDGE_DIM_RELATIVE
+        assert alpha[1] == pytest.approx(high - (high - low) * level)  # 0.1 * length
+        np.testing.assert_allclose(alpha[2:], high)  # no error
+        assert alpha[0] < alpha[1] < alpha[2]
+        # trails: each agent's polyline spans exactly the records in [t - 1.5, t]
+        window = np.flatnonzero((t >= t[r] - 1.5 - 1e-9) & (t <= t[r]))
+        assert len(window) == 16
+        trails = segments(scene, "trails")
+        assert len(trails) == 6
+        for a, seg in enumerate(trails):
+            np.testing.assert_allclose(seg, pos[window, a])
+        assert scene.artists["time"].get_text() == f"t = {t[r]:.1f} s"
+    finally:
+        scene.close()
+
+
+def test_trail_defaults_to_a_quarter_of_the_run_and_clips_at_the_start():
+    ds = chain(3, records=81, duration=8.0)
+    scene = AnimationScene(ds, frames=81)
+    try:
+        assert scene.trail == pytest.approx(2.0)
+        assert scene.trail_records(80).tolist() == list(range(60, 81))
+        assert scene.trail_records(5).tolist() == list(range(0, 6))
+        scene.set_frame(3)
+        assert all(len(s) == 4 for s in segments(scene, "trails"))
+    finally:
+        scene.close()
+
+
+def test_a_long_trail_is_subsampled_but_keeps_its_ends():
+    ds = chain(3, records=1001, duration=10.0)
+    pos = ds["position"].values
+    scene = AnimationScene(ds, frames=2, trail=8.0)
+    try:
+        scene.set_frame(1)
+        idx = scene.trail_records(1000)
+        assert len(idx) == MAX_TRAIL_POINTS
+        assert idx[0] == 200 and idx[-1] == 1000
+        assert np.all(np.diff(idx) > 0)
+        seg = segments(scene, "trails")[2]
+        np.testing.assert_allclose(seg[[0, -1]], pos[[200, 1000], 2])
+    finally:
+        scene.close()
+
+
+def test_3d_result_is_drawn_in_3d():
+    ds = chain(4, dim=3)
+    pos = ds["position"].values
+    scene = AnimationScene(ds, frames=5)
+    try:
+        assert scene.ax.name == "3d"
+        scene.set_frame(3)
+        r = int(scene.records[3])
+        np.testing.assert_allclose(offsets(scene, "agents"), pos[r])
+        np.testing.assert_allclose(segments(scene, "edges")[2], [pos[r, 3], pos[r, 2]])
+        lo, hi = pos.reshape(-1, 3).min(0), pos.reshape(-1, 3).max(0)
+        assert scene.ax.get_zlim()[0] < lo[2] and scene.ax.get_zlim()[1] > hi[2]
+    finally:
+        scene.close()
+
+
+def test_axis_limits_cover_the_whole_run_with_equal_aspect():
+    ds = chain(5)
+    pos = ds["position"].values.reshape(-1, 2)
+    scene = AnimationScene(ds, frames=3)
+    try:
+        (x0, x1), (y0, y1) = scene.ax.get_xlim(), scene.ax.get_ylim()
+        assert x0 < pos[:, 0].min() and x1 > pos[:, 0].max()
+        assert y0 < pos[:, 1].min() and y1 > pos[:, 1].max()
+        assert x1 - x0 < 1.2 * np.ptp(pos[:, 0]) + 1.0  # tight, not autoscaled from zero
+        assert scene.ax.get_aspect() == 1.0
+        scene.set_frame(2)
+        assert (scene.ax.get_xlim(), scene.ax.get_ylim()) == ((x0, x1), (y0, y1))
+    finally:
+        scene.close()
+
+
+def test_artist_count_does_not_grow_with_the_agents(tmp_path):
+    counts = []
+    for n in (5, 1000):
+        scene = AnimationScene(chain(n), frames=4)
+        try:
+            scene.set_frame(2)
+            counts.append((len(scene.ax.get_children()), len(scene.fig.get_children())))
+            assert len(offsets(scene, "agents")) == n
+            assert len(segments(scene, "edges")) == n - 1
+        finally:
+            scene.close()
+    assert counts[0] == counts[1]
+    path = animate(chain(1000), tmp_path / "big.gif", frames=20, dpi=40)
+    assert len(frames_of(path)) == 20
+
+
+# ---------------------------------------------------------------- real results
+
+
+def test_regulation_result_through_the_command_line(monkeypatch, capsys, tmp_path):
+    run_scenario("fig3.6", tmp_path / "run", ["simulation.duration=2"])
+    out = tmp_path / "fig36.gif"
+    code, stdout, stderr = cli(
+        monkeypatch, capsys, "animate", tmp_path / "run" / "result.nc", "--out", out,
+        "--frames", "8", "--fps", "5", "--trail", "0.5",
+    )  # fmt: skip
+    assert code == 0, stderr
+    assert stdout.strip() == str(out)
+    assert len(frames_of(out)) == 8
+
+
+def test_station_keeping_result_draws_targets_and_stations(tmp_path):
+    ds = run_scenario("fig5.4", None, ["simulation.duration=2"]).dataset
+    scene = AnimationScene(ds, frames=6)
+    try:
+        k = 4
+        scene.set_frame(k)
+        r = int(scene.records[k])
+        np.testing.assert_allclose(
+            offsets(scene, "target"), ds["target"].transpose("time", "agent", "axis")[r]
+        )
+        stations = ds["station_position"].transpose("time", "station", "axis")[r].values
+        np.testing.assert_allclose(offsets(scene, "stations"), stations)
+        assert scene.artists["stations"].get_paths()[0] is not None
+        lo = np.nanmin(stations, axis=0)
+        assert scene.ax.get_xlim()[0] < lo[0] and scene.ax.get_ylim()[0] < lo[1]
+    finally:
+        scene.close()
+    assert len(frames_of(animate(ds, tmp_path / "fig54.gif", frames=6, dpi=40))) == 6
+
+
+def test_adaptive_3d_result_animates(tmp_path):
+    ds = run_scenario("fig4.2", None, ["simulation.duration=2"]).dataset
+    assert ds.sizes["axis"] == 3
+    path = animate(ds, tmp_path / "fig42.mp4", frames=10, dpi=40)
+    assert imageio_ffmpeg.count_frames_and_secs(str(path))[0] == 10
+    scene = AnimationScene(ds, frames=10)
+    try:
+        assert scene.ax.name == "3d"
+        tracked = [int(a) for a in ds["tracked_agent"].values]
+        assert len(offsets(scene, "tracked")) == len(tracked)
+    finally:
+        scene.close()
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    "out, kwargs, words",
+    [
+        ("a.png", {}, ["--out", "a.png", ".gif or .mp4"]),
+        ("a.gif", {"frames": 0}, ["--frames", "0"]),
+        ("a.gif", {"fps": 0}, ["--fps", "0"]),
+        ("a.gif", {"fps": -2.5}, ["--fps", "-2.5"]),
+        ("a.gif", {"trail": -1.0}, ["--trail", "-1.0"]),
+        ("a.gif", {"trail": float("nan")}, ["--trail", "nan"]),
+    ],
+)
+def test_bad_options_are_refused(tmp_path, out, kwargs, words):
+    with pytest.raises(FormationError) as err:
+        animate(chain(3), tmp_path / out, **kwargs)
+    message = str(err.value)
+    assert "\n" not in message
+    for word in words:
+        assert word in message
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_dataset_without_positions_is_refused(tmp_path):
+    ds = chain(3).drop_vars("position")
+    with pytest.raises(FormationError, match="position"):
+        animate(ds, tmp_path / "a.gif")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_mp4_without_imageio_ffmpeg_says_how_to_install_it(tmp_path, monkeypatch):
+    assert animation_formats() == ("gif", "mp4")
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import fails
+    assert animation_formats() == ("gif",)
+    with pytest.raises(FormationError, match="pip install imageio-ffmpeg"):
+        animate_module.animate(chain(3), tmp_path / "a.mp4")
+    assert list(tmp_path.iterdir()) == []
+    assert animate(chain(3), tmp_path / "a.gif", frames=2).exists()  # GIF still works
+
+
+@pytest.fixture
+def result_file(tmp_path):
+    return save_dataset(chain(3, records=11), tmp_path / "result.nc")
+
+
+@pytest.mark.parametrize(
+    "case, words",
+    [
+        ("unknown-suffix", ["--out", ".gif or .mp4"]),
+        ("missing-file", ["missing.nc", "no such file"]),
+        ("not-netcdf", ["notes.nc", "not a NetCDF"]),
+        ("not-a-result", ["other.nc", "position"]),
+        ("bad-frames", ["--frames", "0"]),
+        ("bad-trail", ["--trail", "-3"]),
+    ],
+)
+def test_command_line_refuses_bad_input(monkeypatch, capsys, tmp_path, result_file, case, words):
+    out = tmp_path / "anim.gif"
+    args = [result_file, "--out", out]
+    if case == "unknown-suffix":
+        out = tmp_path / "anim.avi"
+        args = [result_file, "--out", out]
+    elif case == "missing-file":
+        args[0] = tmp_path / "missing.nc"
+    elif case == "not-netcdf":
+        args[0] = tmp_path / "notes.nc"
+        args[0].write_text("not a netcdf file\n")
+    elif case == "not-a-result":
+        args[0] = tmp_path / "other.nc"
+        xr.Dataset({"foo": ("x", np.arange(3.0))}).to_netcdf(args[0], engine="h5netcdf")
+    elif case == "bad-frames":
+        args += ["--frames", "0"]
+    elif case == "bad-trail":
+        args += ["--trail", "-3"]
+    before = sorted(tmp_path.iterdir())
+    code, _, stderr = cli(monkeypatch, capsys, "animate", *args)
+    assert_refused(code, stderr, words, out)
+    assert sorted(tmp_path.iterdir()) == before
