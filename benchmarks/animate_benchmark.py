@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import functools
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -80,33 +79,16 @@ def timed(fn, repeats: int) -> tuple[float, float]:
 
 
 def machine() -> str:
-    """CPU model, cores, OS, and the versions of Python, matplotlib, Pillow and ffmpeg."""
-    cpu, os_name = "unknown CPU", platform.platform()
-    try:
-        cpuinfo = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = next(line.split(":", 1)[1].strip() for line in cpuinfo if "model name" in line)
-        release = Path("/etc/os-release").read_text().splitlines()
-        pretty = next(line.split("=", 1)[1] for line in release if line.startswith("PRETTY"))
-        os_name += f" ({pretty.strip(chr(34))})"
-    except (OSError, StopIteration):
-        pass
-    import matplotlib
-    import PIL
+    """CPU, cores, memory, OS, and the versions of Python, matplotlib, Pillow and ffmpeg."""
+    from formationkit.report.environment import machine_line
 
+    line = machine_line(("matplotlib", "pillow", "imageio-ffmpeg", "numpy"))
     try:
         import imageio_ffmpeg
 
-        ffmpeg = (
-            f"imageio-ffmpeg {imageio_ffmpeg.__version__} ({imageio_ffmpeg.get_ffmpeg_version()})"
-        )
+        return f"{line}; ffmpeg {imageio_ffmpeg.get_ffmpeg_version()}"
     except ImportError:
-        ffmpeg = "imageio-ffmpeg not installed"
-    nproc = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return (
-        f"{cpu}, {nproc} cores available; {os_name}; Python {platform.python_version()}; "
-        f"matplotlib {matplotlib.__version__} (Agg); Pillow {PIL.__version__}; {ffmpeg}; "
-        f"numpy {np.__version__}"
-    )
+        return line
 
 
 def _build_scene(ds, frames: int) -> None:

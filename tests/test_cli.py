@@ -20,6 +20,8 @@ FIG36 = resolve("fig3.6")[1]
 
 
 def cli(monkeypatch, capsys, *args):
+    """``formationkit ARGS`` through :func:`main`, on a wide console: (code, stdout, stderr)."""
+    monkeypatch.setenv("COLUMNS", "250")  # rich tables keep each row on one line
     monkeypatch.setattr(sys, "argv", ["formationkit", *map(str, args)])
     try:
         main()

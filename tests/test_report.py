@@ -198,9 +198,11 @@ def test_folder_of_plain_runs_gets_its_claims_checked_afresh(tmp_path):
     assert page["section"].seconds is None and page["section"].kind == "scenario"
     assert ctx["recorded"] is False  # no manifest: the page names its own environment
     (short,) = [p["section"] for p in ctx["sections"] if p["section"].name == "short"]
-    assert short.claims == [] and short.note.startswith("the run (2 s) ends within its transient")
+    assert short.claims == [] and short.note.endswith(
+        "the run (2 s) ends within its transient (10 s)"
+    )
     (mid,) = [p["section"] for p in ctx["sections"] if p["section"].name == "shorter-than-period"]
-    assert mid.claims == [] and "could not be checked" in mid.note and "period" in mid.note
+    assert mid.claims == [] and "not checked" in mid.note and "period" in mid.note
 
 
 def test_cli_report_refuses_a_missing_folder(monkeypatch, capsys, tmp_path):

@@ -3,30 +3,15 @@ are refused with one line and exit status 2."""
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
 import xarray as xr
 
-from formationkit.cli import main
 from formationkit.runner import run_scenario
 from formationkit.scenarios import parse_toml, resolve
+from tests.test_cli import cli
 
 FIG36_RUN = ["simulation.duration=8", "outputs.transient=1"]
-
-
-def cli(monkeypatch, capsys, *args):
-    """``formationkit ARGS`` through :func:`main`, on a wide console: (code, stdout, stderr)."""
-    monkeypatch.setenv("COLUMNS", "250")
-    monkeypatch.setattr(sys, "argv", ["formationkit", *map(str, args)])
-    try:
-        main()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def table(stdout: str, title: str) -> dict[str, list[str]]:

@@ -18,7 +18,7 @@ from formationkit.analysis.experiments_ch5 import drift, false_minima
 from formationkit.analysis.experiments_ch6 import capture_times
 from formationkit.atomic import write_text
 from formationkit.report import Section, thesis_order, write_manifest, write_report, write_section
-from formationkit.report.sections import ANIMATION_STEM, scenario_section
+from formationkit.report.sections import ANIMATION_STEM, scenario_section, section_key
 from formationkit.runner import run_scenario
 from formationkit.scenarios import builtin_names
 
@@ -101,9 +101,9 @@ def reproduce_scenario(
     claims = check_claims(name, result.dataset, result.scenario.outputs.transient)
     seconds = time.perf_counter() - start
     write_text(folder / "scenario.toml", result.dataset.attrs["scenario"])
-    if animation:
-        _animate(result.dataset, folder)
     section = scenario_section(result.scenario, claims, seconds)
+    if animation:
+        section.animation_seconds = _animate(result.dataset, folder)
     write_section(folder, section)
     return section
 
@@ -145,7 +145,7 @@ def reproduce_all(
     start = time.perf_counter()
     jobs = [
         (n, lambda n=n: reproduce_scenario(n, out, (overrides or {}).get(n), animation))
-        for n in names or builtin_names()
+        for n in names or thesis_ordered(builtin_names())
     ]
     if names is None:
         jobs += [(e.name, lambda e=e: reproduce_experiment(e, out)) for e in EXPERIMENTS]
@@ -155,6 +155,17 @@ def reproduce_all(
     if progress:
         _print_summary(sections, page)
     return page
+
+
+def thesis_ordered(names: list[str]) -> list[str]:
+    """Built-in scenario ``names`` in the thesis's order (that of the report's sections)."""
+    from formationkit.scenarios import load_scenario, resolve
+
+    def key(name: str) -> tuple:
+        figures = load_scenario(resolve(name)[1], name).thesis_figures
+        return section_key(Section(name, "scenario", order=thesis_order(name, figures)))
+
+    return sorted(names, key=key)
 
 
 def _run_jobs(jobs: list, progress: bool) -> list[Section]:
@@ -179,9 +190,11 @@ def _run_jobs(jobs: list, progress: bool) -> list[Section]:
             n = sum(len(s.claims) for s in sections)
             fail = sum(not c.holds for s in sections for c in s.claims)
             last = sections[-1]
+            drawn = last.animation_seconds
             bar.console.print(
-                f"  {name:<22} {last.seconds:6.1f} s  "
-                f"{sum(c.holds for c in last.claims)}/{len(last.claims)} claims hold"
+                f"  {name:<22} {last.seconds:6.1f} s"
+                + (f" (+ {drawn:4.1f} s animation)" if drawn is not None else " " * 21)
+                + f"  {sum(c.holds for c in last.claims)}/{len(last.claims)} claims hold"
             )
             bar.update(task, advance=1, claims=f"{n} claims, {fail} do not hold")
     return sections

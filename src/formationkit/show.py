@@ -181,8 +181,15 @@ def claim_rows(ds):
     sc, why = scenario_of(ds)
     if sc is None:
         return [], f"not checked: {why or 'the result has no scenario text'}"
+    span, transient = float(ds["time"][-1] - ds["time"][0]), sc.outputs.transient
+    if span <= transient:
+        return (
+            [],
+            f"not checked on this result: the run ({span:g} s) ends within its transient "
+            f"({transient:g} s)",
+        )
     try:
-        return check_claims(name, ds, sc.outputs.transient), ""
+        return check_claims(name, ds, transient), ""
     except Exception as err:  # a check written for the full run may not apply to this one
         return [], f"not checked on this result ({type(err).__name__}: {err})"
 

@@ -63,6 +63,20 @@ def machine() -> dict[str, str]:
     return out
 
 
+def machine_line(packages: tuple[str, ...] = ()) -> str:
+    """One line naming this machine and the versions of Python and ``packages`` (benchmarks)."""
+    m = machine()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else m["cores"]
+    parts = [f"{m['processor']}, {cores} cores available, {m.get('memory', 'memory unknown')}"]
+    parts += [m["system"], f"Python {platform.python_version()}"]
+    for name in packages:
+        try:
+            parts.append(f"{name} {metadata.version(name)}")
+        except metadata.PackageNotFoundError:
+            parts.append(f"{name} not installed")
+    return "; ".join(parts)
+
+
 def environment(seconds: float | None = None) -> dict:
     """Versions, machine, the current UTC time and ``seconds`` (the whole run's wall time)."""
     return {

@@ -23,6 +23,8 @@ from formationkit.report.sections import (
     section_key,
 )
 
+WIDE_ASPECT = 2.0
+"""A figure wider than this (width / height) spans the whole page width."""
 MISPRINT_WORDS = ("as printed", "misprint")
 """A failing claim whose text or measure says one of these is a misprint of the thesis."""
 
@@ -54,7 +56,12 @@ def _figure_caption(stem: str) -> str:
 def _files(folder: Path, root: Path) -> tuple[list[dict], dict, list[dict]]:
     """Figures (PNG), the animation (GIF / MP4) and the links to data files of a section."""
     figures = [
-        {"src": _href(p, root), "caption": _figure_caption(p.stem), "name": p.name}
+        {
+            "src": _href(p, root),
+            "caption": _figure_caption(p.stem),
+            "name": p.name,
+            "wide": _aspect(p) > WIDE_ASPECT,
+        }
         for p in sorted(folder.glob("*.png"))
     ]
     animation = {}
@@ -64,6 +71,18 @@ def _files(folder: Path, root: Path) -> tuple[list[dict], dict, list[dict]]:
     data = [folder / "result.nc", folder / "scenario.toml", *sorted(folder.glob("**/*.csv"))]
     links = [{"href": _href(p, root), "label": _href(p, folder)} for p in data if p.is_file()]
     return figures, animation, links
+
+
+def _aspect(png: Path) -> float:
+    """Width over height of an image (its header only is read); 1 if unreadable."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(png) as image:
+            width, height = image.size
+    except (OSError, UnidentifiedImageError):
+        return 1.0
+    return width / max(height, 1)
 
 
 def _anchor(name: str) -> str:

@@ -41,6 +41,8 @@ class Section:
         Group name -> {parameter -> value as text} (the law's gains, the integrator).
     seconds:
         Wall-clock seconds of the run and its claims (``None`` if unknown).
+    animation_seconds:
+        Wall-clock seconds of writing its animations (``None`` if none were written).
     claims:
         The checked claims (:class:`~formationkit.analysis.claims.Claim`).
     order:
@@ -57,6 +59,7 @@ class Section:
     choices: list[str] = field(default_factory=list)
     parameters: dict[str, dict[str, str]] = field(default_factory=dict)
     seconds: float | None = None
+    animation_seconds: float | None = None
     claims: list[Claim] = field(default_factory=list)
     order: tuple = ()
     note: str = ""
@@ -133,27 +136,18 @@ def _text(value) -> str:
 
 
 def section_from_result(folder: Path) -> Section:
-    """A section for a folder holding only ``result.nc``: claims checked afresh, time unknown."""
-    from formationkit.analysis import check_claims
-    from formationkit.analysis.claims import _scenario
-    from formationkit.sim import load_dataset
+    """A section for a folder holding only ``result.nc``: claims checked afresh, time unknown.
 
-    ds = load_dataset(folder / "result.nc")
-    try:
-        scenario, _ = _scenario(ds)
-    except KeyError:
-        raise ScenarioError(
-            "is not a formationkit result (no scenario attribute)", source=str(folder / "result.nc")
-        ) from None
-    span, transient = float(ds["time"][-1] - ds["time"][0]), scenario.outputs.transient
-    claims, note = [], ""
-    if span <= transient:
-        note = f"the run ({span:g} s) ends within its transient ({transient:g} s): no claims"
-    else:
-        try:
-            claims = check_claims(scenario.name, ds, transient)
-        except (ValueError, KeyError) as err:  # e.g. a run too short for a claim's window
-            note = f"the claims could not be checked on this run: {err}"
+    ``ScenarioError`` naming the file if it is not a formationkit result.
+    """
+    from formationkit.show import claim_rows, load_result, scenario_of
+
+    path = folder / "result.nc"
+    ds = load_result(path)
+    scenario, why = scenario_of(ds)
+    if scenario is None:
+        raise ScenarioError(f"has no valid scenario text ({why or 'none'})", source=str(path))
+    claims, note = claim_rows(ds)
     section = scenario_section(scenario, claims, None)
     section.name, section.note = folder.name, note
     return section
