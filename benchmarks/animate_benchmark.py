@@ -10,6 +10,7 @@ machine. Rows:
 * ``scene``: building the ``AnimationScene`` (the figure and its artists);
 * ``set_frame``: updating the artists for one frame, no drawing (array operations only);
 * ``gif`` / ``mp4``: ``animate(ds, out, frames=F)`` divided by F (drawing, encoding, writing).
+* ``both``: ``animate_many(ds, [gif, mp4], frames=F)`` divided by F, as ``reproduce`` writes them.
 
 Each measurement is called once (a warm-up that is not counted), then repeated; the table
 gives the minimum (median) of the repeats. Run ``python benchmarks/animate_benchmark.py``
@@ -104,7 +105,7 @@ def _all_frames(scene) -> None:
 
 def measure(agents, frames: int, repeats: int, formats) -> dict:
     """Seconds (min, median) per row and N; per frame for ``set_frame``, ``gif`` and ``mp4``."""
-    from formationkit.plotting.animate import AnimationScene, animate
+    from formationkit.plotting.animate import AnimationScene, animate, animate_many
 
     results: dict[str, dict[int, tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -122,6 +123,11 @@ def measure(agents, frames: int, repeats: int, formats) -> dict:
                 write = functools.partial(animate, ds, out, frames=frames, dpi=DPI)
                 best, median = timed(write, repeats)
                 results.setdefault(fmt, {})[n] = (best / frames, median / frames)
+            if len(formats) > 1:  # what reproduce writes: every format from one drawing
+                outs = [Path(tmp) / f"both{n}.{fmt}" for fmt in formats]
+                both = functools.partial(animate_many, ds, outs, frames=frames, dpi=DPI)
+                best, median = timed(both, repeats)
+                results.setdefault("both", {})[n] = (best / frames, median / frames)
     return results
 
 
@@ -130,7 +136,8 @@ def table(results: dict, agents) -> str:
     head += " | " + " | ".join(f"ratio N = {n} / N = {agents[0]}" for n in agents[1:]) + " |"
     lines = [head, "|---|" + "---:|" * (2 * len(agents) - 1)]
     names = {"scene": "scene (build, once)", "set_frame": "set_frame, per frame",
-             "gif": "GIF, per frame", "mp4": "MP4, per frame"}  # fmt: skip
+             "gif": "GIF, per frame", "mp4": "MP4, per frame",
+             "both": "GIF + MP4 from one drawing (animate_many), per frame"}  # fmt: skip
     for row, by_n in results.items():
         cells = [f"{by_n[n][0]:.3g} ({by_n[n][1]:.3g})" for n in agents]
         cells += [f"{by_n[n][0] / by_n[agents[0]][0]:.3g}x" for n in agents[1:]]

@@ -20,6 +20,7 @@ from formationkit.plotting.animate import (
     MAX_TRAIL_POINTS,
     AnimationScene,
     animate,
+    animate_many,
     animation_formats,
 )
 from formationkit.runner import run_scenario
@@ -120,16 +121,14 @@ def test_mp4_has_the_frames_requested(tmp_path):
 
 
 def test_a_failed_write_leaves_nothing_and_keeps_the_old_file(tmp_path, monkeypatch):
-    from matplotlib.animation import PillowWriter
+    render = AnimationScene.render
 
-    grab = PillowWriter.grab_frame
-
-    def boom(self, **kwargs):  # the second frame fails, after one was grabbed
-        if self._frames:
+    def boom(self, k):  # the second frame fails, after one was written
+        if k:
             raise RuntimeError("disk on fire")
-        grab(self, **kwargs)
+        return render(self, k)
 
-    monkeypatch.setattr(PillowWriter, "grab_frame", boom)
+    monkeypatch.setattr(AnimationScene, "render", boom)
     with pytest.raises(RuntimeError, match="disk on fire"):
         animate(chain(5), tmp_path / "new.gif", frames=3)
     assert list(tmp_path.iterdir()) == []
@@ -384,3 +383,26 @@ def test_command_line_refuses_bad_input(monkeypatch, capsys, tmp_path, result_fi
     code, _, stderr = cli(monkeypatch, capsys, "animate", *args)
     assert_refused(code, stderr, words, out)
     assert sorted(tmp_path.iterdir()) == before
+
+
+def test_animate_many_draws_once_for_a_gif_and_an_mp4(tmp_path, monkeypatch):
+    drawn = []
+    render = AnimationScene.render
+    monkeypatch.setattr(
+        AnimationScene, "render", lambda self, k: drawn.append(k) or render(self, k)
+    )
+    gif, mp4 = animate_many(chain(5), [tmp_path / "a.gif", tmp_path / "a.mp4"], frames=9, fps=10)
+    assert drawn == list(range(9))  # each frame drawn once for both files
+    assert len(frames_of(gif)) == 9
+    assert imageio_ffmpeg.count_frames_and_secs(str(mp4))[0] == 9
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.gif", "a.mp4"]
+
+
+def test_a_failure_midway_leaves_neither_file(tmp_path, monkeypatch):
+    render = AnimationScene.render
+    monkeypatch.setattr(
+        AnimationScene, "render", lambda self, k: render(self, k) if k < 2 else 1 / 0
+    )
+    with pytest.raises(ZeroDivisionError):
+        animate_many(chain(5), [tmp_path / "a.gif", tmp_path / "a.mp4"], frames=5)
+    assert list(tmp_path.iterdir()) == []

@@ -230,3 +230,20 @@ def test_written_files_follow_the_umask_not_mkstemps_0600(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+def test_cli_reproduce_refuses_an_unknown_scenario(monkeypatch, capsys, tmp_path):
+    code, _, err = cli(
+        monkeypatch, capsys, "reproduce", "--out", tmp_path / "r", "--only", "fig9.9"
+    )
+    assert_refused(code, err, ["--only", "fig9.9"], tmp_path / "r")
+
+
+def test_cli_reproduce_only_runs_that_scenario(monkeypatch, capsys, tmp_path):
+    out = tmp_path / "r"
+    code, stdout, err = cli(monkeypatch, capsys, "reproduce", "--out", out, "--only", "ch3-cfsfc")
+    assert code == 0 and stdout.strip() == str(out / "index.html")
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["ch3-cfsfc"]
+    section = json.loads((out / "ch3-cfsfc" / "section.json").read_text())
+    assert "2/2 claims hold" in err and len(section["claims"]) == 2  # progress on stderr
+    assert "claims checked" in err  # the closing summary table

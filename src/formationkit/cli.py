@@ -202,11 +202,21 @@ def sweep(
 @app.command()
 def reproduce(
     out: Path = typer.Option(Path("results"), "--out", help="Folder for every experiment."),
+    only: list[str] = typer.Option(
+        [], "--only", help="Run only this built-in scenario (repeatable; no experiments then)."
+    ),
 ) -> None:
     """Run every built-in thesis scenario and experiment; write results, index.html, report.md."""
     from formationkit.reproduce import reproduce_all
+    from formationkit.scenarios import builtin_names
 
-    page = reproduce_all(out, progress=True)
+    unknown = [name for name in only if name not in builtin_names()]
+    if unknown:
+        raise ScenarioError(
+            f"not a built-in scenario: {unknown[0]!r} (formationkit list names them)",
+            field="--only",
+        )
+    page = reproduce_all(out, list(only) or None, progress=True)
     typer.echo(str(page))
 
 

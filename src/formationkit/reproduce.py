@@ -80,11 +80,10 @@ EXPERIMENTS = (
 
 def _animate(ds, folder: Path) -> float:
     """Write ``folder/animation.gif`` (and ``.mp4`` when imageio-ffmpeg is installed)."""
-    from formationkit.plotting.animate import animate, animation_formats
+    from formationkit.plotting.animate import animate_many, animation_formats
 
     start = time.perf_counter()
-    for kind in animation_formats():
-        animate(ds, folder / f"{ANIMATION_STEM}.{kind}")
+    animate_many(ds, [folder / f"{ANIMATION_STEM}.{kind}" for kind in animation_formats()])
     return time.perf_counter() - start
 
 
@@ -194,7 +193,8 @@ def _run_jobs(jobs: list, progress: bool) -> list[Section]:
             bar.console.print(
                 f"  {name:<22} {last.seconds:6.1f} s"
                 + (f" (+ {drawn:4.1f} s animation)" if drawn is not None else " " * 21)
-                + f"  {sum(c.holds for c in last.claims)}/{len(last.claims)} claims hold"
+                + f"  {sum(c.holds for c in last.claims)}/{len(last.claims)} claims hold",
+                highlight=False,
             )
             bar.update(task, advance=1, claims=f"{n} claims, {fail} do not hold")
     return sections

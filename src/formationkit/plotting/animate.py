@@ -1,8 +1,9 @@
 """Animations of a result dataset (the result contract of ``formationkit.sim.trajectory``).
 
-``animate`` writes the agents' motion as a GIF (matplotlib's ``PillowWriter``) or an MP4
-(``FFMpegWriter`` with the ffmpeg binary of ``imageio-ffmpeg``, an optional dependency:
-``pip install imageio-ffmpeg``); ``animation_formats`` tells which of the two can be written.
+``animate`` writes the agents' motion as a GIF (Pillow) or an MP4 (H.264 through the ffmpeg
+binary of ``imageio-ffmpeg``, an optional dependency: ``pip install imageio-ffmpeg``);
+``animate_many`` writes both from one drawing of each frame; ``animation_formats`` tells which
+of the two can be written.
 ``AnimationScene`` is the figure of one animation, set to one frame at a time.
 
 A frame draws the agents, their trails over the last ``trail`` seconds, the constraint graph
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import numbers
 import os
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -301,9 +303,105 @@ class AnimationScene:
         art["time"].set_text(f"t = {self.time[r]:.1f} s")
         return list(art.values())
 
+    def render(self, k: int) -> np.ndarray:
+        """Frame ``k`` drawn: ``(height, width, 3)`` uint8 RGB pixels."""
+        self.set_frame(k)
+        self.fig.canvas.draw()
+        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+
     def close(self) -> None:
         """Release the figure."""
         _plt().close(self.fig)
+
+
+def _check_out(out: Path) -> str | None:
+    """Refuse an output ``animate`` cannot write; the ffmpeg binary for an ``.mp4``."""
+    suffix = out.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise ScenarioError(f"expected a .gif or .mp4 file, got {str(out)!r}", field="--out")
+    if out.is_dir():
+        raise ScenarioError(f"is a folder, expected a file: {str(out)!r}", field="--out")
+    if suffix != ".mp4":
+        return None
+    exe = _ffmpeg_exe()
+    if exe is None:
+        raise ScenarioError("MP4 needs imageio-ffmpeg: pip install imageio-ffmpeg", field="--out")
+    return exe
+
+
+@contextmanager
+def _gif(out: Path, fps: float):
+    """A frame sink writing ``out`` as a looping GIF (Pillow) once every frame has come."""
+    from PIL import Image
+
+    frames: list = []
+    with atomic_target(out) as tmp:
+        yield lambda rgb: frames.append(Image.fromarray(rgb))
+        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                       duration=round(1000 / fps), loop=0)  # fmt: skip
+
+
+@contextmanager
+def _mp4(out: Path, fps: float, exe: str):
+    """A frame sink streaming to ffmpeg (H.264, yuv420p), written atomically to ``out``."""
+    import imageio_ffmpeg
+
+    os.environ.setdefault("IMAGEIO_FFMPEG_EXE", exe)
+    state: dict = {}
+
+    def send(rgb: np.ndarray) -> None:
+        h, w = rgb.shape[:2]  # yuv420p needs even sides: pad with one white row / column
+        rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), constant_values=255)
+        if "writer" not in state:
+            state["writer"] = imageio_ffmpeg.write_frames(
+                str(state["tmp"]), (rgb.shape[1], rgb.shape[0]), fps=fps, codec="libx264",
+                pix_fmt_out="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
+                output_params=["-f", "mp4"],
+            )  # fmt: skip
+            state["writer"].send(None)
+        state["writer"].send(np.ascontiguousarray(rgb))
+
+    with atomic_target(out) as tmp:
+        state["tmp"] = tmp
+        try:
+            yield send
+        finally:
+            if "writer" in state:
+                state["writer"].close()
+
+
+def animate_many(
+    ds,
+    outs: list[str | os.PathLike],
+    *,
+    frames: int = 120,
+    fps: float = 15,
+    trail: float | None = None,
+    dpi: float = 80,
+) -> list[Path]:
+    """Write one animation of ``ds`` to each of ``outs`` (``.gif`` / ``.mp4``), drawing each
+    frame once for all of them; see :func:`animate` for the options. Returns ``outs``."""
+    paths = [Path(o) for o in outs]
+    ffmpeg = [_check_out(path) for path in paths]
+    _check_options(frames, fps, trail, dpi)
+    scene = AnimationScene(ds, frames=frames, trail=trail, dpi=dpi)
+    try:
+        with ExitStack() as stack:
+            sinks = [
+                stack.enter_context(_gif(path, fps) if exe is None else _mp4(path, fps, exe))
+                for path, exe in zip(paths, ffmpeg, strict=True)
+            ]
+            for k in range(len(scene.records)):
+                rgb = scene.render(k)
+                for sink in sinks:
+                    sink(rgb)
+    except OSError as err:
+        raise ScenarioError(
+            f"cannot write {', '.join(map(str, paths))}: {err}", field="--out"
+        ) from None
+    finally:
+        scene.close()
+    return paths
 
 
 def animate(
@@ -323,8 +421,8 @@ def animate(
         A result dataset (``position(time, agent, axis)``; see :class:`AnimationScene` for
         what else is drawn).
     out:
-        Output file; the suffix picks the format. Written atomically: a failure leaves
-        nothing at ``out``.
+        Output file; the suffix picks the format (GIF by Pillow, MP4 by the ffmpeg of
+        imageio-ffmpeg). Written atomically: a failure leaves nothing at ``out``.
     frames:
         Frames requested, spread evenly over the record (at most one per record).
     fps:
@@ -345,38 +443,4 @@ def animate(
         An unknown suffix, ``.mp4`` without imageio-ffmpeg, a dataset without ``position``,
         ``frames < 1``, ``fps <= 0``, ``trail < 0``.
     """
-    out = Path(out)
-    suffix = out.suffix.lower()
-    if suffix not in SUFFIXES:
-        raise ScenarioError(f"expected a .gif or .mp4 file, got {str(out)!r}", field="--out")
-    if out.is_dir():
-        raise ScenarioError(f"is a folder, expected a file: {str(out)!r}", field="--out")
-    exe = _ffmpeg_exe() if suffix == ".mp4" else None
-    if suffix == ".mp4" and exe is None:
-        raise ScenarioError("MP4 needs imageio-ffmpeg: pip install imageio-ffmpeg", field="--out")
-    _check_options(frames, fps, trail, dpi)
-    scene = AnimationScene(ds, frames=frames, trail=trail, dpi=dpi)
-    try:
-        import matplotlib
-        from matplotlib.animation import FFMpegWriter, PillowWriter
-
-        if exe is None:
-            writer, rc = PillowWriter(fps=fps), {}
-        else:
-            writer, rc = FFMpegWriter(fps=fps, codec="h264"), {"animation.ffmpeg_path": exe}
-        with atomic_target(out) as tmp:
-            # The writers pick the format from the file name: write to one ending in the suffix.
-            work = tmp.with_name(tmp.name + suffix)
-            try:
-                with matplotlib.rc_context(rc), writer.saving(scene.fig, work, dpi):
-                    for k in range(len(scene.records)):
-                        scene.set_frame(k)
-                        writer.grab_frame()
-                os.replace(work, tmp)
-            finally:
-                work.unlink(missing_ok=True)
-    except OSError as err:
-        raise ScenarioError(f"cannot write {str(out)!r}: {err}", field="--out") from None
-    finally:
-        scene.close()
-    return out
+    return animate_many(ds, [out], frames=frames, fps=fps, trail=trail, dpi=dpi)[0]
