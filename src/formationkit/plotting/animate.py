@@ -20,15 +20,20 @@ from __future__ import annotations
 
 import numbers
 import os
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
 
-from formationkit.atomic import atomic_target
 from formationkit.errors import ScenarioError
+from formationkit.plotting.video import (  # noqa: F401  (animation_formats is public here)
+    animation_formats,
+    check_out,
+    gif_sink,
+    mp4_sink,
+)
 
-SUFFIXES = (".gif", ".mp4")
+SINKS = {".gif": gif_sink, ".mp4": mp4_sink}
 FIGSIZE = (6.4, 4.8)  # inches; a frame is FIGSIZE * dpi pixels
 TRAIL_FRACTION = 0.25  # default trail: this fraction of the run's duration
 MAX_TRAIL_POINTS = 100  # trail polylines are subsampled to at most this many records
@@ -45,22 +50,6 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def _ffmpeg_exe() -> str | None:
-    try:
-        import imageio_ffmpeg
-    except ImportError:
-        return None
-    return imageio_ffmpeg.get_ffmpeg_exe()
-
-
-def animation_formats() -> tuple[str, ...]:
-    """The animation formats that can be written here: ``("gif", "mp4")`` or ``("gif",)``.
-
-    GIF needs only Pillow; MP4 needs the optional ``imageio-ffmpeg`` package.
-    """
-    return ("gif",) if _ffmpeg_exe() is None else ("gif", "mp4")
 
 
 def _array(ds, name: str, *dims: str) -> np.ndarray:
@@ -314,62 +303,6 @@ class AnimationScene:
         _plt().close(self.fig)
 
 
-def _check_out(out: Path) -> str | None:
-    """Refuse an output ``animate`` cannot write; the ffmpeg binary for an ``.mp4``."""
-    suffix = out.suffix.lower()
-    if suffix not in SUFFIXES:
-        raise ScenarioError(f"expected a .gif or .mp4 file, got {str(out)!r}", field="--out")
-    if out.is_dir():
-        raise ScenarioError(f"is a folder, expected a file: {str(out)!r}", field="--out")
-    if suffix != ".mp4":
-        return None
-    exe = _ffmpeg_exe()
-    if exe is None:
-        raise ScenarioError("MP4 needs imageio-ffmpeg: pip install imageio-ffmpeg", field="--out")
-    return exe
-
-
-@contextmanager
-def _gif(out: Path, fps: float):
-    """A frame sink writing ``out`` as a looping GIF (Pillow) once every frame has come."""
-    from PIL import Image
-
-    frames: list = []
-    with atomic_target(out) as tmp:
-        yield lambda rgb: frames.append(Image.fromarray(rgb))
-        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
-                       duration=round(1000 / fps), loop=0)  # fmt: skip
-
-
-@contextmanager
-def _mp4(out: Path, fps: float, exe: str):
-    """A frame sink streaming to ffmpeg (H.264, yuv420p), written atomically to ``out``."""
-    import imageio_ffmpeg
-
-    os.environ.setdefault("IMAGEIO_FFMPEG_EXE", exe)
-    state: dict = {}
-
-    def send(rgb: np.ndarray) -> None:
-        h, w = rgb.shape[:2]  # yuv420p needs even sides: pad with one white row / column
-        rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), constant_values=255)
-        if "writer" not in state:
-            state["writer"] = imageio_ffmpeg.write_frames(
-                str(state["tmp"]), (rgb.shape[1], rgb.shape[0]), fps=fps, codec="libx264",
-                pix_fmt_out="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
-                output_params=["-f", "mp4"],
-            )  # fmt: skip
-            state["writer"].send(None)
-        state["writer"].send(np.ascontiguousarray(rgb))
-
-    with atomic_target(out) as tmp:
-        state["tmp"] = tmp
-        try:
-            yield send
-        finally:
-            if "writer" in state:
-                state["writer"].close()
-
-
 def animate_many(
     ds,
     outs: list[str | os.PathLike],
@@ -382,14 +315,14 @@ def animate_many(
     """Write one animation of ``ds`` to each of ``outs`` (``.gif`` / ``.mp4``), drawing each
     frame once for all of them; see :func:`animate` for the options. Returns ``outs``."""
     paths = [Path(o) for o in outs]
-    ffmpeg = [_check_out(path) for path in paths]
+    suffixes = [check_out(path) for path in paths]
     _check_options(frames, fps, trail, dpi)
     scene = AnimationScene(ds, frames=frames, trail=trail, dpi=dpi)
     try:
         with ExitStack() as stack:
             sinks = [
-                stack.enter_context(_gif(path, fps) if exe is None else _mp4(path, fps, exe))
-                for path, exe in zip(paths, ffmpeg, strict=True)
+                stack.enter_context(SINKS[suffix](path, fps))
+                for path, suffix in zip(paths, suffixes, strict=True)
             ]
             for k in range(len(scene.records)):
                 rgb = scene.render(k)
