@@ -42,8 +42,7 @@ def with_true_parameters(ds, plant):
     dims = ds["theta_hat"].dims
     ds = ds.assign(theta_star=(dims, theta_star))
     error = np.abs(ds["theta_hat"].values - theta_star).max(axis=(-2, -1))
-    ds = ds.assign(parameter_error=(dims[:2], error))
-    return annotate(ds, plant_units(plant), names=("theta_star", "parameter_error"))
+    return ds.assign(parameter_error=(dims[:2], error))
 
 
 def with_derived(ds, loop):

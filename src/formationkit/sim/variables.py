@@ -112,11 +112,7 @@ VARIABLES: dict[str, tuple[str, str]] = {
     "range_error_rate": ("m/s", "filtered rate z_e of e_A, the filter (6.15) on (6.18)"),
     "station_angle": ("rad", "angle theta_hi from p_i - p_A to the heading (6.3)-(6.4), (6.17)"),
     "station_range_rate": ("m/s", "true range rate d_i' = -v cos(theta_hi) of (6.3)"),
-    # Brunovsky chain states beyond position and velocity (4.22), orders up to 6
-    **{
-        f"x{k}": (f"m/s^{k - 1}", f"chain state x_i{k} = p_i^({k - 1}) of (4.22)")
-        for k in range(3, 7)
-    },
+    # Brunovsky chain states x3, x4, ... (4.22): any order, by describe()
 }
 
 ERRORS: tuple[str, ...] = (
@@ -150,7 +146,7 @@ def describe(name: str) -> tuple[str, str] | None:
     if name in VARIABLES:
         return VARIABLES[name]
     m = _CHAIN.match(name)
-    if m and int(m.group(1)) >= 3:  # any order's chain states, beyond the table's
+    if m and int(m.group(1)) >= 3:  # chain states beyond position and velocity (4.22)
         k = int(m.group(1))
         return f"m/s^{k - 1}", f"chain state x_i{k} = p_i^({k - 1}) of (4.22)"
     return None
