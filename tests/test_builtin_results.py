@@ -1,0 +1,58 @@
+"""Every built-in scenario records what it recorded before the law/plant/sensor contract.
+
+``tests/data/builtin_results/NAME.npz`` was written by ``tests/data/make_builtin_results.py``
+at the commit in ``tests/data/builtin_results/SOURCE``, before laws, plants and sensors
+became registered parts composed by the scenario. Each built-in is run again with the
+current code and every variable recorded then must be recorded now, with the same dims
+and shape, equal at 12 records spread over the run and in its sum of abs over all
+records, to 1e-12.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formationkit.scenarios import builtin_names
+
+HERE = Path(__file__).parent / "data" / "builtin_results"
+TOLERANCE = 1e-12
+
+
+def test_every_builtin_has_a_record():
+    assert sorted(p.stem for p in HERE.glob("*.npz")) == sorted(builtin_names())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", builtin_names())
+def test_builtin_result_unchanged(name):
+    from tests.data.make_builtin_results import digest
+
+    from formationkit.runner import run_scenario
+
+    with np.load(HERE / f"{name}.npz") as stored:
+        before = {k: stored[k] for k in stored.files}
+    ds = run_scenario(name).dataset
+    now = digest(ds)
+    dims_before = json.loads(str(before["dims"]))
+    dims_now = json.loads(str(now["dims"]))
+    for var, dims in dims_before.items():
+        assert var in dims_now, f"{name}: {var} is no longer recorded"
+        assert dims_now[var] == dims, f"{name}: {var} dims {dims_now[var]} != {dims}"
+        assert tuple(now[f"{var}.shape"]) == tuple(before[f"{var}.shape"]), var
+        np.testing.assert_allclose(
+            now[f"{var}.records"],
+            before[f"{var}.records"],
+            rtol=0,
+            atol=TOLERANCE,
+            err_msg=f"{name}: {var}",
+            equal_nan=True,
+        )
+        scale = max(1.0, float(before[f"{var}.abs_sum"]))
+        assert abs(float(now[f"{var}.abs_sum"]) - float(before[f"{var}.abs_sum"])) <= (
+            TOLERANCE * scale
+        ), f"{name}: sum of abs({var})"
+    np.testing.assert_array_equal(now["time"], before["time"])
