@@ -29,9 +29,8 @@ def test_every_builtin_has_a_record():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", builtin_names())
 def test_builtin_result_unchanged(name):
-    from tests.data.make_builtin_results import digest
-
     from formationkit.runner import run_scenario
+    from tests.data.make_builtin_results import digest
 
     with np.load(HERE / f"{name}.npz") as stored:
         before = {k: stored[k] for k in stored.files}
