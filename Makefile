@@ -2,6 +2,7 @@
 #   make reproduce   set up .venv, regenerate every built-in thesis experiment under results/
 #   make test        set up .venv, run the whole test suite (slow tests included)
 #   make quick       the fast loop: tests not marked slow, stop at the first failure
+#   make docs        build the documentation site (docs/ and the API reference) into site/
 #   make bench       install the bench extra (numba), run benchmarks/engine_benchmark.py
 #   make browser     install Debian's chromium and chromium-driver (the browser tests use them)
 PYTHON ?= python3
@@ -11,7 +12,7 @@ STAMP  := $(VENV)/.installed
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 RESULTS ?= results
 
-.PHONY: all reproduce test quick bench browser lint format clean
+.PHONY: all reproduce test quick docs bench browser lint format clean
 
 all: test
 
@@ -20,7 +21,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[test,dev]"
+	$(BIN)/python -m pip install --quiet -e ".[test,dev,docs]"
 	touch $(STAMP)
 
 reproduce: $(STAMP)
@@ -42,17 +43,20 @@ browser:
 quick: $(STAMP)
 	$(BIN)/python -m pytest -q -x -m "not slow"
 
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict --site-dir site
+
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[bench]"
 	$(BIN)/python benchmarks/engine_benchmark.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks docs/_ext
+	$(BIN)/ruff format --check src tests benchmarks docs/_ext
 
 format: $(STAMP)
-	$(BIN)/ruff format src tests benchmarks
-	$(BIN)/ruff check --fix src tests benchmarks
+	$(BIN)/ruff format src tests benchmarks docs/_ext
+	$(BIN)/ruff check --fix src tests benchmarks docs/_ext
 
 clean:
-	rm -rf $(VENV) $(RESULTS) .pytest_cache .hypothesis
+	rm -rf $(VENV) $(RESULTS) site .pytest_cache .hypothesis

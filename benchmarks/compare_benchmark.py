@@ -143,11 +143,12 @@ def naive_rk45(problem, duration: float) -> tuple[np.ndarray, float, int]:
 
 def fk_regulation(n: int, duration: float, check_time: float) -> dict:
     """The regulation law through ``simulate`` exactly as ``compare_laws`` builds it, run twice."""
-    from formationkit.analysis.compare import default_params, perturbed_start
+    from formationkit.analysis.compare import perturbed_start
     from formationkit.cli import _comparison_formation
-    from formationkit.control import LAWS
-    from formationkit.control.setup import InitialState, LeaderMotion
+    from formationkit.control import FormationProblem, InitialState, LeaderMotion
+    from formationkit.control.regulation import RegulationLaw
     from formationkit.references import Reference
+    from formationkit.scenarios.build import compose
     from formationkit.sim import simulate
 
     spec, _ = _comparison_formation("", n, SEED)
@@ -157,12 +158,9 @@ def fk_regulation(n: int, duration: float, check_time: float) -> dict:
         field="velocity",
     )
     motion = LeaderMotion(reference, np.asarray(reference(duration)))
-    module = LAWS["regulation"]
-    params = module.Params.model_validate(
-        default_params("regulation", spec.n, float(np.linalg.norm(VELOCITY)))
-    )
+    params = RegulationLaw.compare_params(spec.n, float(np.linalg.norm(VELOCITY)))
     p0 = perturbed_start(spec, start, PERTURBATION, SEED)
-    loop, state0 = module.build_loop(spec, motion, params, InitialState(p0, None))
+    loop, state0 = compose(RegulationLaw, FormationProblem(spec, motion, InitialState(p0)), params)
     walls = []
     for _ in range(2):
         tic = time.perf_counter()

@@ -214,15 +214,16 @@ def chain_problem(n: int):
     """The chain regulation loop, built through the library as a user would, and the arrays
     of the hand-written baselines; (loop, state0, problem). The start is the shape perturbed
     by N(0, 0.05^2), seed 1."""
-    from formationkit.control import regulation
-    from formationkit.control.setup import InitialState, LeaderMotion
+    from formationkit.control import FormationProblem, InitialState, LeaderMotion
+    from formationkit.control.regulation import RegulationLaw
     from formationkit.references import Reference
+    from formationkit.scenarios.build import compose
 
     spec = chain_spec(n)
     p0 = spec.shape + PERTURBATION * np.random.default_rng(SEED).standard_normal(spec.shape.shape)
     motion = LeaderMotion(Reference.from_strings([f"{VELOCITY[0]}*t", f"{VELOCITY[1]}*t"]))
-    params = regulation.Params(gains=[GAIN] * n)
-    loop, state0 = regulation.build_loop(spec, motion, params, InitialState(p0))
+    params = RegulationLaw.Params(gains=[GAIN] * n)
+    loop, state0 = compose(RegulationLaw, FormationProblem(spec, motion, InitialState(p0)), params)
     # The baselines' arrays, by hand: agent i (0-based) follows i - 1, r_ji* = p_j* - p_i*.
     chain = np.arange(-1, n - 1)
     rstar = np.zeros((n, 2))
@@ -383,19 +384,21 @@ def cfsfc_problem(n: int, duration: float):
     ``compare_laws`` builds it: the Henneberg MPF (median d* scaled to 1), the leader moving at
     [0.5, 0.25] from its shape position, followers perturbed by 0.05 (seed 1), at rest, the
     (3.5) gains; (spec, params, loop, state0)."""
-    from formationkit.analysis.compare import default_params, perturbed_start, straight_line
+    from formationkit.analysis.compare import perturbed_start, straight_line
     from formationkit.cli import _comparison_formation
-    from formationkit.control import cfsfc
-    from formationkit.control.setup import InitialState, LeaderMotion
+    from formationkit.control import FormationProblem, InitialState, LeaderMotion
+    from formationkit.control.cfsfc import CFSFCLaw
+    from formationkit.scenarios.build import compose
 
     spec, _ = _comparison_formation("", n, SEED)
     start = spec.shape[spec.roles().leader - 1]
     reference = straight_line(start, VELOCITY)
     motion = LeaderMotion(reference, np.asarray(reference(duration)))
     speed = float(np.linalg.norm(VELOCITY))
-    params = cfsfc.Params.model_validate(default_params("cfsfc", n, speed))
+    params = CFSFCLaw.Params.model_validate(CFSFCLaw.compare_params(n, speed))
     p0 = perturbed_start(spec, start, PERTURBATION, SEED)
-    loop, state0 = cfsfc.build_loop(spec, motion, params, InitialState(p0, np.zeros_like(p0)))
+    initial = InitialState(p0, np.zeros_like(p0))
+    loop, state0 = compose(CFSFCLaw, FormationProblem(spec, motion, initial), params)
     return spec, params, loop, state0
 
 

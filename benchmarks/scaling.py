@@ -35,18 +35,18 @@ def best(f, reps: int = 5) -> float:
 
 
 def chain(n: int):
-    from formationkit.control import regulation
-    from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
+    from formationkit.control import FormationProblem, FormationSpec, InitialState, LeaderMotion
+    from formationkit.control.regulation import RegulationLaw
     from formationkit.references import Reference
+    from formationkit.scenarios.build import compose
 
     edges = [(2, 1)] + [e for i in range(3, n + 1) for e in ((i, i - 1), (i, i - 2))]
     shape = np.array([[-float(i), float(i % 2)] for i in range(n)])
     spec = FormationSpec(tuple(edges), shape)
     start = shape + 0.05 * np.random.default_rng(0).normal(size=shape.shape)
     motion = LeaderMotion(Reference.from_strings(["0.5*t", "0.25*t"]))
-    return regulation.build_loop(
-        spec, motion, regulation.Params(gains=[2.0] * n), InitialState(start)
-    )
+    problem = FormationProblem(spec, motion, InitialState(start))
+    return compose(RegulationLaw, problem, {"gains": [2.0] * n})
 
 
 def bare_chain(loop, n: int):

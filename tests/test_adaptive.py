@@ -173,6 +173,56 @@ def test_bad_input():
         )
 
 
+def composed(beta=BETA, **params):
+    """The loop a scenario composes for the section 4.5 example (offsets: the start)."""
+    from formationkit.control.problems import FormationProblem
+    from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
+    from formationkit.scenarios.build import compose
+
+    pv = Reference.from_strings(P_V)
+    spec = FormationSpec(((2, 1), (3, 1), (3, 2)), P_START)
+    values = dict(
+        c=[25.0, 15.0],
+        alpha_hat0=ALPHA_HAT0.tolist(),
+        beta_hat0=BETA_HAT0.tolist(),
+        M1=[0.7, 1.2, 0.6],
+        M2=[0.34, 0.55, 0.28],
+        offsets=(P_START - np.asarray(pv(0.0))).tolist(),
+    )
+    values.update(params)
+    plant = Brunovsky(3, order=2, dim=3, alpha=["0.1", "0.2", "0.2"], beta=beta)
+    problem = FormationProblem(spec, LeaderMotion(pv), InitialState(P_START))
+    return compose(
+        AdaptiveVirtualLeaderLaw, problem, AdaptiveVirtualLeaderLaw.Params(**values), plant
+    )
+
+
+def test_the_composed_loop_is_the_hand_built_one():
+    loop, state = composed()
+    poles = TrackingObserver([25.0, 15.0]).poles()[0]
+    observer = TrackingObserver.from_poles(poles, 5.0 * poles)  # observer_speedup = 5
+    hand, hand_state = build(["0.1", "0.2", "0.2"], thesis_estimates(), observer=observer)
+    assert loop.law.order == 2 and loop.tracked_agents == (1, 2, 3)
+    a = simulate(loop, state, 1.0, 0.002, save_dt=0.1).to_dataset()
+    b = simulate(hand, hand_state, 1.0, 0.002, save_dt=0.1).to_dataset()
+    for name in ("position", "velocity", "theta_hat", "tracking_error", "prediction_error"):
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+
+
+def test_composed_refuses_settings_that_do_not_fit_the_plant():
+    wrong_sign = BETA.copy()
+    wrong_sign[2, 2] = -1.0  # row 3 still dominant, but beta_hat0's diagonal is positive
+    with pytest.raises(FormationError, match=r"agent 1: beta_33 = -1 has not the sign") as err:
+        composed(beta=wrong_sign)
+    assert err.value.field == "plant.beta"
+    with pytest.raises(FormationError, match=r"need r = 2 coefficients") as err:
+        composed(c=[25.0, 15.0, 5.0])
+    assert err.value.field == "law.c"
+    with pytest.raises(FormationError, match=r"need \(3, 3\)") as err:
+        composed(offsets=[[0.0, 0.0, 0.0]])
+    assert err.value.field == "law.offsets"
+
+
 @pytest.mark.slow
 def test_fig42_scenario_runs_and_reports_its_claims(tmp_path):
     from formationkit.analysis import check_claims

@@ -20,7 +20,12 @@ CASES = [
     ("fig4.5", "plant.beta=[[0.8,0.5],[0.5,0.4]]", ["plant.beta", "row 2", "Assumption 4.2.1"]),
     ("fig4.5", "plant.beta=[[0.8,0.5],[0.5,1.5],[1,1]]", ["plant.beta"]),
     ("fig4.2", 'plant.alpha=["t","x","1"]', ["plant.alpha[2]", "'x'"]),
-    ("fig4.5", "plant.order=3", ["plant.order", "r = 2"]),
+    ("fig4.5", "plant.order=3", ["plant.model", "acceleration", "order 3"]),
+    (
+        "fig4.5",
+        "plant.beta=[[[1,0],[0,1]],[[0.8,0.5],[0.5,1.5]],[[0.8,0.5],[-0.5,-1.5]]]",
+        ["plant.beta", "agent 3", "beta_22 = -1.5", "law.beta_hat0[2, 2]", "sign"],
+    ),
     ("fig4.2", "law.M2=[0.4,0.55,0.28]", ["law.M2", "contradict", "row 1"]),
     ("fig4.5", "law.M2=[0.8,0.6]", ["law.M2", "contradict"]),
     ("fig4.2", "law.M1=[0.7,1.2]", ["law.M1", "3 rows"]),

@@ -125,6 +125,56 @@ def test_bad_input():
         build(THESIS_ALPHA, beta_hat0=((0.5, 0.45), (0.02, 1.2)))  # beta_hat_11 < M_1,1 = 0.7
 
 
+def composed(leader_beta=None, follower_beta=BETA, alpha=THESIS_ALPHA):
+    """The loop a scenario composes: fig4.5's problem on a plant given per agent."""
+    from formationkit.control.problems import FormationProblem
+    from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
+    from formationkit.references import Reference
+    from formationkit.scenarios.build import compose
+
+    spec = FormationSpec(((2, 1), (3, 1), (3, 2)), P_START)
+    motion = LeaderMotion(Reference.from_strings(["1 + 3*t", "3*t"]))  # v_c = [3, 3]
+    params = AdaptiveCFSFCLaw.Params(
+        alpha_hat0=[0.15, 0.27],
+        beta_hat0=[[0.75, 0.45], [0.02, 1.2]],
+        M1=[0.7, 1.0],
+        M2=[0.55, 0.6],
+    )
+    plant = Brunovsky(
+        3,
+        order=2,
+        dim=2,
+        alpha=[[0, 0], alpha, alpha],
+        beta=np.stack(
+            [np.eye(2) if leader_beta is None else leader_beta, follower_beta, follower_beta]
+        ),
+    )
+    problem = FormationProblem(spec, motion, InitialState(P_START))
+    return compose(AdaptiveCFSFCLaw, problem, params, plant)
+
+
+def test_the_composed_loop_is_the_hand_built_one():
+    loop, state = composed()
+    hand, hand_state = build(THESIS_ALPHA)
+    assert loop.sensor.edges == hand.sensor.edges and loop.sensor.kinds == hand.sensor.kinds
+    assert loop.law.leader == 1 and loop.tracked_agents == (1,)
+    np.testing.assert_array_equal(state[0]["velocity"], hand_state[0]["velocity"])  # v_1 = v_c
+    a = simulate(loop, state, 1.0, 0.002, save_dt=0.1).to_dataset()
+    b = simulate(hand, hand_state, 1.0, 0.002, save_dt=0.1).to_dataset()
+    # d_ij* from the shape is 3 to within rounding (the hand-built loop takes 3.0 exactly)
+    for name in ("position", "velocity", "theta_hat", "velocity_error", "prediction_error"):
+        np.testing.assert_allclose(a[name].values, b[name].values, rtol=0, atol=1e-12, err_msg=name)
+    np.testing.assert_array_equal(a["uses_estimate"].values[0], [0.0, 1.0, 1.0])
+
+
+def test_only_the_followers_beta_must_have_the_known_signs():
+    composed(leader_beta=-np.eye(2))  # the leader applies no estimate (u_1 = 0)
+    wrong = np.array([[0.8, 0.5], [0.5, -1.5]])
+    with pytest.raises(FormationError, match=r"agent 2: beta_22 = -1.5 has not the sign") as err:
+        composed(follower_beta=wrong)
+    assert err.value.field == "plant.beta"
+
+
 @pytest.mark.slow
 def test_fig45_scenario_runs_and_its_claims_hold(tmp_path):
     from formationkit.analysis import check_claims

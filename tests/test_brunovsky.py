@@ -14,9 +14,11 @@ import pytest
 import formationkit  # noqa: F401  (float64)
 from formationkit.dynamics import DoubleIntegrator
 from formationkit.dynamics.brunovsky import BetaBounds, Brunovsky, check_assumption_4_2_1
+from formationkit.dynamics.plant import ANY_DERIVATIVE
 from formationkit.errors import FormationError
 from formationkit.sensing import Sensor
-from formationkit.sim import ClosedLoop, Law, simulate
+from formationkit.sim import ClosedLoop, simulate
+from tests.laws import BareLaw
 
 BETA_FIG42 = [[0.8, 0.1, 0.3], [0.03, 2, 0.5], [0.08, 0.2, 1]]
 BETA_FIG45 = [[0.8, 0.5], [0.5, 1.5]]
@@ -24,8 +26,10 @@ BETA_HAT0_FIG45 = [[0.75, 0.45], [0.02, 1.2]]
 BETA_HAT0_FIG42 = [[0.9, 0.15, 0.25], [0.02, 2.2, 0.5], [0.1, 0.17, 1.1]]
 
 
-class ConstantInput(Law):
+class ConstantInput(BareLaw):
     """u_i = constant, agent by agent."""
+
+    input = ANY_DERIVATIVE
 
     u: jax.Array
 
@@ -37,8 +41,10 @@ class ConstantInput(Law):
         return self.u
 
 
-class Damping(Law):
+class Damping(BareLaw):
     """u_i = -k p_i - g v_i from own measurements (a stable loop for a double integrator)."""
+
+    input = ANY_DERIVATIVE
 
     k: jax.Array
     g: jax.Array

@@ -20,14 +20,18 @@ from formationkit.scenarios import builtin_names
 
 HERE = Path(__file__).parent / "data" / "builtin_results"
 TOLERANCE = 1e-12
+ADDED_SINCE = {"ch3-unicycles"}
+"""Built-ins written after the record (they have no earlier result to equal)."""
+RECORDED = sorted(p.stem for p in HERE.glob("*.npz"))
 
 
 def test_every_builtin_has_a_record():
-    assert sorted(p.stem for p in HERE.glob("*.npz")) == sorted(builtin_names())
+    assert sorted(RECORDED) == sorted(set(builtin_names()) - ADDED_SINCE)
+    assert ADDED_SINCE <= set(builtin_names())
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", builtin_names())
+@pytest.mark.parametrize("name", RECORDED)
 def test_builtin_result_unchanged(name):
     from formationkit.runner import run_scenario
     from tests.data.make_builtin_results import digest

@@ -25,12 +25,14 @@ from scipy.linalg import orthogonal_procrustes
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.control import cfsfc
-from formationkit.control.cfsfc import CFSFCLaw, Params, build_loop, cfsfc_potential
+from formationkit.control.cfsfc import CFSFCLaw, cfsfc_potential
+from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
 from formationkit.dynamics import DoubleIntegrator
 from formationkit.errors import FormationError
 from formationkit.graphs import henneberg_mpf
 from formationkit.references import Reference
+from formationkit.scenarios.build import compose
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, check_locality, simulate
 from tests.reference import cfsfc_ode as ref
@@ -40,6 +42,11 @@ MOTION = LeaderMotion(Reference.from_strings(["t", "0.5*t"]))
 TRIANGLE = np.array([[0.0, 0.0], [-np.sqrt(3) / 2, 0.5], [-np.sqrt(3) / 2, -0.5]])
 FIG34 = ((2, 1), (3, 1), (3, 2))
 DT = 0.01
+
+
+def cfsfc_loop(spec, motion, params, initial, **kwargs):
+    """The CFSFC loop and state of a formation problem, as a scenario composes it."""
+    return compose(CFSFCLaw, FormationProblem(spec, motion, initial), params, **kwargs)
 
 
 def three_agent():
@@ -75,7 +82,7 @@ def potential(p, links, dstar, c):
 
 
 def run(spec, p0, t1, dt=DT, save_dt=DT):
-    loop, state0 = build_loop(spec, MOTION, Params(), InitialState(p0))
+    loop, state0 = cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(p0))
     return loop, state0, simulate(loop, state0, t1, dt, save_dt=save_dt).to_dataset()
 
 
@@ -120,7 +127,7 @@ def test_default_flocking_graph_is_fig_3_4():
 
 def test_shape_gain_4_is_eq_3_5_term_by_term():
     spec, _ = three_agent()
-    loop, _ = build_loop(spec, MOTION, Params(), InitialState(TRIANGLE))
+    loop, _ = cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(TRIANGLE))
     x = random_state(3, 2, 1)
     acc = np.asarray(acceleration(loop, x))
     p, v = np.asarray(x["position"]), np.asarray(x["velocity"])
@@ -155,8 +162,8 @@ def test_stacked_per_agent_law_is_the_matrix_form_3_4(n, dim, seed, kf, c):
     pairs = sorted({(min(i, j), max(i, j)) for i, j in spec.edges})
     dstar = [float(np.linalg.norm(spec.shape[i - 1] - spec.shape[j - 1])) for i, j in pairs]
     motion = MOTION if dim == 2 else LeaderMotion(Reference.from_strings(["t", "0.5*t", "0"]))
-    params = Params(flocking_gain=kf, shape_gain=c)
-    loop, _ = build_loop(spec, motion, params, InitialState(spec.shape))
+    params = CFSFCLaw.Params(flocking_gain=kf, shape_gain=c)
+    loop, _ = cfsfc_loop(spec, motion, params, InitialState(spec.shape))
     x = random_state(n, dim, seed + 100)
     acc = np.asarray(acceleration(loop, x))
     p, v = x["position"], x["velocity"]
@@ -189,7 +196,7 @@ def expected_dependencies(spec, leader=1):
 @pytest.mark.parametrize("which", ["three", "henneberg"])
 def test_law_is_local_to_flocking_and_shape_neighbours(which):
     spec, p0 = three_agent() if which == "three" else henneberg(3)
-    loop, state0 = build_loop(spec, MOTION, Params(), InitialState(p0))
+    loop, state0 = cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(p0))
     vel, pos = expected_dependencies(spec)
     report = check_locality(loop, state0, t=0.2)
     assert report["dependencies"] == {i: sorted(set(vel[i]) | set(pos[i])) for i in vel}
@@ -391,8 +398,8 @@ def test_lyapunov_energy_never_increases(which, tri_run, h10_run):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_energy_rate_identity_at_random_states(seed):
     spec, _ = henneberg(seed + 20)
-    loop, _ = build_loop(
-        spec, MOTION, Params(flocking_gain=0.8, shape_gain=3.0), InitialState(spec.shape)
+    loop, _ = cfsfc_loop(
+        spec, MOTION, CFSFCLaw.Params(flocking_gain=0.8, shape_gain=3.0), InitialState(spec.shape)
     )
     x = random_state(spec.n, 2, seed)
     acc = acceleration(loop, x)
@@ -473,16 +480,57 @@ def test_potential_is_invariant_to_translation_rotation_reflection(n, seed, q, r
 
 def test_explicit_flocking_edges():
     spec, p0 = three_agent()
-    same = Params(flocking_edges=[(1, 2), (3, 1), (2, 3)])
-    loop_a, s_a = build_loop(spec, MOTION, Params(), InitialState(p0))
-    loop_b, s_b = build_loop(spec, MOTION, same, InitialState(p0))
+    same = CFSFCLaw.Params(flocking_edges=[(1, 2), (3, 1), (2, 3)])
+    loop_a, s_a = cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(p0))
+    loop_b, s_b = cfsfc_loop(spec, MOTION, same, InitialState(p0))
     assert loop_a.sensor.edges == loop_b.sensor.edges
+    assert loop_a.law.flock_idx == loop_b.law.flock_idx
     # only agent 2 senses the leader's velocity; agent 3 reaches it through 2
-    loop, _ = build_loop(spec, MOTION, Params(flocking_edges=[(2, 1), (2, 3)]), InitialState(p0))
+    loop, _ = cfsfc_loop(
+        spec, MOTION, CFSFCLaw.Params(flocking_edges=[(2, 1), (2, 3)]), InitialState(p0)
+    )
     assert (3, 1) in loop.sensor.edges  # still a shape edge (relative position)
     assert loop.law.flock_idx == tuple(
         loop.sensor.edge_index(i, j) for i, j in [(2, 1), (2, 3), (3, 2)]
     )
+
+
+def test_the_sensing_graph_must_hold_every_edge_the_law_reads():
+    spec, p0 = three_agent()
+    params = CFSFCLaw.Params()
+    with pytest.raises(FormationError, match=r"agent 2 must sense its flocking neighbour 3") as err:
+        cfsfc_loop(spec, MOTION, params, InitialState(p0), sensing_edges=[(2, 1), (3, 1), (3, 2)])
+    assert err.value.field == "sensing.edges"
+    # the leader reads nothing: a sensing graph without its edges gives the same law
+    followers_only = [(2, 1), (2, 3), (3, 1), (3, 2)]
+    loop, _ = cfsfc_loop(spec, MOTION, params, InitialState(p0), sensing_edges=followers_only)
+    default, _ = cfsfc_loop(spec, MOTION, params, InitialState(p0))
+    assert loop.sensor.edges != default.sensor.edges
+    x = random_state(3, 2, 7)
+    np.testing.assert_array_equal(acceleration(loop, x), acceleration(default, x))
+
+
+def test_the_leader_starts_at_the_reference_velocity_and_is_tracked():
+    spec, p0 = three_agent()
+    v0 = np.array([[-5.0, 2.0], [0.1, 0.2], [0.3, -0.4]])
+    loop, (x0, _) = cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(p0, v0))
+    np.testing.assert_array_equal(x0["velocity"], [V1, v0[1], v0[2]])  # v_1(0) = p_1*'(0)
+    np.testing.assert_array_equal(x0["position"], p0)
+    assert loop.tracked_agents == (1,) and loop.law.leader == 1 and loop.law.leader_index == 0
+    np.testing.assert_array_equal(loop.reference(2.0)[0], [2.0, 1.0])
+
+
+def test_a_scenario_with_an_accelerating_leader_is_refused():
+    from formationkit.errors import ScenarioError
+    from formationkit.scenarios import resolve
+    from formationkit.scenarios.build import build
+    from formationkit.scenarios.schema import load_scenario
+
+    source, text = resolve("ch3-cfsfc")
+    sc = load_scenario(text, source, ['reference.leader=["0.1*t*t", "0.5*t"]'])
+    with pytest.raises(ScenarioError, match="constant_velocity") as err:
+        build(sc, source)
+    assert err.value.field == "reference.leader"
 
 
 def test_bad_input():
@@ -490,29 +538,29 @@ def test_bad_input():
     with pytest.raises(
         FormationError, match=r"^law\.flocking_edges: agent 3 has no path to the leader 1"
     ):
-        build_loop(spec, MOTION, Params(flocking_edges=[(2, 1)]), InitialState(p0))
+        cfsfc_loop(spec, MOTION, CFSFCLaw.Params(flocking_edges=[(2, 1)]), InitialState(p0))
     with pytest.raises(FormationError, match=r"^law\.flocking_edges\[1\]"):
-        build_loop(spec, MOTION, Params(flocking_edges=[(2, 1), (3, 3)]), InitialState(p0))
+        cfsfc_loop(spec, MOTION, CFSFCLaw.Params(flocking_edges=[(2, 1), (3, 3)]), InitialState(p0))
     for field in ("flocking_gain", "shape_gain"):
         with pytest.raises(pydantic.ValidationError, match=field):
-            Params(**{field: -1.0})
+            CFSFCLaw.Params(**{field: -1.0})
         with pytest.raises(pydantic.ValidationError, match=field):
-            Params(**{field: float("inf")})
+            CFSFCLaw.Params(**{field: float("inf")})
     with pytest.raises(pydantic.ValidationError):
-        Params(gains=[1, 2])  # extra fields are refused
+        CFSFCLaw.Params(gains=[1, 2])  # extra fields are refused
     square = FormationSpec(
         ((2, 1), (3, 2), (4, 3), (1, 4)), np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
     )
     with pytest.raises(
         FormationError, match=r"^formation\.edges: the shape graph G_sh .* not rigid in 2D.*flock"
     ):
-        build_loop(square, MOTION, Params(), InitialState(square.shape))
+        cfsfc_loop(square, MOTION, CFSFCLaw.Params(), InitialState(square.shape))
     with pytest.raises(FormationError, match=r"^initial\.velocities: expected finite \(3, 2\)"):
-        build_loop(spec, MOTION, Params(), InitialState(p0, np.zeros((2, 2))))
+        cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(p0, np.zeros((2, 2))))
     with pytest.raises(FormationError, match=r"^initial\.positions"):
-        build_loop(spec, MOTION, Params(), InitialState(p0[:2]))
+        cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(p0[:2]))
     with pytest.raises(FormationError, match=r"^law\.leader"):
-        build_loop(spec, MOTION, Params(leader=4), InitialState(p0))
+        cfsfc_loop(spec, MOTION, CFSFCLaw.Params(leader=4), InitialState(p0))
     sensor = Sensor(
         3,
         [(2, 1), (1, 2), (3, 1), (1, 3), (2, 3), (3, 2)],
@@ -526,7 +574,9 @@ def test_bad_input():
         CFSFCLaw(sensor, [(1, 2), (2, 1), (3, 1)], pairs, dstar)
     with pytest.raises(FormationError, match=r"^sensor: CFSFC needs"):
         CFSFCLaw(Sensor(3, sensor.edges), [(2, 1), (3, 1)], pairs, dstar)
-    with pytest.raises(FormationError, match="does not sense"):
+    with pytest.raises(
+        FormationError, match=r"^sensing\.edges: agent 2 must sense its shape neighbour 3"
+    ):
         CFSFCLaw(
             Sensor(3, [(2, 1), (3, 1)], own_velocity=True, neighbour_velocity=True),
             [(2, 1), (3, 1)],

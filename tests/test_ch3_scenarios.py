@@ -1,5 +1,5 @@
 """The built-in chapter 3 scenarios (ch3-*.toml): they validate, run, write their figures, follow
-the result contract, and their claims come out as documented in analysis/claims.py.
+the result contract, and their claims come out as documented in analysis/claims_ch3.py.
 
 Each scenario runs once per module (a few seconds each). The measured numbers are checked
 against closed forms computed here from the scenario's own numbers, not from the library:

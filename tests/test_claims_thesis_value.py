@@ -16,7 +16,7 @@ from formationkit.analysis import check_claims
 
 ANALYSIS = Path(analysis.__file__).parent
 MODULES = [
-    "claims.py",
+    "claims_ch3.py",
     "claims_ch4.py",
     "claims_ch5.py",
     "claims_ch6.py",
@@ -96,7 +96,7 @@ def test_every_claim_construction_passes_a_thesis_value(module, call, constants)
 
 
 def test_the_lemma_3_6_2_table_covers_every_claim_of_the_check():
-    from formationkit.analysis.claims import _LEMMA_3_6_2_VALUES
+    from formationkit.analysis.claims_ch3 import _LEMMA_3_6_2_VALUES
     from formationkit.analysis.speed import check_lemma_3_6_2
 
     tree = ast.parse(Path(check_lemma_3_6_2.__code__.co_filename).read_text())

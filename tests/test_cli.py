@@ -112,9 +112,9 @@ MALFORMED = [
     ),
     (
         "plant-law-mismatch",
-        edit(SHORT, 'model = "single_integrator"', 'model = "double_integrator"'),
+        edit(SHORT, 'model = "single_integrator"', 'model = "brunovsky"'),
         [],
-        ["plant.model", "single_integrator"],
+        ["plant.model", "brunovsky", "has no adapter from it"],
     ),
     (
         "unsafe-expression",

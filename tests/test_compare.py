@@ -76,7 +76,7 @@ def test_every_law_is_reported_and_the_two_agent_law_left_out_with_its_reason(fi
         "adaptive_virtual_leader",
         "adaptive_cfsfc",
     }
-    assert "Brunovsky" in rows["adaptive_virtual_leader"].note
+    assert "no comparison parameters (brunovsky agents)" in rows["adaptive_virtual_leader"].note
     assert np.isnan(rows["speed_profile"].shape_max) and "two-agent" in rows["speed_profile"].note
     assert rows["cfsfc"].plant == "double_integrator" and "velocity" in datasets["cfsfc"]
     for name, ds in datasets.items():

@@ -15,7 +15,11 @@ import numpy as np
 import pytest
 from scipy.linalg import expm, expm_frechet
 
-from formationkit.control import regulation_chain, regulation_gain, regulation_input_matrix
+from formationkit.control.regulation import (
+    regulation_chain,
+    regulation_gain,
+    regulation_input_matrix,
+)
 from formationkit.errors import FormationError, SimulationError
 from formationkit.scenarios import load_scenario, resolve
 from formationkit.scenarios.build import build

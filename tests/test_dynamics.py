@@ -12,9 +12,11 @@ from hypothesis.extra.numpy import arrays
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.dynamics import DoubleIntegrator, SingleIntegrator, Unicycle
+from formationkit.dynamics.plant import UNICYCLE
 from formationkit.errors import FormationError
 from formationkit.sensing import Sensor
-from formationkit.sim import ClosedLoop, Law, simulate
+from formationkit.sim import ClosedLoop, simulate
+from tests.laws import BareLaw
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_subnormal=False)  # XLA flushes subnormals
 
@@ -71,8 +73,10 @@ def test_unicycle_rate(theta, v, w):
     assert plant.input_dim == 2 and plant.dim == 2
 
 
-class ConstantInput(Law):
+class ConstantInput(BareLaw):
     """u_i = (v_i, omega_i), constant."""
+
+    input = UNICYCLE
 
     v: jax.Array
     w: jax.Array
@@ -154,7 +158,7 @@ def test_bad_sizes(make, match):
         ),
         (
             lambda: SingleIntegrator(2).initial_state(np.zeros((2, 2)), np.zeros((2, 2))),
-            r"^velocity: ",
+            r"^initial.velocities: a single integrator's state is its position only",
         ),
         (
             lambda: DoubleIntegrator(2).initial_state(np.zeros((2, 2)), np.zeros((2, 3))),
@@ -178,7 +182,7 @@ def test_bad_sizes(make, match):
         ),
         (
             lambda: Unicycle(2).initial_state(np.zeros((2, 2)), velocity=np.zeros((2, 2))),
-            r"^velocity: ",
+            r"^initial.velocities: a unicycle's state is its position and heading",
         ),
     ],
 )

@@ -1,10 +1,10 @@
 """What a step pays for: noise only where it is drawn, measurements only where they are read.
 
-DESIGN.md, "What a run costs": the sensor computes, and draws noise for, only the rows a law
-declares in ``Law.reads``; a noise-free loop's compiled step holds no random generator; the
-finiteness check runs at record times, and a blow-up is still named at its exact step. Every
-expected value here comes from an independent computation (NumPy on the positions, a Python
-loop of single steps), never from the code under test.
+docs/architecture.md, "What a run costs": the sensor computes, and draws noise for, only the
+rows a law declares in ``Law.reads``; a noise-free loop's compiled step holds no random
+generator; the finiteness check runs at record times, and a blow-up is still named at its exact
+step. Every expected value here comes from an independent computation (NumPy on the positions,
+a Python loop of single steps), never from the code under test.
 """
 
 from __future__ import annotations
@@ -21,8 +21,10 @@ import formationkit  # noqa: F401  (float64)
 from formationkit.dynamics import SingleIntegrator
 from formationkit.errors import FormationError, SimulationError
 from formationkit.sensing import Sensor
-from formationkit.sim import ClosedLoop, Law, check_locality, fixed_step, simulate
+from formationkit.sim import ClosedLoop, check_locality, fixed_step, simulate
 from formationkit.sim import scan as scan_module
+from formationkit.variables import Variable
+from tests.laws import BareLaw
 from tests.test_sim import equations
 
 RANDOM_PRIMITIVES = ("random_bits", "threefry2x32", "random_fold_in", "random_seed", "erf_inv")
@@ -39,7 +41,7 @@ def chain_edges(n: int) -> list[tuple[int, int]]:
     return sorted(fwd + [(j, i) for i, j in fwd])
 
 
-class ChainLaw(Law):
+class ChainLaw(BareLaw):
     """u_1 = -p_1; u_i = (p_{i-1} - p_i) read on edge (i, i-1) only: a partial reader."""
 
     edge_of: tuple[int, ...] = eqx.field(static=True)
@@ -268,7 +270,7 @@ def test_an_undeclared_read_fails_at_trace_time_with_its_row():
 # ---------------------------------------------------------------------------------------------
 
 
-class Grows(Law):
+class Grows(BareLaw):
     """u_i = c_i p_i; a law state z_i' = g_i z_i."""
 
     c: jax.Array
@@ -336,6 +338,12 @@ def test_blow_up_named_at_the_step_a_per_step_check_finds(c, g, method):
 
 
 class RecordsKinds(ChainLaw):
+    variables = {
+        "count": Variable(("agent",), "1", "a count"),
+        "flag": Variable(("agent",), "1", "a flag"),
+        "pair": Variable(("agent", "axis"), "s", "t and -t"),
+    }
+
     def record(self, t, y, z):
         n = self.n_agents
         return {
@@ -343,9 +351,6 @@ class RecordsKinds(ChainLaw):
             "flag": jnp.arange(n) % 2 == 0,
             "pair": jnp.stack([jnp.full(n, t), -jnp.full(n, t)], axis=-1),
         }
-
-    def record_dims(self):
-        return {"count": ("agent",), "flag": ("agent",), "pair": ("agent", "axis")}
 
 
 def test_packed_records_keep_names_shapes_and_dtypes():
@@ -406,7 +411,7 @@ def test_every_draw_mode_and_record_interval_gives_the_same_noisy_run(monkeypatc
 def test_standard_normals_are_standard_normal_and_independent():
     from scipy import stats
 
-    from formationkit.sensing import standard_normals
+    from formationkit.noise import standard_normals
 
     key = jax.random.PRNGKey(7)
     z = np.asarray(standard_normals(key, jnp.arange(20000), 7), dtype=float)

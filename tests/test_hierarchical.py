@@ -25,10 +25,12 @@ from scipy.integrate import solve_ivp
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.control import hierarchical as H
+from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
 from formationkit.errors import FormationError, GraphError
 from formationkit.graphs import closest_circle_intersection, henneberg_mpf
 from formationkit.references import Reference
+from formationkit.scenarios.build import compose
 from formationkit.sim import check_locality, simulate
 from tests.reference import hierarchical_ode as ref
 
@@ -44,7 +46,8 @@ def spec35() -> FormationSpec:
 
 def run(spec, p0, params, t1, motion=None, dt=0.005, save_dt=0.05):
     motion = motion or LeaderMotion(STILL, final_point=GOAL)
-    loop, s0 = H.build_loop(spec, motion, params, InitialState(np.asarray(p0, dtype=float)))
+    problem = FormationProblem(spec, motion, InitialState(np.asarray(p0, dtype=float)))
+    loop, s0 = compose(H.HierarchicalLaw, problem, params)
     return loop, s0, simulate(loop, s0, t1, dt, save_dt=save_dt).to_dataset()
 
 
@@ -90,7 +93,7 @@ def test_circle_target_falls_back_to_the_line_and_stays_differentiable():
 
 @pytest.fixture(scope="module")
 def run35():
-    return run(spec35(), ref.SHAPE35, H.Params(speeds=SPEEDS, eps_f=EPS), 10.0)
+    return run(spec35(), ref.SHAPE35, H.HierarchicalLaw.Params(speeds=SPEEDS, eps_f=EPS), 10.0)
 
 
 def test_leader_enters_and_stays_in_the_band(run35):
@@ -148,6 +151,7 @@ def test_agrees_with_solve_ivp(run35):
 
 def test_locality_on_the_five_agent_mpf(run35):
     loop, s0, _ = run35
+    assert type(loop.law) is H.HierarchicalLaw and not type(loop.law).has_reset
     # in the shape every follower sits in its dead zone: only the leader's command varies
     assert check_locality(loop, s0)["dependencies"] == {1: [1], 2: [], 3: [], 4: [], 5: []}
     x = {"position": s0[0]["position"] + 0.3 * np.random.default_rng(0).normal(size=(5, 2))}
@@ -157,7 +161,7 @@ def test_locality_on_the_five_agent_mpf(run35):
 
 @pytest.fixture(scope="module")
 def run35_ff():
-    params = H.Params(
+    params = H.HierarchicalLaw.Params(
         speeds=SPEEDS, eps_f=EPS, first_follower_feedforward=True, feedforward_bandwidth=10.0
     )
     return run(spec35(), ref.SHAPE35, params, 8.0)
@@ -187,8 +191,10 @@ def test_feedforward_variant(run35_ff):
 def test_waypoints_are_visited_in_order():
     waypoints = (np.array([2.0, 0.0]), np.array([2.0, 2.0]))
     motion = LeaderMotion(STILL, final_point=GOAL, waypoints=waypoints)
-    loop, _, ds = run(spec35(), ref.SHAPE35, H.Params(speeds=SPEEDS, eps_f=EPS), 10.0, motion)
-    assert type(loop.law).has_reset
+    loop, _, ds = run(
+        spec35(), ref.SHAPE35, H.HierarchicalLaw.Params(speeds=SPEEDS, eps_f=EPS), 10.0, motion
+    )
+    assert type(loop.law) is H.HierarchicalWaypointLaw and type(loop.law).has_reset
     p1 = ds["position"].values[:, 0]
     times = []
     for w in waypoints:
@@ -216,7 +222,9 @@ def test_runs_through_leaders_whose_circles_stop_meeting():
     )
     p0 = np.array([[0.0, 0.0], [-1.15, 0.0], [-0.575, -np.sqrt(0.36 - 0.575**2)]])
     motion = LeaderMotion(STILL, final_point=np.array([1.0, 0.0]))
-    _, _, ds = run(spec, p0, H.Params(speeds=[1.0, 0.1, 2.0], eps_f=EPS), 30.0, motion)
+    _, _, ds = run(
+        spec, p0, H.HierarchicalLaw.Params(speeds=[1.0, 0.1, 2.0], eps_f=EPS), 30.0, motion
+    )
     p = ds["position"].values
     apart = np.linalg.norm(p[:, 0] - p[:, 1], axis=1)
     assert apart.max() > 1.2 + 0.5  # the circles missed each other for a while
@@ -232,28 +240,35 @@ def test_runs_through_leaders_whose_circles_stop_meeting():
 def test_bad_input():
     spec = spec35()
     motion = LeaderMotion(STILL, final_point=GOAL)
-    params = H.Params(speeds=SPEEDS, eps_f=EPS)
+    params = H.HierarchicalLaw.Params(speeds=SPEEDS, eps_f=EPS)
     bad = ref.SHAPE35.copy()
     bad[2] = [-1.0, 0.6]  # agent 4's leaders 2 and 3 only 0.4 apart: |d42* - d43*| = 0.414
+    law = H.HierarchicalLaw
+
+    def build(spec, motion, params, positions):
+        return compose(law, FormationProblem(spec, motion, InitialState(positions)), params)
+
     with pytest.raises(
         FormationError, match=r"^initial.positions: agent 4's leaders' circles do not meet"
-    ):
-        H.build_loop(spec, motion, params, InitialState(bad))
-    with pytest.raises(FormationError, match="^law.speeds: need 5 speeds"):
-        H.build_loop(spec, motion, H.Params(speeds=[1, 2]), InitialState(ref.SHAPE35))
-    with pytest.raises(FormationError, match="^reference.final_point"):
-        H.build_loop(spec, LeaderMotion(STILL), params, InitialState(ref.SHAPE35))
+    ) as err:
+        build(spec, motion, params, bad)
+    assert err.value.field == "initial.positions"
+    with pytest.raises(FormationError, match="^law.speeds: need 5 speeds") as err:
+        build(spec, motion, law.Params(speeds=[1, 2]), ref.SHAPE35)
+    assert err.value.field == "law.speeds"
+    with pytest.raises(FormationError, match="^reference.final_point") as err:
+        build(spec, LeaderMotion(STILL), params, ref.SHAPE35)
+    assert err.value.field == "reference.final_point"
     spec3 = FormationSpec(((2, 1), (3, 1), (3, 2)), np.eye(3))
-    with pytest.raises(FormationError, match="^formation.dim"):
-        H.build_loop(
-            spec3, LeaderMotion(STILL, final_point=np.ones(3)), H.Params(), InitialState(np.eye(3))
-        )
+    with pytest.raises(FormationError, match="^formation.dim") as err:
+        build(spec3, LeaderMotion(STILL, final_point=np.ones(3)), law.Params(), np.eye(3))
+    assert err.value.field == "formation.dim"
     cyclic = FormationSpec(((1, 2), (2, 3), (3, 1)), ref.SHAPE35[:3])
     with pytest.raises(GraphError):
-        H.build_loop(cyclic, motion, H.Params(), InitialState(ref.SHAPE35[:3]))
+        build(cyclic, motion, law.Params(), ref.SHAPE35[:3])
     for kw in ({"speeds": [1, -1, 1, 1, 1]}, {"eps_f": 0}, {"speeds": float("nan")}, {"gain": 1}):
         with pytest.raises(ValidationError):
-            H.Params(**kw)
+            law.Params(**kw)
 
 
 @pytest.mark.parametrize("n,seed", [(10, 3), pytest.param(20, 11, marks=pytest.mark.slow)])
@@ -265,7 +280,7 @@ def test_henneberg_mpf(n, seed):
     rank = {a: k for k, a in enumerate(mpf.roles.order)}
     speeds = [1.0 + 0.25 * rank[a] for a in range(1, n + 1)]
     motion = LeaderMotion(STILL, final_point=shape[0] + np.array([3.0, -2.0]))
-    loop, s0, ds = run(spec, shape, H.Params(speeds=speeds, eps_f=EPS), 8.0, motion)
+    loop, s0, ds = run(spec, shape, H.HierarchicalLaw.Params(speeds=speeds, eps_f=EPS), 8.0, motion)
     x = {"position": s0[0]["position"] + 0.3 * np.random.default_rng(seed).normal(size=(n, 2))}
     deps = check_locality(loop, (x, s0[1]))["dependencies"]  # raises on a non-local read
     # an agent out of its dead zone (||delta_i|| > eps_f) reads exactly itself and its leaders

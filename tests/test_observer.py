@@ -17,6 +17,7 @@ import scipy.linalg
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.dynamics.brunovsky import Brunovsky
+from formationkit.dynamics.plant import ANY_DERIVATIVE
 from formationkit.errors import FormationError
 from formationkit.estimation.observer import (
     DEFAULT_OBSERVER_SPEEDUP,
@@ -25,7 +26,9 @@ from formationkit.estimation.observer import (
     observer_gain_from_poles,
 )
 from formationkit.sensing import Sensor
-from formationkit.sim import ClosedLoop, Law, simulate
+from formationkit.sim import ClosedLoop, simulate
+from formationkit.variables import Variable
+from tests.laws import BareLaw
 
 C_THESIS = [25.0, 15.0]  # c0, c1 of section 4.5
 BETA_FIG45 = np.array([[0.8, 0.5], [0.5, 1.5]])
@@ -99,12 +102,19 @@ def test_error_system_spectrum_is_delta_and_delta_h(obs):
     np.testing.assert_allclose(obs.matrices()["A_T"], a_t, atol=1e-12)
 
 
-class ObserverLaw(Law):
+class ObserverLaw(BareLaw):
     """(4.6) with estimates alpha_hat, beta_hat, (4.15) and (4.19) per agent and channel.
 
     p*_ij(t) = offset + amp sin(w t + phase); its k-th derivative in closed form. A plus_sign
     law uses the listing's nu = p*^(r) + c^T E_hat instead of (4.15).
     """
+
+    input = ANY_DERIVATIVE
+    variables = {
+        "E_hat": Variable(
+            ("agent", "axis", "derivative"), "m", "observer estimates E_hat of (4.19)"
+        )
+    }
 
     obs: TrackingObserver
     alpha_hat: jax.Array
@@ -142,9 +152,6 @@ class ObserverLaw(Law):
 
     def record(self, t, y, z):
         return {"E_hat": z["E_hat"]}
-
-    def record_dims(self):
-        return {"E_hat": ("agent", "axis", "derivative")}
 
 
 def _error_run(obs, t1, dt, alpha, alpha_hat, ref, p_shift, plus_sign=False):

@@ -212,7 +212,8 @@ def test_locality_check_catches_a_law_reading_a_non_neighbour():
     spy = Spy(sensor, chain, ref.GAINS, np.zeros((5, 2)), Reference.from_strings(["t", "0"]))
     x0 = {"position": jax.numpy.asarray(ref.initial_positions())}
     check_locality(ClosedLoop(SingleIntegrator(5), sensor, law), (x0, {}))
-    with pytest.raises(FormationError, match="agent 5's command depends on agent 1"):
+    message = "agent 5's command reads own_position measured by agent 1"
+    with pytest.raises(FormationError, match=message):
         check_locality(ClosedLoop(SingleIntegrator(5), sensor, spy), (x0, {}))
 
 
@@ -244,8 +245,9 @@ def test_bad_input():
         RegulationLaw(sensor, chain, [1, 1, -2, 1, 1], np.zeros((5, 2)), r)
     with pytest.raises(FormationError, match="need 5 gains"):
         RegulationLaw(sensor, chain, [1, 1], np.zeros((5, 2)), r)
-    with pytest.raises(FormationError, match="does not sense"):
+    with pytest.raises(FormationError, match="agent 3 must sense its chain leader 2") as info:
         RegulationLaw(Sensor(5, [(2, 1)]), chain, ref.GAINS, np.zeros((5, 2)), r)
+    assert info.value.field == "sensing.edges"
     with pytest.raises(GraphError):
         regulation_chain([(1, 2), (2, 3), (3, 1)])
 

@@ -19,11 +19,11 @@ from hypothesis.extra.numpy import arrays
 
 import formationkit
 from formationkit.dynamics import DoubleIntegrator, SingleIntegrator
+from formationkit.dynamics.plant import ACCELERATION, UNICYCLE
 from formationkit.errors import FormationError, SimulationError
 from formationkit.sensing import Sensor
 from formationkit.sim import (
     ClosedLoop,
-    Law,
     Trajectory,
     check_locality,
     fixed_step,
@@ -34,6 +34,8 @@ from formationkit.sim import (
 )
 from formationkit.sim import adaptive as adaptive_module
 from formationkit.sim import scan as scan_module
+from formationkit.variables import Variable
+from tests.laws import BareLaw
 
 # ---------------------------------------------------------------------------------------------
 # Small laws, written for the tests
@@ -55,7 +57,7 @@ def laplacian(n: int, edges) -> np.ndarray:
     return lap
 
 
-class LinearLaw(Law):
+class LinearLaw(BareLaw):
     """u_i = -k sum_{(i,j)} r_ij + A p_i: with single integrators, p' = (-k L (x) I + I (x) A) p."""
 
     k: jax.Array
@@ -76,7 +78,7 @@ class LinearLaw(Law):
         return -self.k * consensus + y.own_position @ self.a.T
 
 
-class ScaleOwn(Law):
+class ScaleOwn(BareLaw):
     """u_i = c_i * measured p_i (own position only); a law state z_i' = g_i z_i, z(0) = 1."""
 
     c: jax.Array
@@ -97,8 +99,10 @@ class ScaleOwn(Law):
         return {"theta_hat": self.g[:, None] * z["theta_hat"]}
 
 
-class FilteredLaw(Law):
+class FilteredLaw(BareLaw):
     """A law with internal state: z' = a (y_own - z), u = -k sum r_ij - b z; reset clips z."""
+
+    variables = {"zf": Variable(("agent", "axis"), "m", "the filter state z")}
 
     k: jax.Array
     a: jax.Array
@@ -129,9 +133,6 @@ class FilteredLaw(Law):
 
     def record(self, t, y, z):
         return {"zf": z["zf"]}
-
-    def record_dims(self):
-        return {"zf": ("agent", "axis")}
 
 
 ROT = np.array([[-0.2, 1.0], [-1.0, -0.2]])  # a decaying rotation for p_i' = A p_i
@@ -610,8 +611,10 @@ class PeekEdge(LinearLaw):
         return super().command(t, y, z).at[0].add(y.relative_position[1])  # edge 1 = (2, 3)
 
 
-class DoubleConsensus(Law):
+class DoubleConsensus(BareLaw):
     """Double integrators: u_i = -sum r_ij - b sum (v_i - v_j) - c v_i."""
+
+    input = ACCELERATION
 
     src: tuple[int, ...] = eqx.field(static=True)
     offset: int = eqx.field(static=True, default=0)
@@ -647,7 +650,8 @@ def test_check_locality_rejects_reading_another_row():
     n = 6
     sensor = Sensor(n, ring_edges(n), distance=False)
     loop = ClosedLoop(SingleIntegrator(n), sensor, PeekOwn(sensor, 1.0, ROT))
-    with pytest.raises(FormationError, match=r"agent 1's command depends on agent 3") as info:
+    message = r"agent 1's command reads own_position measured by agent 3 \(\|derivative\|"
+    with pytest.raises(FormationError, match=message) as info:
         check_locality(loop, start(loop, np.random.default_rng(5).normal(size=(n, 2))))
     assert "\n" not in str(info.value)
 
@@ -656,7 +660,10 @@ def test_check_locality_rejects_foreign_edge():
     # agent 1 senses 2 only; edge (2, 3) couples it to agent 3
     sensor = Sensor(3, [(1, 2), (2, 3), (3, 1)], distance=False)
     loop = ClosedLoop(SingleIntegrator(3), sensor, PeekEdge(sensor, 1.0, np.zeros((2, 2))))
-    with pytest.raises(FormationError, match=r"agent 1's command depends on agent 3"):
+    message = (
+        r"agent 1's command reads relative_position on sensing edge \(2, 3\) measured by agent 2"
+    )
+    with pytest.raises(FormationError, match=message):
         check_locality(loop, start(loop, P0[:3]))
 
 
@@ -670,7 +677,9 @@ def test_check_locality_double_integrator():
     assert report["dependencies"][1] == [1, 2, 5]
     # velocity-only dependence on a non-neighbour is caught (positions stay local here)
     peek = ClosedLoop(DoubleIntegrator(n), sensor, DoubleConsensus(sensor, offset=2))
-    with pytest.raises(FormationError, match=r"agent 1's command depends on agent 3"):
+    with pytest.raises(
+        FormationError, match=r"agent 1's command reads own_velocity measured by agent 3"
+    ):
         check_locality(peek, s0)
     # without the edge (1, 2), agent 1 depends on neither p_2 nor v_2
     sparse = Sensor(
@@ -901,7 +910,9 @@ def test_adaptive_refuses_a_law_with_resets():
 def test_unicycle_result_labels_inputs_and_heading():
     from formationkit.dynamics import Unicycle
 
-    class Circle(Law):
+    class Circle(BareLaw):
+        input = UNICYCLE
+
         def __init__(self, n):
             self.n_agents = n
 
@@ -921,7 +932,7 @@ def test_unicycle_result_labels_inputs_and_heading():
 
 
 def test_check_locality_refuses_a_non_finite_jacobian():
-    class NormAtZero(Law):
+    class NormAtZero(BareLaw):
         def __init__(self, n):
             self.n_agents = n
 
@@ -938,7 +949,7 @@ def test_check_locality_refuses_a_non_finite_jacobian():
 
 
 def test_check_locality_sees_through_the_law_state():
-    class GossipFilter(Law):
+    class GossipFilter(BareLaw):
         """u_i = -z_i, but z_1' reads agent 3's own position: non-local only through the state."""
 
         def __init__(self, n):
@@ -957,5 +968,33 @@ def test_check_locality_sees_through_the_law_state():
     sensor = Sensor(3, [(1, 2), (2, 1)])
     loop = ClosedLoop(SingleIntegrator(3), sensor, GossipFilter(3))
     state = loop.initial_state({"position": jnp.ones((3, 2))})
-    with pytest.raises(FormationError, match="agent 1's internal state depends on agent 3"):
+    with pytest.raises(
+        FormationError, match="agent 1's internal state reads own_position measured by agent 3"
+    ):
+        check_locality(loop, state)
+
+
+def test_check_locality_sees_a_dependence_through_another_agents_state():
+    """Reading only its own rows, agent 1 still may not use agent 3's internal state."""
+
+    class BorrowsState(BareLaw):
+        """z_i' = -z_i + p_i (own rows only); u_1 = -z_3: agent 3's state, never sensed."""
+
+        def __init__(self, n):
+            self.n_agents = n
+
+        def init(self, y0):
+            return {"zf": jnp.zeros_like(y0.own_position)}
+
+        def command(self, t, y, z):
+            return (-z["zf"]).at[0].set(-z["zf"][2])
+
+        def rate(self, t, y, z):
+            return {"zf": -z["zf"] + y.own_position}
+
+    sensor = Sensor(3, [(1, 2), (2, 3), (3, 1)], distance=False)
+    loop = ClosedLoop(SingleIntegrator(3), sensor, BorrowsState(3))
+    state = loop.initial_state({"position": jnp.ones((3, 2))})
+    state = (state[0], {"zf": jnp.arange(6.0).reshape(3, 2)})
+    with pytest.raises(FormationError, match="agent 1's command depends on agent 3"):
         check_locality(loop, state)

@@ -10,10 +10,12 @@ from scipy.integrate import solve_ivp
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.control import sliding_mode as sm
+from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
 from formationkit.errors import FormationError, GraphError
 from formationkit.graphs import henneberg_mpf, mpf_roles
 from formationkit.references import Reference
+from formationkit.scenarios.build import compose
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, check_locality, simulate
 from tests.reference import sliding_mode_ode as ref
@@ -31,7 +33,8 @@ def start(shape, perturbation, reference=ref.thesis_leader):
 
 def build(spec, p0, reference=THESIS_REF, **params):
     motion = LeaderMotion(Reference.from_strings(reference))
-    return sm.build_loop(spec, motion, sm.Params(**params), InitialState(p0))
+    problem = FormationProblem(spec, motion, InitialState(p0))
+    return compose(sm.SlidingModeLaw, problem, sm.SlidingModeLaw.Params(**params))
 
 
 def run(spec, p0, t1, reference=THESIS_REF, dt=0.005, save_dt=0.025, method="euler", **params):
@@ -316,14 +319,14 @@ def test_bad_input():
         {"beta": float("inf")},
     ):
         with pytest.raises(ValidationError):
-            sm.Params(**bad)
+            sm.SlidingModeLaw.Params(**bad)
     with pytest.raises(GraphError):
-        sm.build_loop(
+        cyclic = FormationProblem(
             FormationSpec([(1, 2), (2, 3), (3, 1)], SHAPE[:3]),
             LeaderMotion(Reference.from_strings(THESIS_REF)),
-            sm.Params(),
             InitialState(SHAPE[:3]),
         )
+        compose(sm.SlidingModeLaw, cyclic, sm.SlidingModeLaw.Params())
     sensor = Sensor(5, spec.bidirectional_edges())
     r = Reference.from_strings(THESIS_REF)
     desired = np.zeros((7, 2))
@@ -331,8 +334,11 @@ def test_bad_input():
         sm.SlidingModeLaw(sensor, EDGES, desired, 1, r, beta=-1)
     with pytest.raises(FormationError, match=r"^alpha: must be >= 0"):
         sm.SlidingModeLaw(sensor, EDGES, desired, 1, r, alpha=float("nan"))
-    with pytest.raises(FormationError, match="does not sense"):
+    with pytest.raises(
+        FormationError, match=r"^sensing\.edges: agent 3 must sense its leader 1, but \(3, 1\)"
+    ) as err:
         sm.SlidingModeLaw(Sensor(5, [(2, 1)]), EDGES, desired, 1, r)
+    assert err.value.field == "sensing.edges"
     with pytest.raises(FormationError, match=r"^desired_relative: expected shape \(7, dim\)"):
         sm.SlidingModeLaw(sensor, EDGES, desired[:3], 1, r)
     with pytest.raises(

@@ -18,9 +18,11 @@ from formationkit.analysis.speed import (
     speed_bound_v3,
 )
 from formationkit.control import speed_profile as S
+from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
 from formationkit.errors import FormationError
 from formationkit.references import Reference
+from formationkit.scenarios.build import compose
 from formationkit.sim import simulate
 
 J = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -139,10 +141,11 @@ SHAPE = np.array([[0.0, 0.0], [-1.0, 0.0]])
 def runs():
     spec = FormationSpec(((2, 1),), SHAPE)
     motion = LeaderMotion(Reference.from_strings(["0", "0"]), final_point=np.array([30.0, 0.0]))
-    params = S.Params(vbar_1=VBAR, alpha_2=ALPHA, sigma=SIGMA, eps_f=EPS)
+    params = S.SpeedProfileLaw.Params(vbar_1=VBAR, alpha_2=ALPHA, sigma=SIGMA, eps_f=EPS)
     out = {}
     for name, p0 in (("far", np.array([[0.0, 0.0], [-3.0, -2.0]])), ("shape", SHAPE)):
-        loop, s0 = S.build_loop(spec, motion, params, InitialState(p0))
+        problem = FormationProblem(spec, motion, InitialState(p0))
+        loop, s0 = compose(S.SpeedProfileLaw, problem, params)
         out[name] = simulate(loop, s0, 45.0, 0.005, save_dt=0.02).to_dataset()
     return out
 

@@ -13,25 +13,27 @@ from scipy.integrate import solve_ivp
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.control import speed_profile as S
+from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
 from formationkit.errors import FormationError
 from formationkit.graphs import henneberg_mpf
 from formationkit.references import Reference
+from formationkit.scenarios.build import compose
 from formationkit.sim import check_locality, simulate
 from tests.reference import speed_profile_ode as ref
 
 SHAPE = np.array([[0.0, 0.0], [-1.0, 0.0]])  # r_12* = [1, 0]: the follower 1 behind the leader
 GOAL = np.array([30.0, 0.0])
 STILL = Reference.from_strings(["0", "0"])
-PARAMS = S.Params(vbar_1=1.0, alpha_2=0.1, sigma=1.0, eps_f=0.05)
+LAW = S.SpeedProfileLaw
+PARAMS = LAW.Params(vbar_1=1.0, alpha_2=0.1, sigma=1.0, eps_f=0.05)
 KW = dict(goal=GOAL, r12_star=SHAPE[0] - SHAPE[1], vbar_1=1.0, alpha_2=0.1, sigma=1.0, eps=0.05)
 
 
 def build(p0, params=PARAMS, edges=((2, 1),), shape=SHAPE, goal=GOAL):
     spec = FormationSpec(edges, shape)
-    return S.build_loop(
-        spec, LeaderMotion(STILL, final_point=goal), params, InitialState(np.asarray(p0))
-    )
+    motion = LeaderMotion(STILL, final_point=goal)
+    return compose(LAW, FormationProblem(spec, motion, InitialState(np.asarray(p0))), params)
 
 
 def test_backward_function_is_eq_3_35():
@@ -103,28 +105,30 @@ def test_speeds_stay_below_their_bounds(far_start):
 
 def test_bad_input():
     spec3 = np.array([[0.0, 0.0], [-1.0, 0.0], [-0.5, -1.0]])
-    with pytest.raises(FormationError, match="^formation.edges: the speed-profile law"):
+    with pytest.raises(FormationError, match="^formation.edges: the speed-profile law") as err:
         build(spec3, edges=((2, 1), (3, 1), (3, 2)), shape=spec3)
+    assert err.value.field == "formation.edges"
     mpf = henneberg_mpf(10, seed=1)
     with pytest.raises(FormationError, match="^formation.edges"):
         spec = FormationSpec(tuple(mpf.edges), mpf.positions)
-        S.build_loop(
-            spec, LeaderMotion(STILL, final_point=GOAL), PARAMS, InitialState(mpf.positions)
-        )
-    with pytest.raises(FormationError, match="^reference.waypoints"):
+        motion = LeaderMotion(STILL, final_point=GOAL)
+        compose(LAW, FormationProblem(spec, motion, InitialState(mpf.positions)), PARAMS)
+    pair = FormationSpec(((2, 1),), SHAPE)
+    with pytest.raises(FormationError, match="^reference.waypoints") as err:
         motion = LeaderMotion(STILL, final_point=GOAL, waypoints=(GOAL,))
-        S.build_loop(FormationSpec(((2, 1),), SHAPE), motion, PARAMS, InitialState(SHAPE))
-    with pytest.raises(FormationError, match="^reference.final_point"):
-        S.build_loop(
-            FormationSpec(((2, 1),), SHAPE), LeaderMotion(STILL), PARAMS, InitialState(SHAPE)
-        )
+        compose(LAW, FormationProblem(pair, motion, InitialState(SHAPE)), PARAMS)
+    assert err.value.field == "reference.waypoints"
+    with pytest.raises(FormationError, match="^reference.final_point") as err:
+        compose(LAW, FormationProblem(pair, LeaderMotion(STILL), InitialState(SHAPE)), PARAMS)
+    assert err.value.field == "reference.final_point"
     for kw in ({"alpha_2": 0}, {"sigma": -1}, {"vbar_1": float("inf")}, {"eps_f": 0}, {"beta": 1}):
         with pytest.raises(ValidationError):
-            S.Params(**kw)
+            LAW.Params(**kw)
 
 
 def test_goal_time_takes_the_reference_end_point():
     spec = FormationSpec(((2, 1),), SHAPE)
     motion = LeaderMotion(Reference.from_strings(["t", "2"]))
-    loop, _ = S.build_loop(spec, motion, S.Params(goal_time=5.0), InitialState(SHAPE))
+    problem = FormationProblem(spec, motion, InitialState(SHAPE))
+    loop, _ = compose(LAW, problem, LAW.Params(goal_time=5.0))
     np.testing.assert_allclose(loop.law.goal, [5.0, 2.0])

@@ -337,7 +337,8 @@ def test_the_projection_keeps_the_estimates_in_a_small_ball():
 
 def test_five_vehicles_are_decentralised_and_the_law_holds_no_station():
     """check_locality: each vehicle's command and estimator read only its own rows. And two
-    worlds with the stations moved rigidly (the targets with them) build the same law."""
+    worlds with the stations moved rigidly (the targets with them) build the same law, but for
+    the true targets it keeps for the recorded tracking error."""
     b = built("ch5-five-vehicles")
     x0, z0 = b.state0
     z = jax.tree_util.tree_map(
@@ -355,7 +356,9 @@ def test_five_vehicles_are_decentralised_and_the_law_holds_no_station():
         f"world.stations={stations.tolist()}",
         f"law.target_points={(targets @ R.T + [3.0, -7.0]).tolist()}",
     )
-    laws = [eqx.filter(x.loop.law, eqx.is_array) for x in (b, moved)]
+    # the true targets p_A*(t) ride along for tracking_error only (StationKeepingLaw.tracking)
+    laws = [eqx.tree_at(lambda law: law.true_targets, x.loop.law, None) for x in (b, moved)]
+    laws = [eqx.filter(law, eqx.is_array) for law in laws]
     leaves = [jax.tree_util.tree_leaves(law) for law in laws]
     assert jax.tree_util.tree_structure(laws[0]) == jax.tree_util.tree_structure(laws[1])
     for a, bb in zip(*leaves, strict=True):

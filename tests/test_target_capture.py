@@ -137,7 +137,7 @@ BAD = [
     ("fig6.4", ["law.alpha=-1"], ["law.alpha", "> 0"]),
     ("fig6.4", ["initial.positions=[[20.1, 30]]"], ["initial.positions", "inside B_eps_d"]),
     ("fig6.4", ["world.stations=[[20, 30], [0, 5]]"], ["world.stations", "one target"]),
-    ("fig6.4", ["initial.headings=[0, 1]"], ["initial.headings", "one heading per vehicle"]),
+    ("fig6.4", ["initial.headings=[0, 1]"], ["initial.headings", "one heading per"]),
     ("fig6.4", ["law.range_rate=guess"], ["law.range_rate", "filtered"]),
     ("fig5.4", ["initial.headings=[0]"], ["initial.headings", "no heading"]),
 ]

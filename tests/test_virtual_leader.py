@@ -9,10 +9,12 @@ from scipy.integrate import solve_ivp
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.control import virtual_leader as vl
+from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
 from formationkit.errors import FormationError
 from formationkit.graphs import henneberg_mpf
 from formationkit.references import Reference
+from formationkit.scenarios.build import compose
 from formationkit.sensing import Sensor
 from formationkit.sim import check_locality, simulate
 from tests.reference import virtual_leader_ode as ref
@@ -26,8 +28,10 @@ THESIS_REF = ["2 + 0.1*t", "2*cos(t)"]
 
 def run(spec, reference, gains, p0, t1, feedforward=True, dt=0.005, save_dt=0.05):
     motion = LeaderMotion(Reference.from_strings(reference))
-    params = vl.Params(gains=list(gains), feedforward=feedforward)
-    loop, state0 = vl.build_loop(spec, motion, params, InitialState(p0))
+    params = vl.VirtualLeaderLaw.Params(gains=list(gains), feedforward=feedforward)
+    loop, state0 = compose(
+        vl.VirtualLeaderLaw, FormationProblem(spec, motion, InitialState(p0)), params
+    )
     return loop, state0, simulate(loop, state0, t1, dt, save_dt=save_dt).to_dataset()
 
 
@@ -180,18 +184,20 @@ def test_random_henneberg_mpf_of_10(seed):
 def test_bad_input():
     spec = FormationSpec(EDGES, SHAPE)
     motion = LeaderMotion(Reference.from_strings(THESIS_REF))
+    law = vl.VirtualLeaderLaw
     with pytest.raises(ValidationError):
-        vl.Params(gains=[-1.0])
+        law.Params(gains=[-1.0])
     with pytest.raises(ValidationError):
-        vl.Params(gain=[1.0])
-    with pytest.raises(FormationError, match=r"^law\.gains: need 1 or 5 gains"):
-        vl.build_loop(spec, motion, vl.Params(gains=[1.0, 2.0]), InitialState(SHAPE))
-    with pytest.raises(FormationError, match=r"^motion\.reference: expected 2 components"):
-        vl.build_loop(
-            spec, LeaderMotion(Reference.from_strings(["t"])), vl.Params(), InitialState(SHAPE)
-        )
+        law.Params(gain=[1.0])
+    with pytest.raises(FormationError, match=r"^law\.gains: need 1 or 5 gains") as err:
+        compose(law, FormationProblem(spec, motion, InitialState(SHAPE)), law.Params(gains=[1, 2]))
+    assert err.value.field == "law.gains"
+    with pytest.raises(FormationError, match=r"^reference\.leader: expected 2 components") as err:
+        one = LeaderMotion(Reference.from_strings(["t"]))
+        compose(law, FormationProblem(spec, one, InitialState(SHAPE)), law.Params())
+    assert err.value.field == "reference.leader"
     with pytest.raises(FormationError, match=r"^position: expected shape \(5, 2\)"):
-        vl.build_loop(spec, motion, vl.Params(), InitialState(SHAPE[:4]))
+        compose(law, FormationProblem(spec, motion, InitialState(SHAPE[:4])), law.Params())
     targets_ = vl.AgentReferences(motion.reference, SHAPE)
     with pytest.raises(FormationError, match=r"^gains\[2\]: must be > 0, got -3"):
         vl.VirtualLeaderLaw(Sensor(5), targets_, [1, -3, 1, 1, 1])

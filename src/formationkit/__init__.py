@@ -16,6 +16,7 @@ from formationkit.errors import (  # noqa: E402
     ScenarioError,
     SimulationError,
 )
+from formationkit.registry import load_plugin, register_law, register_plant  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -25,4 +26,7 @@ __all__ = [
     "ScenarioError",
     "SimulationError",
     "__version__",
+    "load_plugin",
+    "register_law",
+    "register_plant",
 ]

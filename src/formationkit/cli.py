@@ -18,20 +18,54 @@ app = typer.Typer(
     add_completion=False, no_args_is_help=True, help="Formation control after Guler 2015."
 )
 
+PLUGIN_HELP = (
+    "A Python file that registers laws, plants or measurement kinds (repeatable); "
+    "it is imported, so its code runs. Scenario files only name registered parts."
+)
+
+
+def _load_plugins(paths: list[Path]) -> None:
+    """Import each ``--plugin`` file (:func:`formationkit.registry.load_plugin`)."""
+    if paths:
+        from formationkit.registry import load_plugins
+
+        load_plugins(paths)
+
 
 @app.command("list")
-def list_scenarios() -> None:
-    """List the built-in scenarios and the thesis figures they reproduce."""
+def list_scenarios(
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
+) -> None:
+    """List the built-in scenarios, and the registered laws and plants (with --plugin's)."""
+    _load_plugins(plugin)
     from rich.console import Console
     from rich.table import Table
 
+    from formationkit.registry import LAWS, PLANTS
     from formationkit.scenarios import builtin_names, load_scenario, resolve
 
-    table = Table("scenario", "thesis figures", "description")
+    table = Table("scenario", "thesis figures", "description", title="built-in scenarios")
     for name in builtin_names():
         sc = load_scenario(resolve(name)[1], name)
         table.add_row(name, ", ".join(f"Fig. {f}" for f in sc.thesis_figures), sc.description)
-    Console().print(table)
+    console = Console()
+    console.print(table)
+    laws = Table("law", "on", "commands", "default plant", "measures", title="laws")
+    for law in LAWS.classes():
+        laws.add_row(
+            law.name,
+            law.problem.__name__.removesuffix("Problem").lower(),
+            law.input.describe(),
+            law.default_plant,
+            ", ".join(law.measurements),
+        )
+    console.print(laws)
+    plants = Table("plant", "takes", "adapters (defaults)", title="plants")
+    for plant in PLANTS.classes():
+        example = plant.build(plant.Params(), 1, 2)
+        adapters = ", ".join(f"{a.name} {a.Params().model_dump()}" for a in example.adapters())
+        plants.add_row(plant.name, example.input.describe(), adapters)
+    console.print(plants)
 
 
 @app.command()
@@ -39,8 +73,10 @@ def run(
     scenario: str = typer.Argument(..., help="Built-in scenario name or TOML file."),
     out: Path = typer.Option(..., "--out", help="Output folder for result.nc and the figures."),
     set_: list[str] = typer.Option([], "--set", help="Override a field: key=value (TOML value)."),
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
     """Run a scenario; write OUT/result.nc and its figures as PNG."""
+    _load_plugins(plugin)
     from formationkit.runner import run_scenario
 
     result = run_scenario(scenario, out, set_)
@@ -51,8 +87,10 @@ def run(
 @app.command()
 def graph(
     file: str = typer.Argument(..., help="Scenario or formation TOML file, or a built-in name."),
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
     """Report on a formation: roles, DOF, rigidity, persistence, acyclic MPF."""
+    _load_plugins(plugin)
     from rich.console import Console
 
     from formationkit.graphs.report import formation_report
@@ -96,8 +134,13 @@ def compare(
     ),
     transient: float = typer.Option(10.0, "--transient", help="Seconds left out of the errors."),
     tolerance: float = typer.Option(0.05, "--tolerance", help="Shape tolerance for time to shape."),
+    law: list[str] = typer.Option(
+        [], "--law", help="Compare only this registered law (repeatable; default: every one)."
+    ),
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
-    """Run every chapter-3 law on one formation and leader motion; write a table and a figure."""
+    """Run every formation law with comparison parameters on one formation and leader motion."""
+    _load_plugins(plugin)
     from formationkit.analysis.compare import compare_laws, to_csv, to_markdown
     from formationkit.atomic import write_text
     from formationkit.plotting import save_figure
@@ -118,6 +161,7 @@ def compare(
         transient=transient,
         tolerance=tolerance,
         seed=seed,
+        laws=list(law) or None,
         progress=lambda name: typer.echo(f"running {name} on {label}", err=True),
     )
     rows = result.rows
@@ -173,8 +217,10 @@ def sweep(
     scheduler: str = typer.Option(
         "", "--scheduler", help="Address of a Dask distributed scheduler to run the chunks on."
     ),
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
     """Run (or resume) a sweep: OUT/sweep.zarr with one row per run, and OUT/summary.csv."""
+    _load_plugins(plugin)
     import os
 
     from rich.console import Console
@@ -205,8 +251,10 @@ def reproduce(
     only: list[str] = typer.Option(
         [], "--only", help="Run only this built-in scenario (repeatable; no experiments then)."
     ),
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
     """Run every built-in thesis scenario and experiment; write results, index.html, report.md."""
+    _load_plugins(plugin)
     from formationkit.reproduce import reproduce_all
     from formationkit.scenarios import builtin_names
 
@@ -223,8 +271,10 @@ def reproduce(
 @app.command()
 def report(
     results: Path = typer.Argument(..., help="A results folder (of reproduce, or of runs)."),
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
     """Write RESULTS/index.html and RESULTS/report.md from the results already in the folder."""
+    _load_plugins(plugin)
     from formationkit.report import write_report
 
     typer.echo(str(write_report(results)))
@@ -239,8 +289,10 @@ def animate(
     trail: float | None = typer.Option(
         None, "--trail", help="Seconds of path behind each agent (default: a quarter of the run)."
     ),
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
     """Animate a result: the agents, their trails, the formation graph, leader and targets."""
+    _load_plugins(plugin)
     from formationkit.plotting.animate import animate as write_animation
     from formationkit.sim.trajectory import load_dataset
 
@@ -262,8 +314,10 @@ def animate(
 @app.command()
 def show(
     result: Path = typer.Argument(..., help="A result file (result.nc), or its folder."),
+    plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
     """Print a result: the run, its dimensions, variables with units, claims, final errors."""
+    _load_plugins(plugin)
     from rich.console import Console
 
     from formationkit.show import load_result, show_result

@@ -9,7 +9,22 @@ from __future__ import annotations
 
 
 class FormationError(ValueError):
-    """Base class of every formationkit input or run error."""
+    """Base class of every formationkit input or run error.
+
+    Parameters
+    ----------
+    message:
+        What is wrong, naming the value.
+    field:
+        Dotted path of the offending field as a scenario file spells it
+        (``"law.gains[2]"``), if known; the message then reads ``"field: message"``.
+        Callers read it from :attr:`field`, never from the message.
+    """
+
+    def __init__(self, message: str = "", *, field: str | None = None):
+        self.field = field
+        self.detail = message
+        super().__init__(f"{field}: {message}" if field else message)
 
 
 class GraphError(FormationError):
@@ -38,7 +53,7 @@ class ScenarioError(FormationError):
             prefix += f"{source}: "
         if field:
             prefix += f"{field}: "
-        super().__init__(prefix + message)
+        ValueError.__init__(self, prefix + message)
 
 
 class SimulationError(FormationError):

@@ -30,7 +30,7 @@ Reads = tuple[tuple[str, "tuple[int, ...] | None"], ...]
 """A normalised reading plan: (kind, sorted rows read or ``None`` for every row), in kind order."""
 
 
-def _rows_of(array, index: np.ndarray):
+def rows_of(array, index: np.ndarray):
     """``array[index]`` for a static integer index: a slice when it is a contiguous run."""
     if index.ndim == 0:
         return array[int(index)]
@@ -71,7 +71,7 @@ class Measurements(eqx.Module):
         (row ``a M + i``, zero-based), NaN where the sample was dropped.
 
     When the law declares that it reads only some rows of a kind
-    (:meth:`formationkit.sim.Law.reads`), only those rows are measured: they
+    (:meth:`formationkit.control.Law.reads`), only those rows are measured: they
     are read with :meth:`take`, and the whole-array attribute of that kind
     refuses (it would not hold the sensor's layout).
     """
@@ -112,7 +112,7 @@ class Measurements(eqx.Module):
         for own kinds: a static int or integer array of any shape (a scalar
         gives one row). Raises FormationError at trace time for a kind that is
         not measured or a row the law did not declare in
-        :meth:`formationkit.sim.Law.reads`.
+        :meth:`formationkit.control.Law.reads`.
         """
         value = self.values.get(kind)
         if value is None:
@@ -128,4 +128,4 @@ class Measurements(eqx.Module):
                     f"the law's reads() (declared rows: {list(kept)[:10]}...)"
                 )
             idx = np.vectorize(position.__getitem__, otypes=[np.int64])(idx) if idx.size else idx
-        return _rows_of(value, idx)
+        return rows_of(value, idx)

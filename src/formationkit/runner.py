@@ -9,12 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from formationkit.scenarios import load_scenario, resolve
 from formationkit.scenarios.build import build
 from formationkit.sim import estimating_agents, save_dataset, simulate
-from formationkit.sim.variables import annotate, plant_units
 
 
 @dataclass
@@ -26,42 +23,23 @@ class RunResult:
     files: list[Path] = field(default_factory=list)
 
 
-def with_true_parameters(ds, plant):
-    """``ds`` with ``theta_star`` = [alpha_i(t), beta_i] of the Brunovsky ``plant`` (4.22).
-
-    Also ``parameter_error`` = max over entries of abs(theta_hat - theta_star) per
-    agent and time: the quantity Lemma 4.3.1 (iv) sends to zero under persistent
-    excitation. The truth comes from the plant, never from the law.
-    """
-    import jax
-
-    times = ds["time"].values
-    alpha = np.asarray(jax.vmap(plant.alpha)(jax.numpy.asarray(times)))  # (T, N, m)
-    beta = np.broadcast_to(np.asarray(plant.beta), (times.size, *np.shape(plant.beta)))
-    theta_star = np.concatenate([alpha[..., None], beta], axis=-1)
-    dims = ds["theta_hat"].dims
-    ds = ds.assign(theta_star=(dims, theta_star))
-    error = np.abs(ds["theta_hat"].values - theta_star).max(axis=(-2, -1))
-    return ds.assign(parameter_error=(dims[:2], error))
-
-
 def with_derived(ds, loop):
-    """``ds`` with what a run adds after the simulation, all with units (:func:`annotate`).
+    """``ds`` with what a run adds after the simulation, each with its units.
 
-    The smallest ``|det beta_hat|`` (attribute), ``theta_star`` and ``parameter_error``
-    (:func:`with_true_parameters`) and the stations' truth
+    The smallest ``|det beta_hat|`` (attribute), what only the plant knows
+    (:meth:`formationkit.dynamics.Plant.derived`: chapter 4's ``theta_star`` and
+    ``parameter_error``) and the stations' truth
     (:func:`formationkit.analysis.stations.with_station_truth`), where the loop has them.
     """
     if "det_beta_hat" in ds:  # Remark 4.3.2: the projection keeps beta_hat nonsingular
         det = estimating_agents(ds)["det_beta_hat"]
         ds.attrs["min_abs_det_beta_hat"] = float(abs(det).min())
-    if "theta_hat" in ds and hasattr(loop.plant, "alpha"):
-        ds = with_true_parameters(ds, loop.plant)
-    if getattr(loop.sensor, "stations", None) is not None:
+    ds = loop.plant.derived(ds)
+    if loop.sensor.stations is not None:
         from formationkit.analysis.stations import with_station_truth
 
         ds = with_station_truth(ds, loop)
-    return annotate(ds, plant_units(loop.plant))
+    return ds
 
 
 def run_scenario(
@@ -81,7 +59,8 @@ def run_scenario(
         result.files.append(save_dataset(ds, out / "result.nc"))
         from formationkit.plotting import FIGURES, save_figure
 
-        for name in scenario.outputs.figures:
+        figures = scenario.outputs.figures
+        for name in built.loop.law.figures if figures is None else figures:
             fig = FIGURES[name](ds)
             result.files.append(save_figure(fig, out / f"{name}.png"))
     return result

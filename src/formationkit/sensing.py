@@ -28,8 +28,9 @@ from formationkit.measurements import (  # noqa: F401  (re-exported: laws import
     STATION_KINDS,
     Measurements,
     Reads,
-    _rows_of,
+    rows_of,
 )
+from formationkit.noise import dropout_levels, standard_normals
 
 
 def _edge_tuple(edges: Iterable, n_agents: int) -> tuple[tuple[int, int], ...]:
@@ -68,8 +69,11 @@ class Sensor(eqx.Module):
         N.
     edges:
         Sensing edges ``(i, j)``, agents numbered 1..N: agent i measures agent j.
+    kinds:
+        The measurement kinds to produce (names of :data:`KINDS`), as a law declares
+        them; when given, the flags below are ignored.
     own_position, own_velocity, relative_position, distance, neighbour_velocity:
-        Which measurements to produce.
+        Which measurements to produce (when ``kinds`` is not given).
     noise:
         Standard deviation of the Gaussian noise on each measurement kind, keyed
         by the names above (missing keys and zeros mean noise-free). Only the
@@ -103,6 +107,7 @@ class Sensor(eqx.Module):
         n_agents: int,
         edges: Iterable = (),
         *,
+        kinds=None,
         own_position: bool = True,
         own_velocity: bool = False,
         relative_position: bool = True,
@@ -116,6 +121,26 @@ class Sensor(eqx.Module):
     ):
         self.n_agents = int(n_agents)
         self.edges = _edge_tuple(edges, self.n_agents)
+        if kinds is not None:  # what a law declares it measures (the scenario's sensor)
+            kinds = tuple(kinds)
+            unknown = sorted(set(kinds) - set(self.KINDS))
+            if unknown:
+                raise FormationError(
+                    f"unknown measurement {unknown[0]!r}, expected one of {self.KINDS}",
+                    field="law.measurements",
+                )
+            own_position, own_velocity, relative_position, distance, neighbour_velocity = (
+                k in kinds
+                for k in (
+                    "own_position",
+                    "own_velocity",
+                    "relative_position",
+                    "distance",
+                    "neighbour_velocity",
+                )
+            )
+            station_range = "station_range" in kinds
+            station_range_slope = "station_range_slope" in kinds
         flags = dict(
             own_position=own_position,
             own_velocity=own_velocity,
@@ -152,7 +177,7 @@ class Sensor(eqx.Module):
         self.noise_std = {
             k: jnp.asarray(float(noise[k])) for k in self.kinds if float(noise.get(k, 0.0)) > 0
         }
-        self.dropout_level = _dropout_levels(dropout, self.kinds)
+        self.dropout_level = dropout_levels(dropout, self.kinds)
 
     @property
     def source(self) -> np.ndarray:
@@ -193,7 +218,7 @@ class Sensor(eqx.Module):
         return len(self.edges)
 
     def plan(self, reads: dict | None = None) -> Reads:
-        """Normalise a law's declared reads (:meth:`formationkit.sim.Law.reads`) for this sensor.
+        """Normalise a law's declared reads (:meth:`formationkit.control.Law.reads`).
 
         ``reads`` maps kinds to the rows read (sensing-edge positions, or
         zero-based agents for own kinds; ``None``: every row); kinds left out
@@ -319,17 +344,17 @@ class Sensor(eqx.Module):
                 else:
                     value = self.stations.range_slopes(t, position, _heading(x))
                 value = value.reshape(-1)
-                out[kind] = value if index is None else _rows_of(value, index)
+                out[kind] = value if index is None else rows_of(value, index)
                 continue
             if kind in AGENT_KINDS:
                 value = position if kind == "own_position" else _require(velocity, kind)
-                out[kind] = value if index is None else _rows_of(value, index)
+                out[kind] = value if index is None else rows_of(value, index)
                 continue
             s, d = (src, dst) if index is None else (src[index], dst[index])
             if kind == "neighbour_velocity":
-                out[kind] = _rows_of(_require(velocity, kind), d)
+                out[kind] = rows_of(_require(velocity, kind), d)
                 continue
-            relative = _rows_of(position, s) - _rows_of(position, d)  # r_ij = p_i - p_j
+            relative = rows_of(position, s) - rows_of(position, d)  # r_ij = p_i - p_j
             if kind == "relative_position":
                 out[kind] = relative
             else:
@@ -354,61 +379,9 @@ class Sensor(eqx.Module):
         return self.observe(t, x, noise, plan)
 
 
-_LOW = np.nextafter(np.float32(-1.0), np.float32(0.0))
-
-
-def standard_normals(key, steps, size: int):
-    """``size`` float32 standard normals for each step of ``steps``: ``(*steps.shape, size)``.
-
-    Counter-based: the Threefry-2x32 hash (Salmon et al. 2011; JAX's own) of
-    ``key`` with the 64-bit counters ``(k, j)`` gives two uniform words per
-    counter, turned into normals by the inverse error function as
-    :func:`jax.random.normal` does. ``key`` is a legacy uint32[2] key
-    (:func:`jax.random.PRNGKey`) or a typed threefry key.
-    """
-    from jax.extend.random import threefry_2x32
-
-    if size == 0:
-        return jnp.zeros((*jnp.shape(steps), 0), jnp.float32)
-    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
-        key = jax.random.key_data(key)
-    steps = jnp.asarray(steps).astype(jnp.uint32)
-    pairs = (size + 1) // 2
-    hi = jnp.broadcast_to(steps[..., None], (*steps.shape, pairs))
-    lo = jnp.broadcast_to(jnp.arange(pairs, dtype=jnp.uint32), hi.shape)
-    words = threefry_2x32(key, jnp.concatenate([hi.ravel(), lo.ravel()]))
-    bits = jnp.concatenate(
-        [words[: hi.size].reshape(hi.shape), words[hi.size :].reshape(hi.shape)], axis=-1
-    )[..., :size]
-    unit = jax.lax.bitcast_convert_type((bits >> 9) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
-    u = jnp.maximum(_LOW, unit * (1.0 - _LOW) + _LOW)  # uniform on (-1, 1)
-    return np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(u)
-
-
-def _dropout_levels(dropout, kinds) -> dict:
-    """Kind -> ``Phi^-1(p)`` for the kinds with a dropout probability ``p > 0``."""
-    from statistics import NormalDist
-
-    levels = {}
-    for name, p in dict(dropout or {}).items():
-        if name not in STATION_KINDS:
-            raise FormationError(f"dropout.{name}: dropouts are modelled for {STATION_KINDS} only")
-        try:
-            ok = np.ndim(p) == 0 and bool(0 <= float(p) < 1)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise FormationError(f"dropout.{name}: must be a probability in [0, 1), got {p!r}")
-        if name not in kinds:
-            raise FormationError(f"dropout.{name}: the sensor does not measure {name}")
-        if float(p) > 0:
-            levels[name] = jnp.asarray(NormalDist().inv_cdf(float(p)))
-    return levels
-
-
 def _require(value, name):
     if value is None:
-        raise FormationError(f"{name}: the plant has no velocity state to measure")
+        raise FormationError("the plant has no velocity state to measure", field=name)
     return value
 
 

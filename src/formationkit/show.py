@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from formationkit.errors import FormationError, ScenarioError
-from formationkit.sim.variables import ERRORS, TIME, describe
+from formationkit.variables import TIME
 
 MAX_LABELS = 12
 """Dimensions with more labels show the first and last few."""
@@ -151,16 +151,15 @@ class VariableRow:
 def variable_rows(ds) -> list[VariableRow]:
     """Every data variable with the ``units`` and ``long_name`` of the file.
 
-    A variable without them (a result of an older formationkit) gets formationkit's
-    table's (:func:`formationkit.sim.variables.describe`), marked ``from_file=False``.
+    A variable without them (a result written without its parts' declarations) shows
+    empty units and description, marked ``from_file=False``.
     """
     rows = []
     for name in ds.data_vars:
         attrs = ds[name].attrs
-        entry = describe(str(name)) or ("", "")
         has = "units" in attrs
-        units = str(attrs["units"]) if has else entry[0]
-        description = str(attrs.get("long_name", entry[1]))
+        units = str(attrs["units"]) if has else ""
+        description = str(attrs.get("long_name", ""))
         rows.append(VariableRow(str(name), tuple(map(str, ds[name].dims)), units, description, has))
     return rows
 
@@ -198,13 +197,13 @@ def final_errors(ds) -> list[tuple[str, float, str, tuple[str, ...]]]:
     """``(name, value, units, dims)`` per error-like variable present: max abs over the
     non-time dims at the last record (NaN entries skipped)."""
     rows = []
-    for name in ERRORS:
-        if name not in ds.data_vars or "time" not in ds[name].dims:
-            continue
+    for name in ds.data_vars:
         da = ds[name]
+        if da.attrs.get("kind") != "error" or "time" not in da.dims:
+            continue
         last = np.abs(np.asarray(da.isel(time=-1).values, dtype=float))
         value = float(np.nanmax(last)) if np.any(~np.isnan(last)) else float("nan")
-        units = str(da.attrs.get("units", (describe(name) or ("", ""))[0]))
+        units = str(da.attrs.get("units", ""))
         dims = tuple(str(d) for d in da.dims if d != "time")
         rows.append((name, value, units, dims))
     return rows

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.analysis.claims import Claim, _scenario, below_from
+from formationkit.analysis.claims_base import Claim, below_from, scenario_of
 
 
 def _projection(ds, params) -> tuple[bool, float]:
@@ -35,7 +35,7 @@ def _projection_claim(name, ds, params) -> Claim:
 
 
 def fig42(ds, transient: float) -> list[Claim]:
-    _, params = _scenario(ds)
+    _, params = scenario_of(ds)
     t = ds["time"].values
     track = ds["tracking_error"].values.max(axis=1)
     pred = np.abs(ds["prediction_error"].values).max(axis=(1, 2))
@@ -68,7 +68,7 @@ def fig42(ds, transient: float) -> list[Claim]:
 
 
 def ch4_pe(ds, transient: float) -> list[Claim]:
-    _, params = _scenario(ds)
+    _, params = scenario_of(ds)
     t = ds["time"].values
     track = ds["tracking_error"].values.max(axis=1)
     theta_err = ds["parameter_error"].values.max(axis=1)
@@ -97,7 +97,7 @@ def ch4_pe(ds, transient: float) -> list[Claim]:
 
 
 def fig45(ds, transient: float) -> list[Claim]:
-    _, params = _scenario(ds)
+    _, params = scenario_of(ds)
     t = ds["time"].values
     v_err = ds["velocity_error"].values[:, 1:].max(axis=1)  # followers' norm(v_i - v_1)
     d_err = np.abs(ds["distance_error"].values).max(axis=1)
@@ -122,3 +122,6 @@ def fig45(ds, transient: float) -> list[Claim]:
         ),
         _projection_claim("fig4.5", ds, params),
     ]
+
+
+CLAIMS_CH4 = {"fig4.2": fig42, "fig4.5": fig45, "ch4-pe": ch4_pe}

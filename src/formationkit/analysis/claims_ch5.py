@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.analysis.claims import Claim, _scenario, settle_time
+from formationkit.analysis.claims_base import Claim, scenario_of, settle_time
 
 LEVEL = 0.05
 """The level of the convergence time (m), the one the sweep's settling times use."""
@@ -147,7 +147,7 @@ def _noise(name, ds, sd: float) -> Claim:
 
 def _case_claims(name: str):
     def check(ds, transient: float) -> list[Claim]:
-        sc, params = _scenario(ds)
+        sc, params = scenario_of(ds)
         sd = float(sc.sensing.noise.station_range)
         claims = [] if sd > 0 else _convergence(name, ds)
         if sd > 0:

@@ -11,7 +11,7 @@ import tomllib
 
 import numpy as np
 
-from formationkit.analysis.claims import Claim
+from formationkit.analysis.claims_base import Claim
 from formationkit.control.range_capture import claim_6_11, theta_epsilon
 
 THESIS_CAPTURE_TIME = 22.0

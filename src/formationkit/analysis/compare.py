@@ -1,6 +1,6 @@
 """Every chapter-3 law on one formation and one leader motion, side by side.
 
-``compare_laws`` builds each applicable law of :data:`formationkit.control.LAWS`
+``compare_laws`` builds each applicable law of :data:`formationkit.registry.LAWS`
 on the same :class:`~formationkit.control.setup.FormationSpec`, the same
 straight-line leader motion and the same perturbed start, runs it and measures:
 
@@ -10,9 +10,13 @@ straight-line leader motion and the same perturbed start, runs it and measures:
 * peak speed: max over agents and time of ||v_i||;
 * time to shape: the first record time after which max |d_ij - d_ij*| stays <= the tolerance.
 
-Laws that cannot apply (the speed-profile laws (3.35)-(3.39) are two-agent
-laws) are listed with the reason. The thesis gives no common gains; the
-defaults of :func:`default_params` are formationkit's choice, stated there.
+Every registered formation law that declares comparison parameters
+(:meth:`formationkit.control.Law.compare_params`) is run; a law that cannot apply
+(the speed-profile laws (3.35)-(3.39) are two-agent laws, the hierarchical law is
+planar) is listed with the reason its build gave, and a law without comparison
+parameters (the adaptive laws of chapter 4, which need uncertain agents) with that
+reason. The thesis gives no common gains; each law's ``compare_params`` are
+formationkit's choice, stated there.
 """
 
 from __future__ import annotations
@@ -70,25 +74,6 @@ def straight_line(start, velocity):
 
     parts = [f"{float(a)!r} + {float(b)!r}*t" for a, b in zip(start, velocity, strict=True)]
     return Reference.from_strings(parts, field="velocity")
-
-
-def default_params(name: str, n: int, speed: float) -> dict:
-    """Common-ground parameters of each law for the comparison (formationkit's choice).
-
-    Proportional laws use gain 2 /s for every agent; sliding mode alpha = 1,
-    beta = 3 (above the leader's speed per axis, the sliding condition);
-    hierarchical: the leader at the reference's speed, followers twice as fast
-    (they must outrun the leader to close up), eps_f = 0.05; CFSFC its (3.5) gains.
-    """
-    table = {
-        "virtual_leader": {"gains": [2.0], "feedforward": True},
-        "regulation": {"gains": [2.0] * n},
-        "sliding_mode": {"alpha": 1.0, "beta": 3.0},
-        "hierarchical": {"speeds": [speed] + [2.0 * speed] * (n - 1), "eps_f": 0.05},
-        "cfsfc": {},
-        "speed_profile": {},
-    }
-    return dict(table.get(name, {}))
 
 
 def perturbed_start(spec, leader_position, perturbation: float, seed: int) -> np.ndarray:
@@ -149,8 +134,10 @@ def compare_laws(
     The leader's reference is the straight line p_1*(t) = p_1(0) + velocity t;
     go-to laws head for p_1*(duration).
     """
-    from formationkit.control import LAWS
+    from formationkit.control.problems import FormationProblem
     from formationkit.control.setup import InitialState, LeaderMotion
+    from formationkit.registry import LAWS
+    from formationkit.scenarios.build import compose
     from formationkit.sim import simulate
 
     velocity = np.asarray(velocity, dtype=float)
@@ -160,41 +147,33 @@ def compare_laws(
         )
     for name, value in (("tolerance", tolerance), ("perturbation", perturbation + 1e-300)):
         if not (np.isfinite(value) and value > 0):
-            raise FormationError(f"{name}: must be > 0, got {value}")
+            raise FormationError(f"must be > 0, got {value}", field=name)
     roles = spec.roles()
     start = spec.shape[roles.leader - 1]
     reference = straight_line(start, velocity)
     motion = LeaderMotion(reference, np.asarray(reference(duration)))
     p0 = perturbed_start(spec, start, perturbation, seed)
+    problem = FormationProblem(spec, motion, InitialState(p0))
     speed = float(np.linalg.norm(velocity))
     rows, datasets = [], {}
-    for name in laws or list(LAWS):
-        module = LAWS[name]
-        if getattr(module, "NEEDS", "formation") != "formation":
+    for law in [LAWS.get(name) for name in laws] if laws else LAWS.classes():
+        name, plant = law.name, law.default_plant
+        if law.problem is not FormationProblem:
             if laws:  # asked for by name: say why it is not compared
-                rows.append(CompareRow(name, module.PLANT, spec.n, note="not a formation law"))
+                rows.append(CompareRow(name, plant, spec.n, note="not a formation law"))
             continue
-        if name == "speed_profile" and spec.n != 2:
-            rows.append(CompareRow(name, module.PLANT, spec.n, note="two-agent law (3.35)-(3.39)"))
-            continue
-        if module.PLANT == "brunovsky":
+        values = law.compare_params(spec.n, speed)
+        if values is None:
             rows.append(
                 CompareRow(
-                    name, module.PLANT, spec.n, note="needs uncertain Brunovsky agents (ch. 4)"
+                    name, plant, spec.n, note=f"declares no comparison parameters ({plant} agents)"
                 )
             )
             continue
-        if name == "hierarchical" and spec.dim != 2:
-            rows.append(CompareRow(name, module.PLANT, spec.n, note="planar law (circle targets)"))
-            continue
-        params = module.Params.model_validate(default_params(name, spec.n, speed))
-        initial = InitialState(
-            p0, np.zeros_like(p0) if module.PLANT == "double_integrator" else None
-        )
         try:
-            loop, state0 = module.build_loop(spec, motion, params, initial)
+            loop, state0 = compose(law, problem, values)
         except FormationError as err:
-            rows.append(CompareRow(name, module.PLANT, spec.n, note=f"left out: {err}"))
+            rows.append(CompareRow(name, plant, spec.n, note=f"left out: {err}"))
             continue
         if progress:
             progress(name)
@@ -202,7 +181,7 @@ def compare_laws(
         ds = simulate(loop, state0, duration, dt, save_dt=save_dt, seed=seed).to_dataset()
         wall = time.perf_counter() - tic
         metrics = measure(ds, roles.leader, reference, transient, tolerance)
-        rows.append(CompareRow(name, module.PLANT, spec.n, wall_time=wall, **metrics))
+        rows.append(CompareRow(name, plant, spec.n, wall_time=wall, **metrics))
         datasets[name] = ds
     return Comparison(rows, datasets, roles.leader, reference)
 

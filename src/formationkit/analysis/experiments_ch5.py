@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formationkit.analysis.claims import Claim
+from formationkit.analysis.claims_base import Claim
 
 STATIONS = [[2.0, 0.0], [10.0, 0.0], [6.0, 6.0]]
 """The stations of Cases 1-5."""

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formationkit.analysis.claims import Claim
+from formationkit.analysis.claims_base import Claim
 from formationkit.analysis.claims_ch6 import THESIS_CAPTURE_TIME
 
 GAMMA, EPS_THETA = 3.0, 0.1

@@ -31,9 +31,9 @@ def _vec(x, field: str, dim: int | None = None) -> np.ndarray:
     v = np.asarray(x, dtype=float)
     if v.ndim != 1 or v.shape[0] not in (2, 3) or (dim is not None and v.shape[0] != dim):
         want = f"({dim},)" if dim else "(2,) or (3,)"
-        raise FormationError(f"{field}: expected shape {want}, got {v.shape}")
+        raise FormationError(f"expected shape {want}, got {v.shape}", field=field)
     if not np.all(np.isfinite(v)):
-        raise FormationError(f"{field}: must be finite, got {v}")
+        raise FormationError(f"must be finite, got {v}", field=field)
     return v
 
 

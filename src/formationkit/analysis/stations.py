@@ -10,6 +10,50 @@ from __future__ import annotations
 
 import numpy as np
 
+from formationkit.variables import Variable, annotate
+
+STATION_TRUTH = {
+    "station_position": Variable(
+        ("station", "axis"), "m", "true station positions p_i, p_N (from the run, never the law)"
+    ),
+    "target": Variable(
+        ("agent", "axis"), "m", "target point p_A* (5.8), drifting with the stations (Remark 5.1.1)"
+    ),
+    "generator_error": Variable(
+        ("agent",), "m", "generator error ||p_A - p_hat_A|| of (5.33)-(5.34)", error=True
+    ),
+    "e_error": Variable(
+        ("agent", "pair"),
+        "m",
+        "estimation error ||e_i - e_hat_i|| = ||e_tilde_i|| of (5.29)",
+        error=True,
+    ),
+    "p_N_error": Variable(
+        ("agent",), "m", "estimation error ||p_N - p_hat_N|| = ||p_tilde_N|| of (5.30)", error=True
+    ),
+    "station_error": Variable(
+        ("agent", "station"),
+        "m",
+        "station estimation error ||p_i - p_hat_i|| of (5.14)",
+        error=True,
+    ),
+    "delta": Variable(
+        ("agent", "station"),
+        "m^2",
+        "filter errors delta_i = theta_i^T phi - z_i of (5.27)-(5.28)",
+        error=True,
+    ),
+    "station_angle": Variable(
+        ("agent", "station"),
+        "rad",
+        "angle theta_hi from p_i - p_A to the heading (6.3)-(6.4), (6.17)",
+    ),
+    "station_range_rate": Variable(
+        ("agent", "station"), "m/s", "true range rate d_i' = -v cos(theta_hi) of (6.3)"
+    ),
+}
+"""What :func:`with_station_truth` adds to a result."""
+
 
 def with_station_truth(ds, loop):
     """``ds`` with the stations' and targets' positions and what only the run knows.
@@ -35,14 +79,14 @@ def with_station_truth(ds, loop):
         station_position=(("time", "station", "axis"), stations),
         target=(("time", "agent", "axis"), targets),
     )
-    if hasattr(loop.law, "localiser"):
+    if "p_hat_A" in ds:  # a chapter-5 law's estimates, to compare with the truth
         out = _localisation_errors(out, loop, stations)
     if "heading" in ds:
         out = _bearings(out, stations)
     out = out.assign_coords(station=np.arange(1, stations.shape[1] + 1))
     if "pair" in out.dims:
         out = out.assign_coords(pair=np.arange(1, stations.shape[1]))
-    return out
+    return annotate(out, STATION_TRUTH, names=[k for k in STATION_TRUTH if k in out])
 
 
 def _bearings(ds, stations):

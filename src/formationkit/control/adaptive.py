@@ -25,19 +25,22 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from formationkit.control.law import Law, Tracking
+from formationkit.control.problems import FormationProblem
+from formationkit.control.setup import fields_renamed
+from formationkit.dynamics.plant import ANY_DERIVATIVE
 from formationkit.errors import FormationError
-from formationkit.estimation.adaptation import ParameterEstimator
+from formationkit.estimation.adaptation import ESTIMATOR_VARIABLES, ParameterEstimator
 from formationkit.estimation.least_squares import LeastSquares
 from formationkit.estimation.observer import TrackingObserver
-from formationkit.sensing import Measurements, Sensor
-from formationkit.sim.system import Law
+from formationkit.measurements import Measurements
 
 
 class AdaptiveLaw(Law):
-    """A certainty-equivalence law of chapter 4 built on a per-agent :class:`ParameterEstimator`.
+    """Abstract base of chapter 4's certainty-equivalence laws (4.6) on a ParameterEstimator.
 
-    After each step it applies the estimator's covariance resetting and projection
-    (4.9)-(4.10); it jumps (``has_reset``) unless resetting is off.
+    Each agent runs its own estimator; after each step the law applies its covariance
+    resetting and projection (4.9)-(4.10), a jump (``has_reset``) unless resetting is off.
     """
 
     adaptation: ParameterEstimator
@@ -50,100 +53,6 @@ class AdaptiveLaw(Law):
     def reset(self, t, y, z):
         return self.adaptation.reset(z)  # covariance resetting (4.9), projection (4.10)
 
-
-class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
-    """Adaptive virtual-leader law of section 4.4.1: (4.6), (4.8)-(4.11), (4.15), (4.19) per agent.
-
-    Internal state per agent: ``theta_hat`` ``(N, m, m+1)`` (row j =
-    ``[alpha_hat_j, beta_hat_j^T]``), ``P`` ``(N, m+1, m+1)``, the filter states
-    of p (``(N, m, r)``) and of ``[1, u^T]`` (``(N, m+1, r)``), and the observer
-    state ``E_hat`` ``(N, m, r)``. Agent i reads only ``own_position[i]`` and t.
-
-    Parameters
-    ----------
-    sensor:
-        Must provide ``own_position``.
-    references:
-        ``t -> (N, m)`` desired positions p_i*(t), with ``derivative(t, k)``
-        (e.g. :func:`formationkit.references.stack` of virtual-leader references).
-    order:
-        Relative degree r of the agents (4.22).
-    observer:
-        The :class:`~formationkit.estimation.observer.TrackingObserver` (c, h).
-    estimator:
-        The :class:`~formationkit.estimation.least_squares.LeastSquares` (mu, P0, projection).
-    filter_bandwidth:
-        lambda_filt of (4.8).
-    theta_hat0:
-        ``(N, m, m+1)`` initial estimates (checked: inside the projection set, nonsingular).
-    """
-
-    references: object
-    observer: TrackingObserver
-    order: int = eqx.field(static=True)
-
-    def __init__(
-        self,
-        sensor: Sensor,
-        references,
-        order: int,
-        observer,
-        estimator,
-        filter_bandwidth,
-        theta_hat0,
-    ):
-        if "own_position" not in sensor.kinds:
-            raise FormationError("sensor: the adaptive law needs own_position")
-        if observer.order != order:
-            raise FormationError(f"observer: order {observer.order} does not match r = {order}")
-        self.n_agents = sensor.n_agents
-        self.references = references
-        self.order = int(order)
-        self.observer = observer
-        self.adaptation = ParameterEstimator(
-            self.n_agents, order, estimator, filter_bandwidth, theta_hat0
-        )
-
-    def reads(self):
-        """Every agent's own position, nothing along the edges."""
-        return {"own_position": None}
-
-    def init(self, y0: Measurements):
-        p0 = y0.own_position
-        n, m = p0.shape
-        e0 = p0 - self.references(0.0)
-        E_hat0 = jnp.zeros((n, m, self.order)).at[..., 0].set(e0)  # observer starts on e(0)
-        return {**self.adaptation.init(p0), "E_hat": E_hat0}
-
-    def _derivatives(self, t):
-        return self.references.derivative(t, self.order)  # p_i*^(r), (N, m)
-
-    def _nu(self, t, z):
-        return self.observer.nu(z["E_hat"], self._derivatives(t))  # eq. (4.15)
-
-    def command(self, t, y, z):
-        return self.adaptation.control(z, self._nu(t, z))  # eq. (4.6)
-
-    def rate(self, t, y, z):
-        u = self.command(t, y, z)
-        nu = self._nu(t, z)
-        p = y.own_position
-        e = p - self.references(t)
-        return {
-            **self.adaptation.rate(z, p, u),
-            "E_hat": self.observer.rate(z["E_hat"], e, nu, self._derivatives(t)),  # eq. (4.19)
-        }
-
-    def record(self, t, y, z):
-        return self.adaptation.record(z, y.own_position)
-
-    def record_dims(self):
-        return self.adaptation.record_dims()
-
-
-PLANT = "brunovsky"
-PLANT_FROM_SCENARIO = True
-"""build_loop takes the scenario's [plant] table: the true alpha_i(t), beta_i and order r (4.22)."""
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -172,7 +81,7 @@ class EstimatorParams(BaseModel):
     M2: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]]
 
 
-class Params(EstimatorParams):
+class AdaptiveVirtualLeaderParams(EstimatorParams):
     """Design values of the adaptive virtual-leader law (section 4.4.1); the thesis gives c only.
 
     ``c``: [c_0, ..., c_{r-1}] of (4.15) (section 4.5: c0 = 25, c1 = 15); the observer
@@ -186,41 +95,66 @@ class Params(EstimatorParams):
     offsets: list[list[Finite]] | None = None
 
 
-PLANT_FIELDS = {"alpha": "plant.alpha", "beta": "plant.beta", "order": "plant.order"}
-"""Scenario names of the Brunovsky plant's fields, for its error messages."""
+def true_input_gain(plant) -> np.ndarray:
+    """The plant's true beta_i of (4.22), ``(N, m, m)``: only its diagonal signs are used.
+
+    FormationError on ``plant.model`` for a plant that declares no input gain.
+    """
+    beta = plant.input_gain()
+    if beta is None:
+        raise FormationError(
+            f"plant {plant.name!r} declares no input gain beta, whose diagonal signs the "
+            "estimator must know (Assumption 4.2.1)",
+            field="plant.model",
+        )
+    n, m = plant.n_agents, plant.dim
+    return np.broadcast_to(np.asarray(beta, dtype=float), (n, m, m))
 
 
-def estimator_from_params(params: EstimatorParams, beta) -> tuple[LeastSquares, np.ndarray]:
+def estimator_from_params(params: EstimatorParams, beta, agents) -> tuple[LeastSquares, np.ndarray]:
     """The least squares (4.9)-(4.11) with the set S (4.10) and ``[alpha_hat0, beta_hat0]``.
 
-    ``beta`` is the plant's
-    true beta, whose diagonal signs S must share (Assumption 4.2.1: they are
-    known). Returns the estimator and the ``(m, m+1)`` initial row block.
+    ``beta`` is the plant's true beta, ``(N, m, m)``; ``agents`` (0-based) are those
+    whose input (4.6) applies the estimates: the diagonal signs of their beta must be
+    those of ``beta_hat0``, which S takes (Assumption 4.2.1: they are known). Returns the
+    estimator and the ``(m, m+1)`` initial row block.
 
     Raises
     ------
     FormationError
-        Naming the scenario field: ``law.beta_hat0`` of the wrong shape, with a
-        zero diagonal entry or one whose sign differs from beta's, outside S or
-        singular; ``law.M1``/``law.M2`` bounds that contradict each other.
+        On its scenario field: ``law.beta_hat0`` of the wrong shape, with a zero
+        diagonal entry, outside S or singular; ``plant.beta`` with a diagonal sign
+        other than ``beta_hat0``'s for one of ``agents``; ``law.M1``/``law.M2`` bounds
+        that contradict each other.
     """
-    from formationkit.control.setup import fields_renamed
     from formationkit.estimation.projection import BetaRowSet
 
     beta = np.asarray(beta, float)
-    m = beta.shape[0]
+    m = beta.shape[-1]
     rows = params.beta_hat0
     if len(rows) != m or any(len(row) != m for row in rows) or len(params.alpha_hat0) != m:
-        raise FormationError(f"law.beta_hat0: need an ({m}, {m}) matrix and {m} alpha_hat0 entries")
+        raise FormationError(
+            f"need an ({m}, {m}) matrix and {m} alpha_hat0 entries", field="law.beta_hat0"
+        )
     beta_hat0 = np.asarray(rows, float)
     signs = np.sign(np.diag(beta_hat0))
-    wrong = np.flatnonzero(signs != np.sign(np.diag(beta)))
-    if wrong.size:
-        j = int(wrong[0])
+    if np.any(signs == 0):
+        j = int(np.flatnonzero(signs == 0)[0])
         raise FormationError(
-            f"law.beta_hat0: diagonal entry [{j + 1}, {j + 1}] = {beta_hat0[j, j]:g} must have "
-            f"the known sign of plant.beta[{j + 1}, {j + 1}] = {beta[j, j]:g} (Assumption 4.2.1)"
+            f"diagonal entry [{j + 1}, {j + 1}] = 0 must be nonzero, with the known sign of "
+            "beta's (Assumption 4.2.1)",
+            field="law.beta_hat0",
         )
+    for a in agents:
+        wrong = np.flatnonzero(np.sign(np.diag(beta[a])) != signs)
+        if wrong.size:
+            j = int(wrong[0])
+            raise FormationError(
+                f"agent {a + 1}: beta_{j + 1}{j + 1} = {beta[a, j, j]:g} has not the sign of "
+                f"law.beta_hat0[{j + 1}, {j + 1}] = {beta_hat0[j, j]:g}, the known sign "
+                "(Assumption 4.2.1)",
+                field="plant.beta",
+            )
     theta_row0 = np.concatenate([np.asarray(params.alpha_hat0, float)[:, None], beta_hat0], 1)
     renamed = {
         "beta_set.M1": "law.M1",
@@ -236,40 +170,138 @@ def estimator_from_params(params: EstimatorParams, beta) -> tuple[LeastSquares, 
     return estimator, theta_row0
 
 
-def build_loop(spec, motion, params: Params, initial, plant=None):
-    """The adaptive virtual-leader loop on ``spec`` for the scenario's Brunovsky ``plant`` table.
+class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
+    """Adaptive virtual-leader law of section 4.4.1: (4.6), (4.8)-(4.11), (4.15), (4.19) per agent.
 
-    Every agent starts with the same estimates ``[alpha_hat0, beta_hat0]`` and at
-    rest; it tracks p_i*(t) = p_v*(t) + r_iv* (3.2), p_v* = ``motion.reference``.
+    Internal state per agent: ``theta_hat`` ``(N, m, m+1)`` (row j =
+    ``[alpha_hat_j, beta_hat_j^T]``), ``P`` ``(N, m+1, m+1)``, the filter states
+    of p (``(N, m, r)``) and of ``[1, u^T]`` (``(N, m+1, r)``), and the observer
+    state ``E_hat`` ``(N, m, r)``. Agent i reads only ``own_position[i]`` and t.
+
+    Built from a scenario by :meth:`build`, on the chains (4.22) of its ``[plant]``.
+
+    Parameters
+    ----------
+    sensor:
+        Must provide ``own_position``.
+    references:
+        ``t -> (N, m)`` desired positions p_i*(t), with ``derivative(t, k)``
+        (e.g. :func:`formationkit.references.stack` of virtual-leader references); kept as
+        ``targets`` (the class variable ``references`` names the leader motions it follows).
+    order:
+        Relative degree r of the agents (4.22).
+    observer:
+        The :class:`~formationkit.estimation.observer.TrackingObserver` (c, h).
+    estimator:
+        The :class:`~formationkit.estimation.least_squares.LeastSquares` (mu, P0, projection).
+    filter_bandwidth:
+        lambda_filt of (4.8).
+    theta_hat0:
+        ``(N, m, m+1)`` initial estimates (checked: inside the projection set, nonsingular).
     """
-    from formationkit.control.setup import fields_renamed, formation_loop
-    from formationkit.dynamics.brunovsky import Brunovsky
-    from formationkit.references import stack, virtual_leader
 
-    if plant is None or plant.model != "brunovsky" or plant.beta is None:
-        raise FormationError("plant.beta: the adaptive law needs a brunovsky plant with its beta")
-    n, m, r = spec.n, spec.dim, plant.order
-    with fields_renamed(PLANT_FIELDS):
-        agents = Brunovsky(n, order=r, dim=m, alpha=plant.alpha, beta=np.asarray(plant.beta, float))
-    if len(params.c) != r:
-        raise FormationError(
-            f"law.c: need r = {r} coefficients c_0..c_{r - 1}, got {len(params.c)}"
+    name = "adaptive_virtual_leader"
+    Params = AdaptiveVirtualLeaderParams
+    problem = FormationProblem
+    input = ANY_DERIVATIVE
+    default_plant = "brunovsky"
+    measurements = ("own_position",)
+    references = ("trajectory",)
+    variables = dict(ESTIMATOR_VARIABLES)
+    figures = ("paths", "tracking_error", "prediction_error", "parameter_error")
+
+    n_agents: int = eqx.field(static=True)
+    targets: object
+    observer: TrackingObserver
+    order: int = eqx.field(static=True)
+
+    def __init__(
+        self,
+        sensor,
+        references,
+        order: int,
+        observer,
+        estimator,
+        filter_bandwidth,
+        theta_hat0,
+    ):
+        if "own_position" not in sensor.kinds:
+            raise FormationError("the adaptive law needs own_position", field="sensor")
+        if observer.order != order:
+            raise FormationError(f"observer: order {observer.order} does not match r = {order}")
+        self.n_agents = sensor.n_agents
+        self.targets = references
+        self.order = int(order)
+        self.observer = observer
+        self.adaptation = ParameterEstimator(
+            self.n_agents, order, estimator, filter_bandwidth, theta_hat0
         )
-    controller = TrackingObserver(params.c)
-    ctrl_poles = controller.poles()[0]
-    observer = TrackingObserver.from_poles(ctrl_poles, params.observer_speedup * ctrl_poles)
-    estimator, theta_row0 = estimator_from_params(params, plant.beta)
-    theta0 = np.broadcast_to(theta_row0, (n, m, m + 1))
-    if params.offsets is not None:
-        offsets = np.asarray(params.offsets, float)
-        if offsets.shape != (n, m):
-            raise FormationError(f"law.offsets: need ({n}, {m}), got {offsets.shape}")
-    else:
-        offsets = spec.shape - spec.shape[spec.roles().leader - 1]
-    references = stack([virtual_leader(motion.reference, o) for o in offsets])
-    sensor = Sensor(n, [], own_position=True, relative_position=False, distance=False)
-    law = AdaptiveVirtualLeaderLaw(
-        sensor, references, r, observer, estimator, params.filter_bandwidth, theta0
-    )
-    loop = formation_loop(spec, agents, sensor, law, references, range(1, n + 1))
-    return loop, loop.initial_state(agents.initial_state(initial.positions))
+
+    def reads(self):
+        """Every agent's own position, nothing along the edges."""
+        return {"own_position": None}
+
+    def init(self, y0: Measurements):
+        p0 = y0.own_position
+        n, m = p0.shape
+        e0 = p0 - self.targets(0.0)
+        E_hat0 = jnp.zeros((n, m, self.order)).at[..., 0].set(e0)  # observer starts on e(0)
+        return {**self.adaptation.init(p0), "E_hat": E_hat0}
+
+    def _derivatives(self, t):
+        return self.targets.derivative(t, self.order)  # p_i*^(r), (N, m)
+
+    def _nu(self, t, z):
+        return self.observer.nu(z["E_hat"], self._derivatives(t))  # eq. (4.15)
+
+    def command(self, t, y, z):
+        return self.adaptation.control(z, self._nu(t, z))  # eq. (4.6)
+
+    def rate(self, t, y, z):
+        u = self.command(t, y, z)
+        nu = self._nu(t, z)
+        p = y.own_position
+        e = p - self.targets(t)
+        return {
+            **self.adaptation.rate(z, p, u),
+            "E_hat": self.observer.rate(z["E_hat"], e, nu, self._derivatives(t)),  # eq. (4.19)
+        }
+
+    def record(self, t, y, z):
+        return self.adaptation.record(z, y.own_position)
+
+    def tracking(self) -> Tracking:
+        """Every agent's tracking error ||p_i - p_i*(t)|| (Corollary 4.4.1)."""
+        return Tracking(self.targets, tuple(range(1, self.n_agents + 1)))
+
+    @classmethod
+    def build(cls, problem, params, sensor, plant):
+        """The adaptive virtual-leader law on the problem for the chains (4.22) of ``plant``.
+
+        r is the order of the plant's input; every agent starts with the same estimates
+        ``[alpha_hat0, beta_hat0]`` and tracks p_i*(t) = p_v*(t) + r_iv* (3.2), p_v* the
+        leader's reference. FormationError on ``law.c`` (not r coefficients, or Delta
+        not Hurwitz), ``law.offsets``, and those of :func:`estimator_from_params`.
+        """
+        from formationkit.references import stack, virtual_leader
+
+        spec = problem.spec
+        n, m, r = spec.n, spec.dim, int(plant.input.order)
+        if len(params.c) != r:
+            raise FormationError(
+                f"need r = {r} coefficients c_0..c_{r - 1}, got {len(params.c)}", field="law.c"
+            )
+        with fields_renamed({"c": "law.c"}):
+            controller = TrackingObserver(params.c)
+        ctrl_poles = controller.poles()[0]
+        observer = TrackingObserver.from_poles(ctrl_poles, params.observer_speedup * ctrl_poles)
+        estimator, theta_row0 = estimator_from_params(params, true_input_gain(plant), range(n))
+        theta0 = np.broadcast_to(theta_row0, (n, m, m + 1))
+        if params.offsets is not None:
+            offsets = np.asarray(params.offsets, float)
+            if offsets.shape != (n, m):
+                raise FormationError(f"need ({n}, {m}), got {offsets.shape}", field="law.offsets")
+        else:
+            offsets = spec.shape - spec.shape[spec.roles().leader - 1]
+        references = stack([virtual_leader(problem.motion.reference, o) for o in offsets])
+        return cls(sensor, references, r, observer, estimator, params.filter_bandwidth, theta0)

@@ -2,44 +2,42 @@
 
 Double integrators (2.2) on two graphs over agents ``1..N``:
 
-* the *flocking graph* G_f, directed: an edge ``(i, j)`` means agent i senses
-  the velocity v_j. The leader's links are one-way towards the leader (the
-  follower senses v_1, the leader senses nothing); links between followers
-  are both ways;
+* the *flocking graph* G_f, directed: an edge ``(i, j)`` means agent i senses the velocity v_j.
+  The leader's links are one-way towards the leader (the follower senses v_1, the leader senses
+  nothing); links between followers are both ways;
 * the *shape graph* G_sh, undirected and rigid, with desired distances d_ij*.
 
 The leader moves at a constant velocity (p_1' = v_1, v_1' = 0). Follower i applies
 
     u_i = -k_f sum_{j in N_i^f} (v_i - v_j) + c sum_{j in N_i^sh} (d_ij*^2 - d_ij^2) (p_i - p_j),
 
-which, stacked over the followers with v_r, p_r relative to the leader (3.3), is
-(3.4): v_r' = -k_f (L_bar (x) I) v_r - grad V(p_r), with L_bar the Laplacian of G_f
-without the leader's row and column, and the potential
+which, stacked over the followers with v_r, p_r relative to the leader (3.3), is (3.4):
+v_r' = -k_f (L_bar (x) I) v_r - grad V(p_r), with L_bar the Laplacian of G_f without the
+leader's row and column, and the potential
 
     V(p) = (c / 4) sum_{ij in E_sh} (d_ij^2 - d_ij*^2)^2,
 
-invariant to translation, rotation and reflection and zero exactly on the
-shape's realisations. Since d(d_ij^2)/dp_i = 2 (p_i - p_j), dV/dp_i =
-c sum_j (d_ij^2 - d_ij*^2)(p_i - p_j): ``shape_gain`` c = 4 with
-``flocking_gain`` k_f = 1 is the thesis's three-agent law (3.5) term by term.
+invariant to translation, rotation and reflection and zero exactly on the shape's realisations.
+Since d(d_ij^2)/dp_i = 2 (p_i - p_j), dV/dp_i = c sum_j (d_ij^2 - d_ij*^2)(p_i - p_j):
+``shape_gain`` c = 4 with ``flocking_gain`` k_f = 1 is the thesis's three-agent law (3.5) term
+by term.
 
 Along any solution, E = 1/2 sum_i ||v_i - v_1||^2 + V satisfies
-E' = -k_f v_r^T (L_bar (x) I) v_r. When follower links are two-way, L_bar is
-the follower Laplacian plus a 0/1 diagonal (the agents sensing v_1) and so
-symmetric; it is positive definite iff every follower has a path to the
-leader, and then E never increases. One-way follower links (possible with
-:class:`CFSFCLaw`, not through :class:`Params`) keep L_bar positive stable
-but not symmetric, and E can grow.
+E' = -k_f v_r^T (L_bar (x) I) v_r. When follower links are two-way, L_bar is the follower
+Laplacian plus a 0/1 diagonal (the agents sensing v_1) and so symmetric; it is positive definite
+iff every follower has a path to the leader, and then E never increases. One-way follower
+links (possible with :class:`CFSFCLaw`, not through :class:`CFSFCParams`) keep L_bar positive
+stable but not symmetric, and E can grow.
 
-V vanishes on every realisation with the right distances, not only on the
-shape and its rigid motions: on a minimally rigid G_sh (not globally rigid)
-the formation may settle on a flip of the shape, as henneberg_mpf(10, seed=11)
-does from a 0.1 perturbation (tests/test_cfsfc.py).
+V vanishes on every realisation with the right distances, not only on the shape and its rigid
+motions: on a minimally rigid G_sh (not globally rigid) the formation may settle on a flip of
+the shape, as henneberg_mpf(10, seed=11) does from a 0.1 perturbation (tests/test_cfsfc.py).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Annotated
 
 import equinox as eqx
 import jax
@@ -48,28 +46,23 @@ import networkx as nx
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from formationkit.control.setup import (
-    FormationSpec,
-    InitialState,
-    LeaderMotion,
-    LeaderReference,
-    formation_loop,
-)
+from formationkit.control.law import Law, Tracking
+from formationkit.control.problems import FormationProblem
+from formationkit.control.setup import LeaderReference, sensed_edge
+from formationkit.dynamics.plant import ACCELERATION
 from formationkit.errors import FormationError
 from formationkit.graphs import is_rigid
-from formationkit.sensing import Measurements, Sensor
-from formationkit.sim.system import Law
-
-PLANT = "double_integrator"
+from formationkit.measurements import Measurements
+from formationkit.variables import Variable
 
 
 def _check_gain(name: str, value) -> float:
     try:
         k = float(value)
     except (TypeError, ValueError):
-        raise FormationError(f"{name}: must be a number > 0, got {value!r}") from None
+        raise FormationError(f"must be a number > 0, got {value!r}", field=name) from None
     if not (np.isfinite(k) and k > 0):
-        raise FormationError(f"{name}: must be > 0, got {value!r}")
+        raise FormationError(f"must be > 0, got {value!r}", field=name)
     return k
 
 
@@ -91,7 +84,7 @@ def flocking_graph(
 
     A link that touches the leader becomes the one-way edge ``(i, leader)``
     (follower i senses v_leader); a link between followers becomes both edges
-    ``(i, j)`` and ``(j, i)``. Raises FormationError (prefixed ``field``) for a
+    ``(i, j)`` and ``(j, i)``. Raises FormationError (on ``field``) for a
     link outside ``1..N`` or a loop, and, naming the agent, for a follower with
     no path to the leader in G_f (then L_bar is singular and that follower's
     velocity is not steered to v_1).
@@ -106,7 +99,8 @@ def flocking_graph(
         i, j = (int(a) for a in link)
         if not (1 <= i <= n_agents and 1 <= j <= n_agents) or i == j:
             raise FormationError(
-                f"{field}[{k}]: ({i}, {j}) is not a link between two of agents 1..{n_agents}"
+                f"({i}, {j}) is not a link between two of agents 1..{n_agents}",
+                field=f"{field}[{k}]",
             )
         if leader in (i, j):
             edges.add((j if i == leader else i, leader))
@@ -127,8 +121,9 @@ def check_reaches_leader(
     missing = [a for a in range(1, n_agents + 1) if a not in reach]
     if missing:
         raise FormationError(
-            f"{field}: agent {missing[0]} has no path to the leader {leader} in the flocking "
-            "graph (every follower must, directly or via followers, sense the leader's velocity)"
+            f"agent {missing[0]} has no path to the leader {leader} in the flocking graph "
+            "(every follower must, directly or via followers, sense the leader's velocity)",
+            field=field,
         )
 
 
@@ -160,6 +155,33 @@ def cfsfc_potential(positions, shape_edges, desired_distance, shape_gain=4.0):
     return shape_gain / 4.0 * jnp.sum((d2 - jnp.asarray(desired_distance) ** 2) ** 2)
 
 
+_Gain = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class CFSFCParams(BaseModel):
+    """Gains and graphs of CFSFC (3.4)-(3.5); the defaults are the thesis's (3.5)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    flocking_gain: _Gain = Field(1.0, description="k_f, weight of the alignment sum; (3.5) has 1.")
+    shape_gain: _Gain = Field(
+        4.0,
+        description="c in V = (c/4) sum (d_ij^2 - d_ij*^2)^2, so that -dV/dp_i = "
+        "c sum (d_ij*^2 - d_ij^2)(p_i - p_j); (3.5) has c = 4.",
+    )
+    flocking_edges: list[tuple[int, int]] | None = Field(
+        None,
+        description="Links of G_f: one touching the leader is one-way towards it, one between "
+        "followers two-way. Default: the constraint edges of the formation.",
+    )
+    leader: int = Field(1, ge=1, description="The flocking leader; the thesis takes agent 1.")
+
+
+VELOCITY_ERROR = Variable(
+    ("agent",), "m/s", "velocity mismatch ||v_i - v_1|| with the leader, CFSFC (3.4)-(3.5)", True
+)
+
+
 class CFSFCLaw(Law):
     """CFSFC law for double integrators, eqs. (3.3)-(3.5), computed agent by agent.
 
@@ -170,12 +192,13 @@ class CFSFCLaw(Law):
     the leader's command is 0 (v_1' = 0). Stacked, this is (3.4) with
     V = (c/4) sum (d_ij^2 - d_ij*^2)^2; c = 4, k_f = 1 is (3.5).
 
+    Built from a scenario by :meth:`build`; the leader starts at p_1*'(0) and keeps it.
+
     Parameters
     ----------
     sensor:
-        Must hold every flocking edge and both directions of every shape edge
-        whose source is a follower, with ``own_velocity``,
-        ``neighbour_velocity`` and ``relative_position`` enabled.
+        Must hold every flocking edge and both directions of every shape edge out of a
+        follower, and measure ``own_velocity``, ``neighbour_velocity``, ``relative_position``.
     flocking_edges:
         Directed edges ``(i, j)`` of G_f, i senses v_j (see :func:`flocking_graph`).
         Edges out of the leader are refused; one-way follower edges are
@@ -185,12 +208,27 @@ class CFSFCLaw(Law):
     flocking_gain, shape_gain:
         k_f > 0 and c > 0.
     leader:
-        The flocking leader (thesis: agent 1).
+        The flocking leader, 1-based (thesis: agent 1).
+    reference:
+        The leader's p_1*(t), with a ``velocity(t)`` method, or ``None`` (no tracking
+        error recorded; the leader's initial velocity is the one given).
     """
 
+    name = "cfsfc"
+    Params = CFSFCParams
+    problem = FormationProblem
+    input = ACCELERATION
+    default_plant = "double_integrator"
+    measurements = ("own_velocity", "relative_position", "neighbour_velocity")
+    references = ("constant_velocity",)
+    variables = {"velocity_error": VELOCITY_ERROR}
+    figures = ("paths", "distance_error", "velocity_error", "velocities")
+
+    n_agents: int = eqx.field(static=True)
     flocking_gain: jax.Array
     shape_gain: jax.Array
     desired_sq: jax.Array
+    reference: object
     leader: int = eqx.field(static=True)
     flock_idx: tuple[int, ...] = eqx.field(static=True)
     shape_idx: tuple[int, ...] = eqx.field(static=True)
@@ -199,13 +237,14 @@ class CFSFCLaw(Law):
 
     def __init__(
         self,
-        sensor: Sensor,
+        sensor,
         flocking_edges,
         shape_edges,
         desired_distance,
         flocking_gain=1.0,
         shape_gain=4.0,
         leader: int = 1,
+        reference=None,
     ):
         n = sensor.n_agents
         self.n_agents = n
@@ -216,7 +255,7 @@ class CFSFCLaw(Law):
         missing = [k for k in needed if k not in sensor.kinds]
         if missing:
             raise FormationError(
-                f"sensor: CFSFC needs {', '.join(needed)}; {', '.join(missing)} disabled"
+                f"CFSFC needs {', '.join(needed)}; {', '.join(missing)} disabled", field="sensor"
             )
         self.flocking_gain = jnp.asarray(_check_gain("flocking_gain", flocking_gain))
         self.shape_gain = jnp.asarray(_check_gain("shape_gain", shape_gain))
@@ -237,20 +276,25 @@ class CFSFCLaw(Law):
             )
         if not np.all(np.isfinite(dstar) & (dstar > 0)):
             raise FormationError(f"desired_distance: every d_ij* must be > 0, got {dstar.tolist()}")
-        self.flock_idx = tuple(sensor.edge_index(i, j) for i, j in flock)
+        self.flock_idx = tuple(sensed_edge(sensor, i, j, "flocking neighbour") for i, j in flock)
         shape_idx, shape_of = [], []
         for k, (a, b) in enumerate(pairs):
             for i, j in ((a, b), (b, a)):
                 if i != self.leader:
-                    shape_idx.append(sensor.edge_index(i, j))
+                    shape_idx.append(sensed_edge(sensor, i, j, "shape neighbour"))
                     shape_of.append(k)
         self.shape_idx, self.shape_of = tuple(shape_idx), tuple(shape_of)
         self.desired_sq = jnp.asarray(dstar**2)
         self.sources = tuple(int(s) for s in sensor.source)
+        self.reference = reference
+
+    @property
+    def leader_index(self) -> int:
+        """The leader, 0-based."""
+        return self.leader - 1
 
     def reads(self):
-        """Own velocities, neighbour velocities on flocking edges, relative positions on shape
-        edges."""
+        """Own velocities, neighbours' on flocking edges, relative positions on shape edges."""
         return {
             "own_velocity": None,  # all: the recorded velocity error compares with the leader's
             "neighbour_velocity": list(self.flock_idx),
@@ -273,117 +317,82 @@ class CFSFCLaw(Law):
 
     def record(self, t, y, z):
         v = y.own_velocity
-        return {"velocity_error": jnp.linalg.norm(v - v[self.leader - 1], axis=-1)}
+        return {"velocity_error": jnp.linalg.norm(v - v[self.leader_index], axis=-1)}
 
-    def record_dims(self):
-        return {"velocity_error": ("agent",)}
+    def tracking(self) -> Tracking | None:
+        """The leader's tracking error ||p_1 - p_1*(t)|| (none without a reference)."""
+        if self.reference is None:
+            return None
+        reference = LeaderReference(self.reference, self.leader, self.n_agents)
+        return Tracking(reference, (self.leader,))
 
+    def initial_plant_state(self, plant, initial) -> dict:
+        """The scenario's start with the leader's velocity replaced by p_1*'(0) (u_1 = 0 keeps it).
 
-class Params(BaseModel):
-    """Gains and graphs of CFSFC (3.4)-(3.5); the defaults are the thesis's (3.5)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    flocking_gain: float = Field(
-        1.0,
-        gt=0,
-        allow_inf_nan=False,
-        description="k_f, weight of the velocity-alignment sum; (3.5) has 1.",
-    )
-    shape_gain: float = Field(
-        4.0,
-        gt=0,
-        allow_inf_nan=False,
-        description="c in V = (c/4) sum (d_ij^2 - d_ij*^2)^2, so that -dV/dp_i = "
-        "c sum (d_ij*^2 - d_ij^2)(p_i - p_j); (3.5) has c = 4.",
-    )
-    flocking_edges: list[tuple[int, int]] | None = Field(
-        None,
-        description="Links of G_f: one touching the leader is one-way towards it, one between "
-        "followers two-way. Default: the constraint edges of the formation.",
-    )
-    leader: int = Field(
-        1,
-        ge=1,
-        description="The flocking leader; the thesis takes agent 1 without loss of generality.",
-    )
-
-
-def build_loop(spec: FormationSpec, motion: LeaderMotion, params: Params, initial: InitialState):
-    """The CFSFC loop (3.4)-(3.5) on ``spec``: double integrators, G_sh and G_f from the formation.
-
-    G_sh is the undirected graph of ``spec.edges`` with d_ij* from
-    ``spec.shape``; it must be rigid (:func:`formationkit.graphs.is_rigid`).
-    G_f comes from ``params.flocking_edges`` or, by default, from the same
-    constraint edges (:func:`flocking_graph`): for three agents this is Fig. 3.4.
-    The sensing graph is G_f plus both directions of every shape edge.
-
-    The leader starts at ``initial.positions`` with the velocity
-    ``motion.reference.velocity(0)`` (its row of ``initial.velocities`` is
-    replaced) and keeps it: u_1 = 0, so a curved reference or waypoints
-    (piecewise-constant v_1) are not followed; the leader's ``tracking_error``
-    against ``motion.reference`` is recorded. Followers start with
-    ``initial.velocities`` (default at rest). Records ``velocity_error``
-    ``||v_i - v_1||`` and ``distance_error`` on the constraint edges.
-    """
-    from formationkit.dynamics import DoubleIntegrator
-
-    n, dim, leader = spec.n, spec.dim, params.leader
-    if leader > n:
-        raise FormationError(f"law.leader: must be one of agents 1..{n}, got {leader}")
-    shape_edges = _undirected(spec.edges)
-    if not is_rigid(shape_edges, dim=dim, n=n):
-        raise FormationError(
-            f"formation.edges: the shape graph G_sh (the constraint edges, undirected) is not "
-            f"rigid in "
-            f"{dim}D, so the distances d_ij* do not fix the shape; CFSFC needs a rigid G_sh "
-            "besides the flocking graph G_f"
-        )
-    links = spec.edges if params.flocking_edges is None else params.flocking_edges
-    flock = flocking_graph(links, n, leader, "law.flocking_edges")
-    desired = np.array([np.linalg.norm(spec.relative(i, j)) for i, j in shape_edges])
-    if not np.all(desired > 0):
-        bad = shape_edges[int(np.argmin(desired))]
-        raise FormationError(
-            f"formation.shape: agents {bad[0]} and {bad[1]} coincide, so d_{bad[0]}{bad[1]}* = 0"
-        )
-    sensing = sorted(
-        set(flock) | {(i, j) for i, j in shape_edges} | {(j, i) for i, j in shape_edges}
-    )
-    sensor = Sensor(
-        n,
-        sensing,
-        own_position=False,
-        own_velocity=True,
-        relative_position=True,
-        distance=False,
-        neighbour_velocity=True,
-    )
-    law = CFSFCLaw(
-        sensor, flock, shape_edges, desired, params.flocking_gain, params.shape_gain, leader
-    )
-    positions = np.asarray(initial.positions, dtype=float)
-    if positions.shape != (n, dim) or not np.all(np.isfinite(positions)):
-        raise FormationError(
-            f"initial.positions: expected finite ({n}, {dim}), got {positions.shape}"
-        )
-    if initial.velocities is None:
-        velocities = np.zeros((n, dim))
-    else:
-        velocities = np.array(initial.velocities, dtype=float)
-        if velocities.shape != (n, dim) or not np.all(np.isfinite(velocities)):
+        Followers start with ``initial.velocities`` (default at rest); FormationError on
+        the ``initial`` field of the wrong shape.
+        """
+        n, dim = self.n_agents, plant.dim
+        positions = np.asarray(initial.positions, dtype=float)
+        if positions.shape != (n, dim) or not np.all(np.isfinite(positions)):
             raise FormationError(
-                f"initial.velocities: expected finite ({n}, {dim}) for {n} double integrators "
-                f"in {dim}D, got {velocities.shape}"
+                f"expected finite ({n}, {dim}), got {positions.shape}", field="initial.positions"
             )
-    v1 = np.asarray(motion.reference.velocity(0.0), dtype=float).reshape(-1)
-    if v1.shape != (dim,):
-        raise FormationError(
-            f"motion.reference: velocity at t = 0 has shape {v1.shape}, expected ({dim},)"
-        )
-    velocities[leader - 1] = v1
-    plant = DoubleIntegrator(n, dim)
-    loop = formation_loop(
-        spec, plant, sensor, law, LeaderReference(motion.reference, leader, n), (leader,)
-    )
-    return loop, loop.initial_state(plant.initial_state(positions, velocities))
+        if initial.velocities is None:
+            velocities = np.zeros((n, dim))
+        else:
+            velocities = np.array(initial.velocities, dtype=float)
+            if velocities.shape != (n, dim) or not np.all(np.isfinite(velocities)):
+                raise FormationError(
+                    f"expected finite ({n}, {dim}) for {n} agents in {dim}D, "
+                    f"got {velocities.shape}",
+                    field="initial.velocities",
+                )
+        if self.reference is not None:
+            v1 = np.asarray(self.reference.velocity(0.0), dtype=float).reshape(-1)
+            if v1.shape != (dim,):
+                raise FormationError(
+                    f"the velocity at t = 0 has shape {v1.shape}, expected ({dim},)",
+                    field="reference.leader",
+                )
+            velocities[self.leader_index] = v1
+        return plant.initial_state(positions, velocities)
+
+    @classmethod
+    def compare_params(cls, n_agents, speed):
+        """The (3.5) gains k_f = 1, c = 4 (the defaults), G_f from the constraint edges."""
+        return {}
+
+    @classmethod
+    def build(cls, problem, params, sensor, plant):
+        """CFSFC (3.4)-(3.5) on the problem's formation: G_sh and G_f from its constraint edges.
+
+        G_sh (undirected, d_ij* from the shape) must be rigid; G_f comes from
+        ``flocking_edges`` or the same edges (:func:`flocking_graph`; Fig. 3.4 for three
+        agents). The sensor must hold every flocking edge and both directions of every
+        shape edge out of a follower, as the default sensing graph does for the default G_f.
+        FormationError on ``law.leader``, ``formation.edges`` (G_sh not rigid),
+        ``law.flocking_edges``, ``formation.shape`` (coinciding agents), ``sensing.edges``.
+        """
+        spec = problem.spec
+        n, dim, leader = spec.n, spec.dim, params.leader
+        if leader > n:
+            raise FormationError(f"must be one of agents 1..{n}, got {leader}", field="law.leader")
+        shape_edges = _undirected(spec.edges)
+        if not is_rigid(shape_edges, dim=dim, n=n):
+            raise FormationError(
+                f"the shape graph G_sh (the constraint edges, undirected) is not rigid in "
+                f"{dim}D, so the distances d_ij* do not fix the shape; CFSFC needs a rigid G_sh "
+                "besides the flocking graph G_f",
+                field="formation.edges",
+            )
+        links = spec.edges if params.flocking_edges is None else params.flocking_edges
+        flock = flocking_graph(links, n, leader, "law.flocking_edges")
+        desired = np.array([np.linalg.norm(spec.relative(i, j)) for i, j in shape_edges])
+        if not np.all(desired > 0):
+            a, b = shape_edges[int(np.argmin(desired))]
+            raise FormationError(
+                f"agents {a} and {b} coincide, so d_{a}{b}* = 0", field="formation.shape"
+            )
+        gains = (params.flocking_gain, params.shape_gain)
+        return cls(sensor, flock, shape_edges, desired, *gains, leader, problem.motion.reference)

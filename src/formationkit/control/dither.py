@@ -70,10 +70,10 @@ class DitherMatrix(eqx.Module):
         if dim not in (2, 3):
             raise FormationError(f"dim: must be 2 or 3, got {dim}")
         if not np.all(np.isfinite(hs)) or np.any(hs == 0):
-            raise FormationError(f"law.h: must be finite and nonzero (5.37), got {shown}")
+            raise FormationError(f"must be finite and nonzero (5.37), got {shown}", field="law.h")
         r = float(rho)
         if not math.isfinite(r) or r <= 0:
-            raise FormationError(f"law.rho: must be > 0, got {rho!r}")
+            raise FormationError(f"must be > 0, got {rho!r}", field="law.rho")
         self.dim = int(dim)
         self.h = jnp.asarray(hs)
         self.rho = jnp.asarray(r)

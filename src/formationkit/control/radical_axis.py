@@ -121,18 +121,18 @@ def check_stations(stations, field: str = "stations") -> np.ndarray:
     """
     p = np.asarray(stations, dtype=float)
     if p.ndim != 2 or p.shape[1] not in (2, 3):
-        raise FormationError(f"{field}: expected N points in 2D or 3D, got shape {p.shape}")
+        raise FormationError(f"expected N points in 2D or 3D, got shape {p.shape}", field=field)
     n_st, dim = p.shape
     if n_st <= dim:
         raise FormationError(
             f"{field}: need more than {dim} stations in {dim}D (N > n, Problem 5.1.1), got {n_st}"
         )
     if not np.all(np.isfinite(p)):
-        raise FormationError(f"{field}: every coordinate must be finite")
+        raise FormationError("every coordinate must be finite", field=field)
     for i in range(n_st):
         for j in range(i + 1, n_st):
             if np.allclose(p[i], p[j], rtol=0, atol=1e-12 * max(1.0, np.abs(p).max())):
-                raise FormationError(f"{field}: stations {i + 1} and {j + 1} are at one point")
+                raise FormationError(f"stations {i + 1} and {j + 1} are at one point", field=field)
     centred = p - p.mean(axis=0)
     singular = np.linalg.svd(centred, compute_uv=False)
     if singular[-1] <= DEGENERATE_TOL * singular[0]:
@@ -154,7 +154,7 @@ def check_distances(distances, n_stations: int, field: str = "distances") -> np.
     bad = np.flatnonzero(~np.isfinite(d) | (d < 0))
     if bad.size:
         k = int(bad[0])
-        raise FormationError(f"{field}[{k}]: must be a finite distance >= 0, got {d[k]}")
+        raise FormationError(f"must be a finite distance >= 0, got {d[k]}", field=f"{field}[{k}]")
     return d
 
 

@@ -40,9 +40,9 @@ def check_capture_gains(gamma, eps_theta) -> tuple[float, float]:
     """``(gamma, eps_theta)`` as floats, refused unless ``gamma > 0`` and ``0 < eps_theta < 1``."""
     g, e = float(gamma), float(eps_theta)
     if not np.isfinite(g) or g <= 0:
-        raise FormationError(f"law.gamma: must be a finite number > 0, got {gamma!r}")
+        raise FormationError(f"must be a finite number > 0, got {gamma!r}", field="law.gamma")
     if not np.isfinite(e) or not 0 < e < 1:
-        raise FormationError(f"law.eps_theta: must lie in (0, 1), got {eps_theta!r}")
+        raise FormationError(f"must lie in (0, 1), got {eps_theta!r}", field="law.eps_theta")
     return g, e
 
 

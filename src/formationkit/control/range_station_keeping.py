@@ -26,19 +26,52 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import Field, field_validator
 
+from formationkit.control.law import Law, Tracking
+from formationkit.control.problems import WorldProblem
 from formationkit.control.range_capture import sigma, steering
+from formationkit.control.station_keeping import StationTargets, target_distances
 from formationkit.control.target_capture import CaptureGains
+from formationkit.dynamics.plant import UNICYCLE
 from formationkit.errors import FormationError
-from formationkit.sensing import Measurements
-from formationkit.sim.system import Law
-
-PLANT = "unicycle"
-NEEDS = "world"
-"""This law reads the scenario's ``[world]`` table (the stations)."""
+from formationkit.measurements import Measurements
+from formationkit.variables import Variable
 
 NORMS = ("2", "inf")
 
 _Fin = Annotated[float, Field(allow_inf_nan=False)]
+
+
+def range_error(d, d_star, norm: str = "2"):
+    """``e_A`` ``(V,)`` of ranges ``d`` ``(V, M)`` from their targets ``d_star``: (6.18) for
+    ``norm = "2"``, the infinity norm of Remark 6.4.1 for ``"inf"``."""
+    gap = d - d_star
+    if norm == "inf":
+        return jnp.max(jnp.abs(gap), axis=-1)  # Remark 6.4.1
+    return jnp.linalg.norm(gap, axis=-1) / np.sqrt(d_star.shape[-1])  # eq. (6.18)
+
+
+class RangeStationKeepingParams(CaptureGains):
+    """The ``[law]`` table of ``range_station_keeping`` (defaults: the thesis's (6.22)).
+
+    The target of each vehicle is given as ``target_points`` (converted to distances
+    ``d_i*`` when the scenario is built: the law receives only the distances) or
+    directly as ``target_distances``.
+    """
+
+    target_points: list[_Fin] | list[list[_Fin]] | None = None
+    target_distances: list[list[_Fin]] | None = None
+    norm: Literal["2", "inf"] = "2"
+    """``2`` (6.18) or ``inf`` (Remark 6.4.1); TOML's ``2`` and ``inf`` are accepted as written."""
+
+    @field_validator("norm", mode="before")
+    @classmethod
+    def _norm_as_written(cls, value):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return {2.0: "2", float("inf"): "inf"}.get(float(value), value)
+        return value
+
+
+_AGENT = ("agent",)
 
 
 class RangeStationKeepingLaw(Law):
@@ -48,12 +81,38 @@ class RangeStationKeepingLaw(Law):
     ``station_range`` rows ``v M .. v M + M - 1``; the command is ``[v, omega]``.
     """
 
+    name = "range_station_keeping"
+    Params = RangeStationKeepingParams
+    problem = WorldProblem
+    input = UNICYCLE
+    default_plant = "unicycle"
+    measurements = ("station_range",)
+    references = ()
+    variables = {
+        "range_error": Variable(
+            _AGENT,
+            "m",
+            "range error e_A = ||D - D*|| / sqrt(M) of (6.18) (or Remark 6.4.1)",
+            error=True,
+        ),
+        "range_error_rate": Variable(
+            _AGENT, "m/s", "filtered rate z_e of e_A, the filter (6.15) on (6.18)"
+        ),
+        "captured": Variable(
+            _AGENT, "1", "1 once d_AT (or e_A) <= eps_d, the capture disc of (6.6): v = 0"
+        ),
+    }
+    figures = ("station_path", "range_error", "heading_inputs")
+
+    n_agents: int = eqx.field(static=True)
     d_star: jax.Array
     vbar: jax.Array
     eps_d: jax.Array
     eps_theta: jax.Array
     gamma: jax.Array
     alpha: jax.Array
+    true_targets: StationTargets
+    """The true ``p_A*(t)``, for :meth:`tracking` only: the law never reads it."""
     norm: str = eqx.field(static=True, default="2")
     has_reset: ClassVar[bool] = False
 
@@ -67,10 +126,7 @@ class RangeStationKeepingLaw(Law):
     def error(self, y: Measurements):
         """``e_A`` ``(V,)``: (6.18), or the infinity norm of Remark 6.4.1."""
         d = y.take("station_range", np.arange(self.n_agents * self.n_stations))
-        gap = d.reshape(self.n_agents, self.n_stations) - self.d_star
-        if self.norm == "inf":
-            return jnp.max(jnp.abs(gap), axis=-1)  # Remark 6.4.1
-        return jnp.linalg.norm(gap, axis=-1) / np.sqrt(self.n_stations)  # eq. (6.18)
+        return range_error(d.reshape(self.n_agents, self.n_stations), self.d_star, self.norm)
 
     def init(self, y0: Measurements):
         return {"zeta_e": jnp.asarray(self.error(y0), dtype=jnp.float64)}  # z_e(0) = 0
@@ -101,67 +157,45 @@ class RangeStationKeepingLaw(Law):
             "captured": (~outside).astype(jnp.float64),
         }
 
-    def record_dims(self) -> dict:
-        return {name: ("agent",) for name in ("range_error", "range_error_rate", "captured")}
+    def tracking(self) -> Tracking:
+        """``eps_A = ||p_A - p_A*(t)||`` of every vehicle; p_A* drifts with the stations."""
+        return Tracking(self.true_targets, tuple(range(1, self.n_agents + 1)))
 
-
-class Params(CaptureGains):
-    """The ``[law]`` table of ``range_station_keeping`` (defaults: the thesis's (6.22)).
-
-    The target of each vehicle is given as ``target_points`` (converted to distances
-    ``d_i*`` when the scenario is built: the law receives only the distances) or
-    directly as ``target_distances``.
-    """
-
-    target_points: list[_Fin] | list[list[_Fin]] | None = None
-    target_distances: list[list[_Fin]] | None = None
-    norm: Literal["2", "inf"] = "2"
-    """``2`` (6.18) or ``inf`` (Remark 6.4.1); TOML's ``2`` and ``inf`` are accepted as written."""
-
-    @field_validator("norm", mode="before")
     @classmethod
-    def _norm_as_written(cls, value):
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return {2.0: "2", float("inf"): "inf"}.get(float(value), value)
-        return value
+    def build(cls, problem, params, sensor, plant):
+        """The law (6.19)-(6.21) for the unicycles of ``problem`` among its stations.
 
+        FormationError on ``world.stations`` (stations that do not fix a target),
+        ``world.dim`` (not planar), ``law.target_points`` / ``law.target_distances``, the
+        gains, and on ``initial.positions`` for a vehicle starting with ``e_A(0) <= eps_d``
+        (6.18), which would not move.
+        """
+        from formationkit.control.radical_axis import check_stations, target_point
 
-def build_world(world, params: Params, positions: np.ndarray, headings=None):
-    """``(ClosedLoop, state0)`` of ``range_station_keeping`` for unicycles at ``positions``
-    ``(V, 2)`` with ``headings`` ``(V,)`` (default 0) among the stations of ``world``."""
-    from formationkit.control.radical_axis import check_stations, target_point
-    from formationkit.control.station_keeping import StationTargets, target_distances
-    from formationkit.dynamics.unicycle import Unicycle
-    from formationkit.sensing import Sensor
-    from formationkit.sim.system import ClosedLoop
-
-    gains = params.law_gains()
-    stations = check_stations(np.asarray(world.positions), field="world.stations")
-    if stations.shape[1] != 2:
-        raise FormationError(
-            f"world.dim: range-only station keeping is planar (section 6.4), got {world.dim}"
+        world = problem.stations
+        positions = np.asarray(problem.initial.positions, dtype=float)
+        n_vehicles = positions.shape[0]
+        gains = params.law_gains()
+        stations = check_stations(np.asarray(world.positions), field="world.stations")
+        if stations.shape[1] != 2:
+            raise FormationError(
+                f"range-only station keeping is planar (section 6.4), got {world.dim}",
+                field="world.dim",
+            )
+        d_star = target_distances(params, stations, n_vehicles)
+        targets = np.stack([target_point(stations, d) for d in d_star])
+        e0 = np.asarray(range_error(world.ranges(0.0, jnp.asarray(positions)), d_star, params.norm))
+        if np.any(e0 <= params.eps_d):
+            v = int(np.argmax(e0 <= params.eps_d))
+            raise FormationError(
+                f"vehicle {v + 1} starts with e_A = {e0[v]:.6g}, inside eps_d = "
+                f"{params.eps_d:g} of its target distances: it would not move",
+                field="initial.positions",
+            )
+        return cls(
+            n_agents=n_vehicles,
+            d_star=jnp.asarray(d_star),
+            **gains,
+            true_targets=StationTargets(jnp.asarray(targets), world.velocity),
+            norm=params.norm,
         )
-    n_vehicles = positions.shape[0]
-    d_star = target_distances(params, stations, n_vehicles)
-    targets = np.stack([target_point(stations, d) for d in d_star])
-    law = RangeStationKeepingLaw(
-        n_agents=n_vehicles,
-        d_star=jnp.asarray(d_star),
-        **gains,
-        norm=params.norm,
-    )
-    sensor = Sensor(
-        n_vehicles, (), own_position=False, relative_position=False, distance=False, stations=world
-    )
-    reference = StationTargets(jnp.asarray(targets), world.velocity)
-    loop = ClosedLoop(Unicycle(n_vehicles), sensor, law, reference=reference)
-    x0 = loop.plant.initial_state(jnp.asarray(positions), heading=headings)
-    loop_state = loop.initial_state(x0)
-    e0 = np.asarray(loop_state[1]["zeta_e"])
-    if np.any(e0 <= params.eps_d):
-        v = int(np.argmax(e0 <= params.eps_d))
-        raise FormationError(
-            f"initial.positions: vehicle {v + 1} starts with e_A = {e0[v]:.6g}, inside "
-            f"eps_d = {params.eps_d:g} of its target distances: it would not move"
-        )
-    return loop, loop_state

@@ -29,17 +29,14 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from formationkit.control.setup import (
-    FormationSpec,
-    InitialState,
-    LeaderMotion,
-    LeaderReference,
-    formation_loop,
-)
+from formationkit.control.law import Law, Tracking
+from formationkit.control.problems import FormationProblem
+from formationkit.control.setup import LeaderReference, sensed_edge
+from formationkit.dynamics.plant import VELOCITY
 from formationkit.errors import FormationError
 from formationkit.graphs import mpf_roles
-from formationkit.sensing import Measurements, Sensor
-from formationkit.sim.system import Law
+from formationkit.measurements import Measurements
+from formationkit.variables import Variable
 
 
 def regulation_chain(edges, dim: int = 2) -> dict[int, int]:
@@ -154,12 +151,23 @@ def _positive_gains(gains) -> np.ndarray:
     return k
 
 
+class RegulationParams(BaseModel):
+    """Gains of the regulation law: k_1..k_N > 0 (3.26), and the corrected (3.14) feed-forward."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gains: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(min_length=1)
+    leader_feedforward: bool = False
+
+
 class RegulationLaw(Law):
     """Regulation law u = K zeta, eqs. (3.24)-(3.26), on an acyclic MPF of single integrators.
 
     The leader reads its own position (GPS) and the time; follower i reads the
     relative position r_ij to its chain leader j along its sensing edge (i, j)
     and applies v_i = k_i zeta_i with zeta_i = r_ji - r_ji* = -r_ij - r_ji*.
+
+    Built from a scenario by :meth:`build` (on an acyclic MPF; one gain per agent).
 
     Parameters
     ----------
@@ -180,17 +188,35 @@ class RegulationLaw(Law):
         simulation does not (default False).
     """
 
+    name = "regulation"
+    Params = RegulationParams
+    problem = FormationProblem
+    input = VELOCITY
+    default_plant = "single_integrator"
+    measurements = ("own_position", "relative_position")
+    references = ("trajectory",)
+    variables = {
+        "zeta": Variable(
+            ("agent", "axis"),
+            "m",
+            "lumped error state zeta of the regulation model (3.13), (3.16)-(3.17)",
+            error=True,
+        )
+    }
+    figures = ("paths", "zeta", "distance_error")
+
+    n_agents: int = eqx.field(static=True)
     gains: jax.Array
     desired_relative: jax.Array
     reference: object
-    leader: int = eqx.field(static=True)
+    leader_index: int = eqx.field(static=True)
     chain: tuple[int, ...] = eqx.field(static=True)
     edge_of: tuple[int, ...] = eqx.field(static=True)
     leader_feedforward: bool = eqx.field(static=True)
 
     def __init__(
         self,
-        sensor: Sensor,
+        sensor,
         chain: dict[int, int],
         gains,
         desired_relative,
@@ -207,13 +233,14 @@ class RegulationLaw(Law):
         leaders = np.flatnonzero(chain_of < 0)
         if len(leaders) != 1:
             raise FormationError(f"chain: exactly one agent must lead, got {list(leaders + 1)}")
-        self.leader = int(leaders[0])
+        self.leader_index = int(leaders[0])
         if "relative_position" not in sensor.kinds or "own_position" not in sensor.kinds:
             raise FormationError(
-                "sensor: the regulation law needs own_position and relative_position"
+                "the regulation law needs own_position and relative_position", field="sensor"
             )
         self.edge_of = tuple(
-            0 if j < 0 else sensor.edge_index(i + 1, int(j) + 1) for i, j in enumerate(chain_of)
+            0 if j < 0 else sensed_edge(sensor, i + 1, int(j) + 1, "chain leader")
+            for i, j in enumerate(chain_of)
         )
         self.chain = tuple(int(j) for j in chain_of)
         rel = jnp.asarray(desired_relative, dtype=jnp.float64)
@@ -225,75 +252,73 @@ class RegulationLaw(Law):
         self.reference = reference
         self.leader_feedforward = bool(leader_feedforward)
 
+    @property
+    def leader(self) -> int:
+        """The leader, 1-based (the agent whose zeta is its tracking error (3.13))."""
+        return self.leader_index + 1
+
     def followers(self) -> np.ndarray:
         """Zero-based followers, in label order."""
-        return np.array([i for i in range(self.n_agents) if i != self.leader], dtype=np.int64)
+        return np.array([i for i in range(self.n_agents) if i != self.leader_index], dtype=np.int64)
 
     def reads(self):
         """The leader's own position; each follower's relative position to its chain leader."""
         edges = np.asarray(self.edge_of)[self.followers()]
-        return {"own_position": [self.leader], "relative_position": edges}
+        return {"own_position": [self.leader_index], "relative_position": edges}
 
     def zeta(self, t, y: Measurements):
         """The lumped state (3.13), (3.16)-(3.17), ``(N, dim)``, from each agent's own readings."""
         followers = self.followers()
         r_ij = y.take("relative_position", np.asarray(self.edge_of)[followers])
         follower_zeta = -r_ij - self.desired_relative[followers]  # zeta_i = r_ji - r_ji*
-        leader_zeta = y.take("own_position", self.leader) - self.reference(t)  # eq. (3.13)
-        return _with_row(follower_zeta, self.leader, leader_zeta)
+        leader_zeta = y.take("own_position", self.leader_index) - self.reference(t)  # eq. (3.13)
+        return _with_row(follower_zeta, self.leader_index, leader_zeta)
 
     def command(self, t, y, z):
         zeta = self.zeta(t, y)
         sign = np.ones((self.n_agents, 1))
-        sign[self.leader] = -1.0  # K = diag(-k_1 I, k_2 I, ..., k_N I), eq. (3.25)
+        sign[self.leader_index] = -1.0  # K = diag(-k_1 I, k_2 I, ..., k_N I), eq. (3.25)
         u = sign * self.gains[:, None] * zeta  # eq. (3.24): u = K zeta
         if self.leader_feedforward:
-            u = u.at[self.leader].add(self.reference.velocity(t))
+            u = u.at[self.leader_index].add(self.reference.velocity(t))
         return u
 
     def record(self, t, y, z):
         return {"zeta": self.zeta(t, y)}
 
-    def record_dims(self):
-        return {"zeta": ("agent", "axis")}
+    def tracking(self) -> Tracking:
+        """The leader's tracking error ||p_1 - p_1*(t)||."""
+        reference = LeaderReference(self.reference, self.leader, self.n_agents)
+        return Tracking(reference, (self.leader,))
 
+    @classmethod
+    def compare_params(cls, n_agents, speed):
+        """Gain 2 /s for every agent (formationkit's choice for ``formationkit compare``)."""
+        return {"gains": [2.0] * n_agents}
 
-PLANT = "single_integrator"
+    @classmethod
+    def build(cls, problem, params, sensor, plant):
+        """The regulation law (3.24) on the problem's acyclic MPF.
 
-
-class Params(BaseModel):
-    """Gains of the regulation law: k_1..k_N > 0 (3.26), and the corrected (3.14) feed-forward."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    gains: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(min_length=1)
-    leader_feedforward: bool = False
-
-
-def build_loop(spec: FormationSpec, motion: LeaderMotion, params: Params, initial: InitialState):
-    """The regulation loop (3.24) on ``spec``: single integrators, bidirectional sensing graph.
-
-    Records ``zeta``, ``distance_error`` on the constraint edges and the
-    leader's ``tracking_error``. Raises FormationError naming the field for a
-    graph that is not an acyclic MPF or a gain list of the wrong length.
-    """
-    from formationkit.dynamics import SingleIntegrator
-
-    chain = regulation_chain(spec.edges, dim=spec.dim)
-    if len(params.gains) != spec.n:
-        raise FormationError(
-            f"law.gains: need {spec.n} gains k_1..k_{spec.n}, got {len(params.gains)}"
+        Raises GraphError for a graph that is not an acyclic MPF, FormationError on
+        ``law.gains`` for a list of the wrong length and on ``sensing.edges`` when a
+        follower does not sense its chain leader.
+        """
+        spec = problem.spec
+        chain = regulation_chain(spec.edges, dim=spec.dim)
+        if len(params.gains) != spec.n:
+            raise FormationError(
+                f"need {spec.n} gains k_1..k_{spec.n}, got {len(params.gains)}",
+                field="law.gains",
+            )
+        desired_relative = np.zeros((spec.n, spec.dim))
+        for follower, leader in chain.items():
+            desired_relative[follower - 1] = spec.relative(leader, follower)  # r_ji* = p_j* - p_i*
+        return cls(
+            sensor,
+            chain,
+            params.gains,
+            desired_relative,
+            problem.motion.reference,
+            params.leader_feedforward,
         )
-    desired_relative = np.zeros((spec.n, spec.dim))
-    for follower, leader in chain.items():
-        desired_relative[follower - 1] = spec.relative(leader, follower)  # r_ji* = p_j* - p_i*
-    sensor = Sensor(spec.n, spec.bidirectional_edges(), own_position=True, relative_position=True)
-    law = RegulationLaw(
-        sensor, chain, params.gains, desired_relative, motion.reference, params.leader_feedforward
-    )
-    leader = law.leader + 1
-    plant = SingleIntegrator(spec.n, spec.dim)
-    loop = formation_loop(
-        spec, plant, sensor, law, LeaderReference(motion.reference, leader, spec.n), (leader,)
-    )
-    return loop, loop.initial_state(plant.initial_state(initial.positions))

@@ -1,13 +1,9 @@
-"""What each law of the chapter 3 suite is built from: formation, leader motion, initial state.
+"""The pieces a law is built on: a formation's spec, the leader's motion, the start.
 
-A law module exposes
-
-* ``PLANT``: the agent model it drives (``"single_integrator"`` or ``"double_integrator"``);
-* ``Params``: a pydantic model of its gains and thresholds (``extra="forbid"``, values checked);
-* ``build_loop(spec, motion, params, initial) -> (ClosedLoop, state0)``.
-
-so that the scenario files, ``formationkit compare`` and the tests build every
-law the same way on the same formation.
+:class:`FormationSpec` (constraint graph and shape), :class:`LeaderMotion`,
+:class:`InitialState` and :class:`LeaderReference`, which the problems of
+:mod:`formationkit.control.problems` are made of, and :func:`sensed_edge`, with which a
+law finds the sensing edges it reads.
 """
 
 from __future__ import annotations
@@ -102,10 +98,15 @@ class LeaderMotion:
 
 @dataclass(frozen=True)
 class InitialState:
-    """Initial positions ``(N, dim)`` and, for double integrators, velocities (default zero)."""
+    """Initial positions ``(N, dim)``, velocities and headings where the plant has them.
+
+    ``velocities`` (double integrators, chains (4.22); default at rest) and ``headings``
+    (unicycles, radians; default 0) are ``None`` when the scenario gives none.
+    """
 
     positions: np.ndarray
     velocities: np.ndarray | None = None
+    headings: np.ndarray | None = None
 
 
 class LeaderReference(eqx.Module):
@@ -120,38 +121,37 @@ class LeaderReference(eqx.Module):
         return jnp.zeros((self.n_agents, p.shape[-1])).at[self.leader - 1].set(p)
 
 
-def formation_loop(spec: FormationSpec, plant, sensor, law, reference, tracked_agents):
-    """The ClosedLoop of a formation law on ``spec``.
-
-    It records the distance errors on ``spec``'s constraint edges and the tracking
-    errors ``||p_i - p_i*(t)||`` of ``tracked_agents`` against ``reference``
-    (a callable ``t -> (N, dim)``).
-    """
-    from formationkit.sim.system import ClosedLoop
-
-    return ClosedLoop(
-        plant,
-        sensor,
-        law,
-        constraint_edges=spec.edges,
-        desired_distance=spec.desired_distances(),
-        reference=reference,
-        tracked_agents=tuple(tracked_agents),
-    )
-
-
 @contextmanager
 def fields_renamed(mapping: dict[str, str]):
     """Re-raise a component's ``FormationError('name: detail')`` under the scenario's field name.
 
-    A law's ``build_loop`` wraps the components it builds from scenario values
+    A law's ``build`` wraps the components it builds from scenario values
     so that, e.g., ``beta_set.M2: ...`` reaches the user as ``law.M2: ...``.
     """
     try:
         yield
     except FormationError as err:
-        name, sep, detail = str(err).partition(": ")
+        if err.field is not None:
+            name, detail = err.field, err.detail
+        else:
+            name, sep, detail = str(err).partition(": ")
+            if not sep:
+                raise
         base, bracket, index = name.partition("[")  # "alpha[2]" -> "plant.alpha[2]"
-        if sep and base in mapping:
-            raise FormationError(f"{mapping[base]}{bracket}{index}: {detail}") from None
+        if base in mapping:
+            raise FormationError(detail, field=f"{mapping[base]}{bracket}{index}") from None
         raise
+
+
+def sensed_edge(sensor, i: int, j: int, what: str) -> int:
+    """Position of sensing edge ``(i, j)`` (1-based agents) in the sensor's edge order.
+
+    FormationError on ``sensing.edges`` naming both agents and ``what`` agent j is to
+    agent i (``"chain leader"``, ``"flocking neighbour"``) when i does not sense j.
+    """
+    if (i, j) not in sensor.edges:
+        raise FormationError(
+            f"agent {i} must sense its {what} {j}, but ({i}, {j}) is not a sensing edge",
+            field="sensing.edges",
+        )
+    return sensor.edges.index((i, j))

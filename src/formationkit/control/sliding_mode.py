@@ -44,151 +44,28 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from formationkit.control.setup import (
-    FormationSpec,
-    InitialState,
-    LeaderMotion,
-    LeaderReference,
-    formation_loop,
-)
+from formationkit.control.law import Law, Tracking
+from formationkit.control.problems import FormationProblem
+from formationkit.control.setup import LeaderReference, sensed_edge
+from formationkit.dynamics.plant import VELOCITY
 from formationkit.errors import FormationError
 from formationkit.graphs import mpf_roles
-from formationkit.sensing import Measurements, Sensor
-from formationkit.sim.system import Law
-
-PLANT = "single_integrator"
+from formationkit.measurements import Measurements
+from formationkit.variables import Variable
 
 
 def _number(value, name: str, *, positive: bool) -> float:
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise FormationError(f"{name}: must be a number, got {value!r}") from None
+        raise FormationError(f"must be a number, got {value!r}", field=name) from None
     ok = np.isfinite(x) and (x > 0 if positive else x >= 0)
     if not ok:
-        raise FormationError(f"{name}: must be {'> 0' if positive else '>= 0'}, got {value}")
+        raise FormationError(f"must be {'> 0' if positive else '>= 0'}, got {value}", field=name)
     return x
 
 
-class SlidingModeLaw(Law):
-    """Sliding-mode leader-follower law, eqs. (3.8)-(3.11), with the stabilising sign.
-
-    Follower i: e_i = sum over its constraint edges (i, j) of r_ij - r_ij*
-    ((3.9), (3.11)) and v_i = -(alpha e_i + beta sgn(e_i)) ((3.8), (3.10)); the
-    printed (3.10) has the opposite, destabilising sign for ordinary followers
-    (see the module docstring). Leader: v_1 = p_1*'(t) + k_1 (p_1*(t) - p_1).
-    Follower i reads only ``relative_position`` on its own sensing edges (i, j)
-    to its leaders; the leader reads its own position (only if k_1 > 0) and t.
-
-    Parameters
-    ----------
-    sensor:
-        Must contain (i, j) for every constraint edge, with ``relative_position``
-        and ``own_position`` enabled.
-    edges:
-        Constraint edges (i, j): follower i keeps r_ij* to leader j.
-    desired_relative:
-        ``(len(edges), dim)``: r_ij* = p_i* - p_j* for each constraint edge.
-    leader:
-        The leader (1-based), the only agent with no constraint edge.
-    reference:
-        p_1*(t): callable ``t -> (dim,)`` with ``velocity(t)``.
-    alpha, beta:
-        alpha >= 0, beta > 0.
-    boundary_layer:
-        phi >= 0; 0 for pure sgn, > 0 for the saturation clip(e / phi, -1, 1).
-    leader_gain:
-        k_1 >= 0.
-    literal_thesis_sign:
-        Use (3.10) as printed (v_i = +(alpha e_i + beta sgn e_i)) for followers
-        with more than one leader: unstable, for demonstration only.
-    """
-
-    alpha: jax.Array
-    beta: jax.Array
-    boundary_layer: jax.Array
-    leader_gain: jax.Array
-    desired_relative: jax.Array
-    reference: object
-    leader: int = eqx.field(static=True)
-    edge_index: tuple[int, ...] = eqx.field(static=True)
-    edge_agent: tuple[int, ...] = eqx.field(static=True)
-    follower_sign: tuple[float, ...] = eqx.field(static=True)
-
-    def __init__(
-        self,
-        sensor: Sensor,
-        edges,
-        desired_relative,
-        leader: int,
-        reference,
-        alpha=1.0,
-        beta=3.0,
-        boundary_layer=0.0,
-        leader_gain=0.0,
-        literal_thesis_sign: bool = False,
-    ):
-        n = sensor.n_agents
-        self.n_agents = n
-        for kind in ("own_position", "relative_position"):
-            if kind not in sensor.kinds:
-                raise FormationError(f"sensor: the sliding-mode law needs {kind}")
-        self.alpha = jnp.asarray(_number(alpha, "alpha", positive=False))
-        self.beta = jnp.asarray(_number(beta, "beta", positive=True))
-        self.boundary_layer = jnp.asarray(_number(boundary_layer, "boundary_layer", positive=False))
-        self.leader_gain = jnp.asarray(_number(leader_gain, "leader_gain", positive=False))
-        edges = tuple((int(i), int(j)) for i, j in edges)
-        if not 1 <= int(leader) <= n:
-            raise FormationError(f"leader: agent {leader} is not one of 1..{n}")
-        self.leader = int(leader) - 1
-        if any(i == int(leader) for i, _ in edges):
-            raise FormationError(f"edges: the leader {leader} cannot have a constraint edge")
-        self.edge_index = tuple(sensor.edge_index(i, j) for i, j in edges)
-        self.edge_agent = tuple(i - 1 for i, _ in edges)
-        rel = jnp.asarray(desired_relative, dtype=jnp.float64)
-        if rel.ndim != 2 or rel.shape[0] != len(edges):
-            raise FormationError(
-                f"desired_relative: expected shape ({len(edges)}, dim), got {tuple(rel.shape)}"
-            )
-        self.desired_relative = rel
-        self.reference = reference
-        out_degree = np.bincount(np.array(self.edge_agent, dtype=int), minlength=n)
-        flip = bool(literal_thesis_sign)
-        self.follower_sign = tuple(1.0 if (flip and m > 1) else -1.0 for m in out_degree)
-
-    def reads(self):
-        """The leader's own position; each follower's relative positions on its constraint edges."""
-        return {"own_position": [self.leader], "relative_position": list(self.edge_index)}
-
-    def error(self, t, y: Measurements):
-        """e_i = sum_j (r_ij - r_ij*) over follower i's constraint edges, ``(N, dim)``; leader 0."""
-        rel = y.take("relative_position", np.asarray(self.edge_index)) - self.desired_relative
-        return jax.ops.segment_sum(  # eqs. (3.9), (3.11)
-            rel, jnp.asarray(self.edge_agent, dtype=jnp.int32), num_segments=self.n_agents
-        )
-
-    def switch(self, e):
-        """sgn(e) per component, or the saturation clip(e / phi, -1, 1) for phi > 0."""
-        phi = self.boundary_layer
-        layer = jnp.clip(e / jnp.where(phi > 0, phi, 1.0), -1.0, 1.0)
-        return jnp.where(phi > 0, layer, jnp.sign(e))
-
-    def command(self, t, y, z):
-        e = self.error(t, y)
-        sign = jnp.asarray(self.follower_sign)[:, None]
-        u = sign * (self.alpha * e + self.beta * self.switch(e))  # eqs. (3.8), (3.10)
-        p1 = y.take("own_position", self.leader)
-        leader = self.reference.velocity(t) + self.leader_gain * (self.reference(t) - p1)
-        return u.at[self.leader].set(leader)  # p_1' = f_1(t) = p_1*'(t) (+ k_1 correction)
-
-    def record(self, t, y, z):
-        return {"sliding_error": self.error(t, y)}
-
-    def record_dims(self):
-        return {"sliding_error": ("agent", "axis")}
-
-
-class Params(BaseModel):
+class SlidingModeParams(BaseModel):
     """Gains of the sliding-mode law (3.8)-(3.11); the thesis gives no values."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -224,43 +101,180 @@ class Params(BaseModel):
     )
 
 
-def build_loop(spec: FormationSpec, motion: LeaderMotion, params: Params, initial: InitialState):
-    """The sliding-mode loop (3.8)-(3.11) on ``spec``: single integrators, bidirectional sensing.
+class SlidingModeLaw(Law):
+    """Sliding-mode leader-follower law, eqs. (3.8)-(3.11), with the stabilising sign.
 
-    Records ``sliding_error`` e_i, ``distance_error`` on the constraint edges
-    and the leader's ``tracking_error``. Raises ``GraphError`` if the graph is
-    not an acyclic MPF.
+    Follower i: e_i = sum over its constraint edges (i, j) of r_ij - r_ij*
+    ((3.9), (3.11)) and v_i = -(alpha e_i + beta sgn(e_i)) ((3.8), (3.10)); the
+    printed (3.10) has the opposite, destabilising sign for ordinary followers
+    (see the module docstring). Leader: v_1 = p_1*'(t) + k_1 (p_1*(t) - p_1).
+    Follower i reads only ``relative_position`` on its own sensing edges (i, j)
+    to its leaders; the leader reads its own position (only if k_1 > 0) and t.
+
+    Built from a scenario by :meth:`build` (on an acyclic MPF).
+
+    Parameters
+    ----------
+    sensor:
+        Must contain (i, j) for every constraint edge, with ``relative_position``
+        and ``own_position`` enabled.
+    edges:
+        Constraint edges (i, j): follower i keeps r_ij* to leader j.
+    desired_relative:
+        ``(len(edges), dim)``: r_ij* = p_i* - p_j* for each constraint edge.
+    leader:
+        The leader (1-based), the only agent with no constraint edge.
+    reference:
+        p_1*(t): callable ``t -> (dim,)`` with ``velocity(t)``.
+    alpha, beta:
+        alpha >= 0, beta > 0.
+    boundary_layer:
+        phi >= 0; 0 for pure sgn, > 0 for the saturation clip(e / phi, -1, 1).
+    leader_gain:
+        k_1 >= 0.
+    literal_thesis_sign:
+        Use (3.10) as printed (v_i = +(alpha e_i + beta sgn e_i)) for followers
+        with more than one leader: unstable, for demonstration only.
     """
-    from formationkit.dynamics import SingleIntegrator
 
-    roles = mpf_roles(spec.edges, dim=spec.dim, n=spec.n)
-    edges = [(i, j) for i, leaders in sorted(roles.followers.items()) for j in leaders]
-    desired = np.array([spec.relative(i, j) for i, j in edges]).reshape(len(edges), spec.dim)
-    sensor = Sensor(
-        spec.n,
-        spec.bidirectional_edges(),
-        own_position=True,
-        relative_position=True,
-        distance=False,
-    )
-    law = SlidingModeLaw(
+    name = "sliding_mode"
+    Params = SlidingModeParams
+    problem = FormationProblem
+    input = VELOCITY
+    default_plant = "single_integrator"
+    measurements = ("own_position", "relative_position")
+    references = ("trajectory",)
+    variables = {
+        "sliding_error": Variable(
+            ("agent", "axis"),
+            "m",
+            "sliding-mode error e_i = sum_j (r_ij - r_ij*) of (3.9), (3.11)",
+            error=True,
+        )
+    }
+    figures = ("paths", "distance_error", "tracking_error")
+
+    n_agents: int = eqx.field(static=True)
+    alpha: jax.Array
+    beta: jax.Array
+    boundary_layer: jax.Array
+    leader_gain: jax.Array
+    desired_relative: jax.Array
+    reference: object
+    leader_index: int = eqx.field(static=True)
+    edge_index: tuple[int, ...] = eqx.field(static=True)
+    edge_agent: tuple[int, ...] = eqx.field(static=True)
+    follower_sign: tuple[float, ...] = eqx.field(static=True)
+
+    def __init__(
+        self,
         sensor,
         edges,
-        desired,
-        roles.leader,
-        motion.reference,
-        alpha=params.alpha,
-        beta=params.beta,
-        boundary_layer=params.boundary_layer,
-        leader_gain=params.leader_gain,
-    )
-    plant = SingleIntegrator(spec.n, spec.dim)
-    loop = formation_loop(
-        spec,
-        plant,
-        sensor,
-        law,
-        LeaderReference(motion.reference, roles.leader, spec.n),
-        (roles.leader,),
-    )
-    return loop, loop.initial_state(plant.initial_state(initial.positions))
+        desired_relative,
+        leader: int,
+        reference,
+        alpha=1.0,
+        beta=3.0,
+        boundary_layer=0.0,
+        leader_gain=0.0,
+        literal_thesis_sign: bool = False,
+    ):
+        n = sensor.n_agents
+        self.n_agents = n
+        for kind in ("own_position", "relative_position"):
+            if kind not in sensor.kinds:
+                raise FormationError(f"the sliding-mode law needs {kind}", field="sensor")
+        self.alpha = jnp.asarray(_number(alpha, "alpha", positive=False))
+        self.beta = jnp.asarray(_number(beta, "beta", positive=True))
+        self.boundary_layer = jnp.asarray(_number(boundary_layer, "boundary_layer", positive=False))
+        self.leader_gain = jnp.asarray(_number(leader_gain, "leader_gain", positive=False))
+        edges = tuple((int(i), int(j)) for i, j in edges)
+        if not 1 <= int(leader) <= n:
+            raise FormationError(f"agent {leader} is not one of 1..{n}", field="leader")
+        self.leader_index = int(leader) - 1
+        if any(i == int(leader) for i, _ in edges):
+            raise FormationError(
+                f"the leader {leader} cannot have a constraint edge", field="edges"
+            )
+        self.edge_index = tuple(sensed_edge(sensor, i, j, "leader") for i, j in edges)
+        self.edge_agent = tuple(i - 1 for i, _ in edges)
+        rel = jnp.asarray(desired_relative, dtype=jnp.float64)
+        if rel.ndim != 2 or rel.shape[0] != len(edges):
+            raise FormationError(
+                f"expected shape ({len(edges)}, dim), got {tuple(rel.shape)}",
+                field="desired_relative",
+            )
+        self.desired_relative = rel
+        self.reference = reference
+        out_degree = np.bincount(np.array(self.edge_agent, dtype=int), minlength=n)
+        flip = bool(literal_thesis_sign)
+        self.follower_sign = tuple(1.0 if (flip and m > 1) else -1.0 for m in out_degree)
+
+    @property
+    def leader(self) -> int:
+        """The leader, 1-based (the agent that moves with the reference, p_1' = f_1(t))."""
+        return self.leader_index + 1
+
+    def reads(self):
+        """The leader's own position; each follower's relative positions on its constraint edges."""
+        return {"own_position": [self.leader_index], "relative_position": list(self.edge_index)}
+
+    def error(self, t, y: Measurements):
+        """e_i = sum_j (r_ij - r_ij*) over follower i's constraint edges, ``(N, dim)``; leader 0."""
+        rel = y.take("relative_position", np.asarray(self.edge_index)) - self.desired_relative
+        return jax.ops.segment_sum(  # eqs. (3.9), (3.11)
+            rel, jnp.asarray(self.edge_agent, dtype=jnp.int32), num_segments=self.n_agents
+        )
+
+    def switch(self, e):
+        """sgn(e) per component, or the saturation clip(e / phi, -1, 1) for phi > 0."""
+        phi = self.boundary_layer
+        layer = jnp.clip(e / jnp.where(phi > 0, phi, 1.0), -1.0, 1.0)
+        return jnp.where(phi > 0, layer, jnp.sign(e))
+
+    def command(self, t, y, z):
+        e = self.error(t, y)
+        sign = jnp.asarray(self.follower_sign)[:, None]
+        u = sign * (self.alpha * e + self.beta * self.switch(e))  # eqs. (3.8), (3.10)
+        p1 = y.take("own_position", self.leader_index)
+        leader = self.reference.velocity(t) + self.leader_gain * (self.reference(t) - p1)
+        return u.at[self.leader_index].set(leader)  # p_1' = f_1(t) = p_1*'(t) (+ k_1 correction)
+
+    def record(self, t, y, z):
+        return {"sliding_error": self.error(t, y)}
+
+    def tracking(self) -> Tracking:
+        """The leader's tracking error ||p_1 - p_1*(t)||."""
+        reference = LeaderReference(self.reference, self.leader, self.n_agents)
+        return Tracking(reference, (self.leader,))
+
+    @classmethod
+    def compare_params(cls, n_agents, speed):
+        """alpha = 1, beta = 3: above the leader's speed per axis, the sliding condition
+        (formationkit's choice for ``formationkit compare``)."""
+        return {"alpha": 1.0, "beta": 3.0}
+
+    @classmethod
+    def build(cls, problem, params, sensor, plant):
+        """The sliding-mode law (3.8)-(3.11) on the problem's acyclic MPF.
+
+        Follower i's constraint edges are those to its leaders of
+        :func:`formationkit.graphs.mpf_roles`, in label order. Raises GraphError if the
+        graph is not an acyclic MPF, FormationError on ``sensing.edges`` when a follower
+        does not sense one of its leaders.
+        """
+        spec = problem.spec
+        roles = mpf_roles(spec.edges, dim=spec.dim, n=spec.n)
+        edges = [(i, j) for i, leaders in sorted(roles.followers.items()) for j in leaders]
+        desired = np.array([spec.relative(i, j) for i, j in edges]).reshape(len(edges), spec.dim)
+        return cls(
+            sensor,
+            edges,
+            desired,
+            roles.leader,
+            problem.motion.reference,
+            alpha=params.alpha,
+            beta=params.beta,
+            boundary_layer=params.boundary_layer,
+            leader_gain=params.leader_gain,
+        )

@@ -13,8 +13,9 @@ that define its target ``p_A*``. It runs
   with the dither ``sigma_a' = H(t) sigma_a`` (5.35) (:mod:`formationkit.control.dither`).
 
 Vehicles do not sense each other: each has its own estimator and targets, and
-``check_locality`` finds every vehicle depending on itself alone. The law holds
-``d_i*`` and its own initial guesses, never a station position.
+``check_locality`` finds every vehicle depending on itself alone. The law computes with
+``d_i*`` and its own initial guesses, never a station position; it keeps the true targets
+``p_A*(t)`` only for what the loop records as ``tracking_error``.
 """
 
 from __future__ import annotations
@@ -28,18 +29,104 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from formationkit.control.dither import DEFAULT_GAIN, DitherGain, DitherMatrix
+from formationkit.control.law import Law, Tracking
+from formationkit.control.problems import WorldProblem
+from formationkit.dynamics.plant import VELOCITY
 from formationkit.errors import FormationError
 from formationkit.estimation.localisation import RangeLocaliser
 from formationkit.linalg import symmetric_eigvalsh
-from formationkit.sensing import Measurements
-from formationkit.sim.system import Law
-
-PLANT = "single_integrator"
-NEEDS = "world"
-"""This law reads the scenario's ``[world]`` table (stations), not a formation."""
+from formationkit.measurements import Measurements
+from formationkit.variables import Variable
 
 _Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 _Fin = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class StationKeepingParams(BaseModel):
+    """The ``[law]`` table of ``station_keeping`` (values of the thesis's section 5.5 by default).
+
+    Each vehicle's target as ``target_points`` (turned into the distances ``d_i*`` the law
+    receives when the scenario is built) or directly as ``target_distances``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    target_points: list[_Fin] | list[list[_Fin]] | None = None
+    target_distances: list[list[_Fin]] | None = None
+    station_guess: list[list[_Fin]] | list[list[list[_Fin]]]
+    kappa: _Pos = 10.0
+    h: _Fin | list[_Fin] = 1.0
+    rho: _Pos = 0.1
+    sigma_a0: list[_Fin] | list[list[_Fin]] = [2.0, 0.0]
+    dither: str = DEFAULT_GAIN
+    alpha: _Pos = 1.0
+    beta: _Pos = 0.9
+    rho0: _Pos = 10.0
+    rho_min: _Pos = 0.001
+    rho_max: _Pos = 100.0
+    R: _Pos = 5000.0
+    eps_A: _Pos = 0.01
+    parametrisation: Literal["relative", "absolute"] = "relative"
+    filter_start: Literal["zero", "rest"] = "zero"
+    form: Literal["information", "covariance"] = "information"
+    p_hat_A0: list[_Fin] | list[list[_Fin]] | None = None
+    resetting: bool = True
+
+
+class StationTargets(eqx.Module):
+    """``p_A*(t)`` of every vehicle ``(V, n)``: the targets, drifting with the stations."""
+
+    targets: jax.Array
+    velocity: jax.Array
+
+    def __call__(self, t):
+        return self.targets + jnp.asarray(t, dtype=self.targets.dtype) * self.velocity
+
+
+def _per_vehicle(value, n_vehicles: int, shape: tuple, field: str) -> np.ndarray:
+    """``value`` shared by every vehicle (``shape``) or given per vehicle ``(V, *shape)``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == shape:
+        return np.broadcast_to(arr, (n_vehicles, *shape)).copy()
+    if arr.shape == (n_vehicles, *shape):
+        return arr
+    shapes = f"{list(shape)} (shared) or {[n_vehicles, *shape]} (one per vehicle)"
+    raise FormationError(f"expected shape {shapes}, got {list(arr.shape)}", field=field)
+
+
+def target_distances(params, stations: np.ndarray, n_vehicles: int) -> np.ndarray:
+    """``d_i*`` ``(V, M)`` from ``params.target_points`` or ``.target_distances``, checked (5.8)."""
+    from formationkit.control.radical_axis import check_distances, distances_to, target_point
+
+    given = [params.target_points is not None, params.target_distances is not None]
+    if sum(given) != 1:
+        raise FormationError(
+            "give exactly one of target_points and target_distances", field="law.target_points"
+        )
+    m = stations.shape[0]
+    if params.target_points is not None:
+        pts = _per_vehicle(
+            params.target_points, n_vehicles, (stations.shape[1],), "law.target_points"
+        )
+        return np.stack([distances_to(p, stations) for p in pts])
+    d = np.asarray(params.target_distances, dtype=float)
+    if d.ndim != 2 or d.shape[0] != n_vehicles:
+        raise FormationError(
+            f"need one list of {m} distances per vehicle ({n_vehicles} vehicles), got shape "
+            f"{list(d.shape)}",
+            field="law.target_distances",
+        )
+    for v in range(n_vehicles):
+        field = f"law.target_distances[{v}]"
+        check_distances(d[v], m, field=field)
+        target_point(stations, d[v], field=field)  # refuses distances no point satisfies
+    return d
+
+
+_AGENT, _AXIS, _STATION = ("agent",), ("agent", "axis"), ("agent", "station")
+_PAIR, _EST = ("agent", "pair", "axis"), ("agent", "station", "axis")
+_LOC = {"alpha", "beta", "rho0", "rho_min", "rho_max", "eps_A", "parametrisation"}
+_LOC |= {"filter_start", "form", "resetting"}  # the localiser's keywords, as in the [law] table
 
 
 class StationKeepingLaw(Law):
@@ -58,6 +145,57 @@ class StationKeepingLaw(Law):
     step), and the estimator rows that use it are not updated for that step.
     """
 
+    name = "station_keeping"
+    Params = StationKeepingParams
+    problem = WorldProblem
+    input = VELOCITY
+    default_plant = "single_integrator"
+    measurements = ("own_position", "station_range")
+    references = ()
+    variables = {
+        "p_hat_A": Variable(_AXIS, "m", "trajectory generator p_hat_A of (5.33)"),
+        "e_hat": Variable(_PAIR, "m", "estimates e_hat_i of e_i = p_i - p_N (5.21), (5.24)"),
+        "p_hat_N": Variable(
+            _AXIS, "m", "estimate p_hat_N of the reference station p_N (5.21), (5.24)"
+        ),
+        "station_estimate": Variable(
+            _EST, "m", "estimated station positions p_hat_i (5.14), (5.21), (5.24)"
+        ),
+        "sigma_a": Variable(
+            _AXIS, "1", "dither signal sigma_a of (5.35), scaled by f (m) in (5.34)"
+        ),
+        "dither_gain": Variable(
+            _AGENT, "m", "dither gain f(||D* - D||_inf) of (5.34), Assumption 5.4.1"
+        ),
+        "range": Variable(
+            _STATION,
+            "m",
+            "ranges d_i = ||p_A - p_i|| to the stations as the law used them (5.10); d_AT of (6.2)",
+        ),
+        "range_received": Variable(
+            _STATION, "1", "1 where the range sample arrived, 0 where it was dropped"
+        ),
+        "model_output": Variable(
+            _STATION,
+            "m^2",
+            "filtered model outputs z_iN, z_N (5.20), (5.23) or z_i (5.11)-(5.12), from d_i^2",
+        ),
+        "phi": Variable(_AXIS, "m", "regressor phi = s/(s + alpha) [p_A] of (5.13)"),
+        "P_lambda_min": Variable(
+            _AGENT, "m^-2 s^-1", "smallest eigenvalue of the adaptive gain P of (5.14)-(5.16)"
+        ),
+        "P_lambda_max": Variable(
+            _AGENT, "m^-2 s^-1", "largest eigenvalue of P, bounded by rho_max (5.15)"
+        ),
+        "A_hat_lambda_min": Variable(
+            _AGENT, "m^2", "smallest eigenvalue of A_hat of (5.25), >= eps_A"
+        ),
+        "bound_held": Variable(_AGENT, "1", "1 where the bound (5.15) holds P' = 0"),
+        "resets": Variable(_AGENT, "1", "covariance resets (5.16) so far"),
+    }
+    figures = ("station_path", "station_errors")
+
+    n_agents: int = eqx.field(static=True)
     localiser: RangeLocaliser
     d_star: jax.Array
     kappa: jax.Array
@@ -66,6 +204,8 @@ class StationKeepingLaw(Law):
     theta_hat0: jax.Array
     p_hat_A0: jax.Array | None
     sigma_a0: jax.Array
+    true_targets: StationTargets
+    """The true ``p_A*(t)``, for :meth:`tracking` only: the law never reads it."""
     has_reset: ClassVar[bool] = True
     """P clipped to rho_max, reset at rho_min, estimates projected, after every fixed step."""
     locates_resets: ClassVar[bool] = True
@@ -187,171 +327,53 @@ class StationKeepingLaw(Law):
             "resets": z["resets"],
         }
 
-    def record_dims(self) -> dict:
-        return {
-            "p_hat_A": ("agent", "axis"),
-            "e_hat": ("agent", "pair", "axis"),
-            "p_hat_N": ("agent", "axis"),
-            "station_estimate": ("agent", "station", "axis"),
-            "sigma_a": ("agent", "axis"),
-            "dither_gain": ("agent",),
-            "range": ("agent", "station"),
-            "range_received": ("agent", "station"),
-            "model_output": ("agent", "station"),
-            "phi": ("agent", "axis"),
-            "P_lambda_min": ("agent",),
-            "P_lambda_max": ("agent",),
-            "A_hat_lambda_min": ("agent",),
-            "bound_held": ("agent",),
-            "resets": ("agent",),
-        }
+    def tracking(self) -> Tracking:
+        """``eps_A = ||p_A - p_A*(t)||`` of every vehicle (5.40); p_A* drifts with the stations."""
+        return Tracking(self.true_targets, tuple(range(1, self.n_agents + 1)))
 
+    @classmethod
+    def build(cls, problem, params, sensor, plant):
+        """The law (5.32)-(5.35) for the vehicles of ``problem``; ``p_A*`` from ``d_i*`` (5.8).
 
-class Params(BaseModel):
-    """The ``[law]`` table of ``station_keeping`` (values of the thesis's section 5.5 by default).
+        FormationError on ``world.stations``, ``law.target_*``, ``law.station_guess``,
+        ``law.R`` (guesses outside the ball (5.14)), ``law.sigma_a0`` and the gains.
+        """
+        from formationkit.control.radical_axis import check_stations, target_point
 
-    Give the target of each vehicle as ``target_points`` (converted to
-    distances ``d_i*`` from the stations when the scenario is built: the law
-    receives only the distances) or directly as ``target_distances``.
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    target_points: list[_Fin] | list[list[_Fin]] | None = None
-    target_distances: list[list[_Fin]] | None = None
-    station_guess: list[list[_Fin]] | list[list[list[_Fin]]]
-    kappa: _Pos = 10.0
-    h: _Fin | list[_Fin] = 1.0
-    rho: _Pos = 0.1
-    sigma_a0: list[_Fin] | list[list[_Fin]] = [2.0, 0.0]
-    dither: str = DEFAULT_GAIN
-    alpha: _Pos = 1.0
-    beta: _Pos = 0.9
-    rho0: _Pos = 10.0
-    rho_min: _Pos = 0.001
-    rho_max: _Pos = 100.0
-    R: _Pos = 5000.0
-    eps_A: _Pos = 0.01
-    parametrisation: Literal["relative", "absolute"] = "relative"
-    filter_start: Literal["zero", "rest"] = "zero"
-    form: Literal["information", "covariance"] = "information"
-    p_hat_A0: list[_Fin] | list[list[_Fin]] | None = None
-    resetting: bool = True
-
-
-def _per_vehicle(value, n_vehicles: int, shape: tuple, field: str) -> np.ndarray:
-    """``value`` shared by every vehicle (``shape``) or given per vehicle ``(V, *shape)``."""
-    arr = np.asarray(value, dtype=float)
-    if arr.shape == shape:
-        return np.broadcast_to(arr, (n_vehicles, *shape)).copy()
-    if arr.shape == (n_vehicles, *shape):
-        return arr
-    raise FormationError(
-        f"{field}: expected shape {list(shape)} (shared) or {[n_vehicles, *shape]} "
-        f"(one per vehicle), got {list(arr.shape)}"
-    )
-
-
-def target_distances(params: Params, stations: np.ndarray, n_vehicles: int) -> np.ndarray:
-    """``d_i*`` ``(V, M)`` of every vehicle, checked: a point must satisfy them (5.8)."""
-    from formationkit.control.radical_axis import check_distances, distances_to, target_point
-
-    given = [params.target_points is not None, params.target_distances is not None]
-    if sum(given) != 1:
-        raise FormationError(
-            "law.target_points: give exactly one of target_points and target_distances"
+        world = problem.stations
+        positions = np.asarray(problem.initial.positions, dtype=float)
+        n_vehicles, dim = positions.shape
+        stations = check_stations(np.asarray(world.positions), field="world.stations")
+        m = stations.shape[0]
+        d_star = target_distances(params, stations, n_vehicles)
+        targets = np.stack([target_point(stations, d) for d in d_star])
+        localiser = RangeLocaliser(dim, m, radius=params.R, **params.model_dump(include=_LOC))
+        guess = _per_vehicle(params.station_guess, n_vehicles, (m, dim), "law.station_guess")
+        theta0 = localiser.rows_from_positions(guess)
+        norms = np.linalg.norm(theta0, axis=-1)
+        if np.any(norms > params.R):
+            v, i = np.unravel_index(int(np.argmax(norms)), norms.shape)
+            raise FormationError(
+                f"R = {params.R:g} is smaller than ||theta_hat(0)|| = {norms[v, i]:.6g} "
+                f"(vehicle {v + 1}, row {i + 1}); the estimates must start in the ball (5.14)",
+                field="law.R",
+            )
+        localiser.check_estimates(theta0)
+        p_hat0 = params.p_hat_A0
+        if p_hat0 is not None:
+            p_hat0 = jnp.asarray(_per_vehicle(p_hat0, n_vehicles, (dim,), "law.p_hat_A0"))
+        sigma0 = _per_vehicle(params.sigma_a0, n_vehicles, (dim,), "law.sigma_a0")
+        if np.any(np.linalg.norm(sigma0, axis=-1) == 0):
+            raise FormationError("must be nonzero (Assumption 5.4.2 iii)", field="law.sigma_a0")
+        return cls(
+            n_agents=n_vehicles,
+            localiser=localiser,
+            d_star=jnp.asarray(d_star),
+            kappa=jnp.asarray(float(params.kappa)),
+            H=DitherMatrix(dim, params.h, params.rho),
+            f=DitherGain(params.dither),
+            theta_hat0=jnp.asarray(theta0),
+            p_hat_A0=p_hat0,
+            sigma_a0=jnp.asarray(sigma0),
+            true_targets=StationTargets(jnp.asarray(targets), world.velocity),
         )
-    m = stations.shape[0]
-    if params.target_points is not None:
-        pts = _per_vehicle(
-            params.target_points, n_vehicles, (stations.shape[1],), "law.target_points"
-        )
-        return np.stack([distances_to(p, stations) for p in pts])
-    d = np.asarray(params.target_distances, dtype=float)
-    if d.ndim != 2 or d.shape[0] != n_vehicles:
-        raise FormationError(
-            f"law.target_distances: need one list of {m} distances per vehicle "
-            f"({n_vehicles} vehicles), got shape {list(d.shape)}"
-        )
-    for v in range(n_vehicles):
-        field = f"law.target_distances[{v}]"
-        check_distances(d[v], m, field=field)
-        target_point(stations, d[v], field=field)  # refuses distances no point satisfies
-    return d
-
-
-def build_world(world, params: Params, positions: np.ndarray):
-    """``(ClosedLoop, state0)`` of ``station_keeping`` for vehicles at ``positions`` ``(V, n)``.
-
-    ``world`` is a :class:`formationkit.world.Stations`; the loop's sensor ranges
-    to it; the loop records ``tracking_error = ||p_A - p_A*(t)||``, with
-    ``p_A*(t)`` moving with the stations when they drift.
-    """
-    from formationkit.control.radical_axis import check_stations, target_point
-    from formationkit.dynamics.integrators import SingleIntegrator
-    from formationkit.sensing import Sensor
-    from formationkit.sim.system import ClosedLoop
-
-    stations = check_stations(np.asarray(world.positions), field="world.stations")
-    n_vehicles, dim = positions.shape
-    m = stations.shape[0]
-    d_star = target_distances(params, stations, n_vehicles)
-    targets = np.stack([target_point(stations, d) for d in d_star])
-    localiser = RangeLocaliser(
-        dim,
-        m,
-        alpha=params.alpha,
-        beta=params.beta,
-        rho0=params.rho0,
-        rho_min=params.rho_min,
-        rho_max=params.rho_max,
-        radius=params.R,
-        eps_A=params.eps_A,
-        parametrisation=params.parametrisation,
-        filter_start=params.filter_start,
-        form=params.form,
-        resetting=params.resetting,
-    )
-    guess = _per_vehicle(params.station_guess, n_vehicles, (m, dim), "law.station_guess")
-    theta0 = localiser.rows_from_positions(guess)
-    norms = np.linalg.norm(theta0, axis=-1)
-    if np.any(norms > params.R):
-        v, i = np.unravel_index(int(np.argmax(norms)), norms.shape)
-        raise FormationError(
-            f"law.R: R = {params.R:g} is smaller than ||theta_hat(0)|| = {norms[v, i]:.6g} "
-            f"(vehicle {v + 1}, row {i + 1}); the estimates must start in the ball (5.14)"
-        )
-    localiser.check_estimates(theta0)
-    p_hat0 = None
-    if params.p_hat_A0 is not None:
-        p_hat0 = jnp.asarray(_per_vehicle(params.p_hat_A0, n_vehicles, (dim,), "law.p_hat_A0"))
-    sigma0 = _per_vehicle(params.sigma_a0, n_vehicles, (dim,), "law.sigma_a0")
-    if np.any(np.linalg.norm(sigma0, axis=-1) == 0):
-        raise FormationError("law.sigma_a0: must be nonzero (Assumption 5.4.2 iii)")
-    law = StationKeepingLaw(
-        n_agents=n_vehicles,
-        localiser=localiser,
-        d_star=jnp.asarray(d_star),
-        kappa=jnp.asarray(float(params.kappa)),
-        H=DitherMatrix(dim, params.h, params.rho),
-        f=DitherGain(params.dither),
-        theta_hat0=jnp.asarray(theta0),
-        p_hat_A0=p_hat0,
-        sigma_a0=jnp.asarray(sigma0),
-    )
-    sensor = Sensor(
-        n_vehicles, (), own_position=True, relative_position=False, distance=False, stations=world
-    )
-    reference = StationTargets(jnp.asarray(targets), world.velocity)
-    loop = ClosedLoop(SingleIntegrator(n_vehicles, dim), sensor, law, reference=reference)
-    return loop, loop.initial_state(loop.plant.initial_state(jnp.asarray(positions)))
-
-
-class StationTargets(eqx.Module):
-    """``p_A*(t)`` of every vehicle ``(V, n)``: the targets, drifting with the stations."""
-
-    targets: jax.Array
-    velocity: jax.Array
-
-    def __call__(self, t):
-        return self.targets + jnp.asarray(t, dtype=self.targets.dtype) * self.velocity

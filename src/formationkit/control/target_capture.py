@@ -35,18 +35,48 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from formationkit.control.law import Law, Tracking
+from formationkit.control.problems import WorldProblem
 from formationkit.control.range_capture import check_capture_gains, steering
+from formationkit.control.station_keeping import StationTargets
+from formationkit.dynamics.plant import UNICYCLE
 from formationkit.errors import FormationError
-from formationkit.sensing import Measurements
-from formationkit.sim.system import Law
-
-PLANT = "unicycle"
-NEEDS = "world"
-"""This law reads the scenario's ``[world]`` table: its one station is the target T."""
+from formationkit.measurements import Measurements
+from formationkit.variables import Variable
 
 RANGE_RATES = ("filtered", "measured")
 
 _Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class CaptureGains(BaseModel):
+    """The gains of (6.6)-(6.8), (6.15) that chapter 6's laws share (the thesis's (6.22))."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    vbar: _Pos = 2.0
+    eps_d: _Pos = 0.2
+    eps_theta: float = 0.1
+    gamma: float = 3.0
+    alpha: _Pos = 20.0
+
+    def law_gains(self) -> dict:
+        """The gains as the laws hold them (arrays), refused unless ``gamma > 0`` and
+        ``0 < eps_theta < 1`` (:func:`check_capture_gains`)."""
+        gamma, eps_theta = check_capture_gains(self.gamma, self.eps_theta)
+        values = dict(vbar=self.vbar, eps_d=self.eps_d, eps_theta=eps_theta, gamma=gamma)
+        return {k: jnp.asarray(v) for k, v in {**values, "alpha": self.alpha}.items()}
+
+
+class TargetCaptureParams(CaptureGains):
+    """The ``[law]`` table of ``target_capture`` (defaults: the thesis's (6.22))."""
+
+    range_rate: Literal["filtered", "measured"] = "filtered"
+    sample_period: _Pos | None = None
+    """Seconds between range samples, held in between (None: a continuous range)."""
+
+
+_AGENT = ("agent",)
 
 
 class TargetCaptureLaw(Law):
@@ -58,11 +88,41 @@ class TargetCaptureLaw(Law):
     rate). The command is ``[v, omega]`` per vehicle (the unicycle's inputs).
     """
 
+    name = "target_capture"
+    Params = TargetCaptureParams
+    problem = WorldProblem
+    input = UNICYCLE
+    default_plant = "unicycle"
+    measurements = ("station_range", "station_range_slope")
+    """Both kinds; :meth:`reads` reads the slope only with ``range_rate = "measured"``."""
+    references = ()
+    variables = {
+        "range": Variable(
+            _AGENT,
+            "m",
+            "ranges d_i = ||p_A - p_i|| to the stations as the law used them (5.10); d_AT of (6.2)",
+        ),
+        "range_rate_used": Variable(
+            _AGENT, "m/s", "range rate the law used: d_AT' in (6.7) or z in (6.16)"
+        ),
+        "filtered_range_rate": Variable(
+            _AGENT, "m/s", "filtered range rate z = -alpha zeta + alpha d_AT of (6.15)"
+        ),
+        "filtered_range": Variable(_AGENT, "m", "range filter state zeta of (6.15)"),
+        "captured": Variable(
+            _AGENT, "1", "1 once d_AT (or e_A) <= eps_d, the capture disc of (6.6): v = 0"
+        ),
+    }
+    figures = ("station_path", "capture_signals", "heading_inputs")
+
+    n_agents: int = eqx.field(static=True)
     vbar: jax.Array
     eps_d: jax.Array
     eps_theta: jax.Array
     gamma: jax.Array
     alpha: jax.Array
+    true_targets: StationTargets
+    """The target T's true position, for :meth:`tracking` only: the law never reads it."""
     range_rate: str = eqx.field(static=True, default="filtered")
     sample_period: float | None = eqx.field(static=True, default=None)
 
@@ -140,87 +200,42 @@ class TargetCaptureLaw(Law):
             "captured": (~outside).astype(jnp.float64),
         }
 
-    def record_dims(self) -> dict:
-        return {
-            name: ("agent",)
-            for name in (
-                "range",
-                "range_rate_used",
-                "filtered_range_rate",
-                "filtered_range",
-                "captured",
+    def tracking(self) -> Tracking:
+        """``||p_A - p_T(t)||`` of every vehicle, T moving at ``world.station_velocity``."""
+        return Tracking(self.true_targets, tuple(range(1, self.n_agents + 1)))
+
+    @classmethod
+    def build(cls, problem, params, sensor, plant):
+        """The capture law for the unicycles of ``problem``, ranging to its one station T.
+
+        FormationError on ``world.stations`` (not one point in the plane), on
+        ``initial.positions`` for a vehicle starting in ``B_eps_d(T)`` (Problem 6.2.1
+        assumes ``d_AT(0) > eps_d``) and on the gains (:meth:`CaptureGains.law_gains`).
+        """
+        gains = params.law_gains()
+        world = problem.stations
+        if world.dim != 2 or world.count != 1:
+            raise FormationError(
+                "target capture ranges to one target in the plane; give one 2D point, got "
+                f"{world.count} of dimension {world.dim}",
+                field="world.stations",
             )
-        }
-
-
-class CaptureGains(BaseModel):
-    """The gains of (6.6)-(6.8), (6.15) that chapter 6's laws share (the thesis's (6.22))."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    vbar: _Pos = 2.0
-    eps_d: _Pos = 0.2
-    eps_theta: float = 0.1
-    gamma: float = 3.0
-    alpha: _Pos = 20.0
-
-    def law_gains(self) -> dict:
-        """The gains as the laws hold them (arrays), refused unless ``gamma > 0`` and
-        ``0 < eps_theta < 1`` (:func:`check_capture_gains`)."""
-        gamma, eps_theta = check_capture_gains(self.gamma, self.eps_theta)
-        values = dict(vbar=self.vbar, eps_d=self.eps_d, eps_theta=eps_theta, gamma=gamma)
-        return {k: jnp.asarray(v) for k, v in {**values, "alpha": self.alpha}.items()}
-
-
-class Params(CaptureGains):
-    """The ``[law]`` table of ``target_capture`` (defaults: the thesis's (6.22))."""
-
-    range_rate: Literal["filtered", "measured"] = "filtered"
-    sample_period: _Pos | None = None
-    """Seconds between range samples, held in between (None: a continuous range)."""
-
-
-def build_world(world, params: Params, positions: np.ndarray, headings=None):
-    """``(ClosedLoop, state0)`` of ``target_capture`` for unicycles at ``positions`` ``(V, 2)``
-    with ``headings`` ``(V,)`` (default 0), ranging to the one station of ``world``."""
-    from formationkit.control.station_keeping import StationTargets
-    from formationkit.dynamics.unicycle import Unicycle
-    from formationkit.sensing import Sensor
-    from formationkit.sim.system import ClosedLoop
-
-    gains = params.law_gains()
-    if world.dim != 2 or world.count != 1:
-        raise FormationError(
-            "world.stations: target capture ranges to one target in the plane; give one "
-            f"2D point, got {world.count} of dimension {world.dim}"
+        positions = np.asarray(problem.initial.positions, dtype=float)
+        n_vehicles = positions.shape[0]
+        target = np.asarray(world.positions)[0]
+        d0 = np.linalg.norm(positions - target, axis=-1)
+        if np.any(d0 <= params.eps_d):
+            v = int(np.argmax(d0 <= params.eps_d))
+            raise FormationError(
+                f"vehicle {v + 1} starts {d0[v]:.6g} from the target, inside B_eps_d "
+                f"(eps_d = {params.eps_d:g}); Problem 6.2.1 assumes d_AT(0) > eps_d",
+                field="initial.positions",
+            )
+        targets = jnp.broadcast_to(jnp.asarray(target), (n_vehicles, 2))
+        return cls(
+            n_agents=n_vehicles,
+            **gains,
+            true_targets=StationTargets(targets, world.velocity),
+            range_rate=params.range_rate,
+            sample_period=params.sample_period,
         )
-    n_vehicles = positions.shape[0]
-    target = np.asarray(world.positions)[0]
-    d0 = np.linalg.norm(positions - target, axis=-1)
-    if np.any(d0 <= params.eps_d):
-        v = int(np.argmax(d0 <= params.eps_d))
-        raise FormationError(
-            f"initial.positions: vehicle {v + 1} starts {d0[v]:.6g} from the target, inside "
-            f"B_eps_d (eps_d = {params.eps_d:g}); Problem 6.2.1 assumes d_AT(0) > eps_d"
-        )
-    law = TargetCaptureLaw(
-        n_agents=n_vehicles,
-        **gains,
-        range_rate=params.range_rate,
-        sample_period=params.sample_period,
-    )
-    sensor = Sensor(
-        n_vehicles,
-        (),
-        own_position=False,
-        relative_position=False,
-        distance=False,
-        stations=world,
-        station_range_slope=params.range_rate == "measured",
-    )
-    reference = StationTargets(
-        jnp.broadcast_to(jnp.asarray(target), (n_vehicles, 2)), world.velocity
-    )
-    loop = ClosedLoop(Unicycle(n_vehicles), sensor, law, reference=reference)
-    plant = loop.plant.initial_state(jnp.asarray(positions), heading=headings)
-    return loop, loop.initial_state(plant)

@@ -33,12 +33,12 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion, formation_loop
+from formationkit.control.law import Law, Tracking
+from formationkit.control.problems import FormationProblem
+from formationkit.control.setup import FormationSpec
+from formationkit.dynamics.plant import VELOCITY
 from formationkit.errors import FormationError, GraphError
-from formationkit.sensing import Measurements, Sensor
-from formationkit.sim.system import Law
-
-PLANT = "single_integrator"
+from formationkit.measurements import Measurements
 
 
 def virtual_leader_agent(spec: FormationSpec) -> int:
@@ -56,7 +56,7 @@ def virtual_leader_offsets(spec: FormationSpec, leader: int | None = None) -> np
     """``(N, dim)`` desired relative positions r_iv* = shape_i - shape_v of eq. (3.2)."""
     v = virtual_leader_agent(spec) if leader is None else int(leader)
     if not 1 <= v <= spec.n:
-        raise FormationError(f"leader: agent {v} is not one of 1..{spec.n}")
+        raise FormationError(f"agent {v} is not one of 1..{spec.n}", field="leader")
     return spec.shape - spec.shape[v - 1]
 
 
@@ -92,11 +92,30 @@ def _gains(gains, n: int, field: str = "gains") -> np.ndarray:
     if k.shape[0] == 1:
         k = np.full(n, k[0])
     if k.shape != (n,):
-        raise FormationError(f"{field}: need 1 or {n} gains k_1..k_{n}, got {k.shape[0]}")
+        raise FormationError(f"need 1 or {n} gains k_1..k_{n}, got {k.shape[0]}", field=field)
     for idx, value in enumerate(k):
         if not (np.isfinite(value) and value > 0):
-            raise FormationError(f"{field}[{idx + 1}]: must be > 0, got {value}")
+            raise FormationError(f"must be > 0, got {value}", field=f"{field}[{idx + 1}]")
     return k
+
+
+class VirtualLeaderParams(BaseModel):
+    """Gains of the virtual-leader tracking law (3.2)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gains: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(
+        default=[1.0],
+        min_length=1,
+        description=(
+            "k_i > 0: one gain for every agent, or N gains k_1..k_N. The thesis gives none; "
+            "the default 1 gives a 1 s error time constant."
+        ),
+    )
+    feedforward: bool = Field(
+        default=True,
+        description="Add the reference velocity p_i*'(t): the error then decays as exp(-k_i t).",
+    )
 
 
 class VirtualLeaderLaw(Law):
@@ -105,6 +124,9 @@ class VirtualLeaderLaw(Law):
     v_i = p_i*'(t) + k_i (p_i*(t) - p_i) (feed-forward plus proportional; the
     thesis gives only the trajectory (3.2)). Agent i reads only its own
     position ``own_position[i]`` and the time.
+
+    Built from a scenario by :meth:`build` (on any constraint graph; one gain or one per
+    agent).
 
     Parameters
     ----------
@@ -118,18 +140,30 @@ class VirtualLeaderLaw(Law):
         Add p_i*'(t) (default True). Without it the error lags a moving reference.
     """
 
+    name = "virtual_leader"
+    Params = VirtualLeaderParams
+    problem = FormationProblem
+    input = VELOCITY
+    default_plant = "single_integrator"
+    measurements = ("own_position",)
+    references = ("trajectory",)
+    variables = {}
+    figures = ("paths", "tracking_error", "distance_error")
+
+    n_agents: int = eqx.field(static=True)
     gains: jax.Array
     targets: AgentReferences
     feedforward: bool = eqx.field(static=True)
 
-    def __init__(self, sensor: Sensor, targets: AgentReferences, gains, feedforward: bool = True):
+    def __init__(self, sensor, targets: AgentReferences, gains, feedforward: bool = True):
         n = sensor.n_agents
         self.n_agents = n
         if "own_position" not in sensor.kinds:
-            raise FormationError("sensor: the virtual-leader law needs own_position")
+            raise FormationError("the virtual-leader law needs own_position", field="sensor")
         if targets.offsets.ndim != 2 or targets.offsets.shape[0] != n:
             raise FormationError(
-                f"targets.offsets: expected shape ({n}, dim), got {tuple(targets.offsets.shape)}"
+                f"expected shape ({n}, dim), got {tuple(targets.offsets.shape)}",
+                field="targets.offsets",
             )
         self.gains = jnp.asarray(_gains(gains, n))
         self.targets = targets
@@ -149,48 +183,31 @@ class VirtualLeaderLaw(Law):
             u = u + self.targets.velocity(t)  # v_i = p_i*' + k_i (p_i* - p_i)
         return u
 
+    def tracking(self) -> Tracking:
+        """Every agent's tracking error ||p_i - p_i*(t)|| against its trajectory (3.2)."""
+        return Tracking(self.targets, tuple(range(1, self.n_agents + 1)))
 
-class Params(BaseModel):
-    """Gains of the virtual-leader tracking law (3.2)."""
+    @classmethod
+    def compare_params(cls, n_agents, speed):
+        """Gain 2 /s for every agent, as the other proportional laws, with the feed-forward
+        (formationkit's choice for ``formationkit compare``)."""
+        return {"gains": [2.0], "feedforward": True}
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    @classmethod
+    def build(cls, problem, params, sensor, plant):
+        """The virtual-leader law (3.2) on the problem's formation: p_v* is the leader's
+        reference, in the place of the MPF leader (agent 1 for another graph).
 
-    gains: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(
-        default=[1.0],
-        min_length=1,
-        description=(
-            "k_i > 0: one gain for every agent, or N gains k_1..k_N. The thesis gives none; "
-            "the default 1 gives a 1 s error time constant."
-        ),
-    )
-    feedforward: bool = Field(
-        default=True,
-        description="Add the reference velocity p_i*'(t): the error then decays as exp(-k_i t).",
-    )
-
-
-def build_loop(spec: FormationSpec, motion: LeaderMotion, params: Params, initial: InitialState):
-    """The virtual-leader loop on ``spec``: single integrators that each read their own position.
-
-    The sensor carries the bidirectional sensing graph of section 3.2 but only
-    ``own_position`` is measured. Records ``distance_error`` on the constraint
-    edges and every agent's ``tracking_error`` ``||p_i - p_i*||``.
-    """
-    from formationkit.dynamics import SingleIntegrator
-
-    gains = _gains(params.gains, spec.n, "law.gains")
-    got = np.shape(motion.reference(0.0))
-    if got != (spec.dim,):
-        raise FormationError(f"motion.reference: expected {spec.dim} components, got {got}")
-    targets = AgentReferences(motion.reference, virtual_leader_offsets(spec))
-    sensor = Sensor(
-        spec.n,
-        spec.bidirectional_edges(),
-        own_position=True,
-        relative_position=False,
-        distance=False,
-    )
-    law = VirtualLeaderLaw(sensor, targets, gains, params.feedforward)
-    plant = SingleIntegrator(spec.n, spec.dim)
-    loop = formation_loop(spec, plant, sensor, law, targets, tuple(range(1, spec.n + 1)))
-    return loop, loop.initial_state(plant.initial_state(initial.positions))
+        The sensor's edges are not read. Raises FormationError on ``law.gains`` for a
+        gain list of neither 1 nor N entries and on ``reference.leader`` for a reference
+        of the wrong dimension.
+        """
+        spec, motion = problem.spec, problem.motion
+        gains = _gains(params.gains, spec.n, "law.gains")
+        got = np.shape(motion.reference(0.0))
+        if got != (spec.dim,):
+            raise FormationError(
+                f"expected {spec.dim} components, got {got}", field="reference.leader"
+            )
+        targets = AgentReferences(motion.reference, virtual_leader_offsets(spec))
+        return cls(sensor, targets, gains, params.feedforward)

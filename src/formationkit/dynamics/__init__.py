@@ -1,6 +1,34 @@
-"""Agent models, vectorised over agents (thesis section 2.1.4)."""
+"""Agent models, vectorised over agents (thesis section 2.1.4), and the plant contract."""
 
-from formationkit.dynamics.integrators import DoubleIntegrator, Plant, SingleIntegrator
-from formationkit.dynamics.unicycle import Unicycle
+from formationkit.dynamics.integrators import (
+    DoubleIntegrator,
+    SingleIntegrator,
+    VelocityTrackingDoubleIntegrator,
+)
+from formationkit.dynamics.plant import (
+    ACCELERATION,
+    ANY_DERIVATIVE,
+    UNICYCLE,
+    VELOCITY,
+    AdaptedPlant,
+    Input,
+    Plant,
+    derivative,
+)
+from formationkit.dynamics.unicycle import NearIdentityUnicycle, Unicycle
 
-__all__ = ["DoubleIntegrator", "Plant", "SingleIntegrator", "Unicycle"]
+__all__ = [
+    "ACCELERATION",
+    "ANY_DERIVATIVE",
+    "UNICYCLE",
+    "VELOCITY",
+    "AdaptedPlant",
+    "DoubleIntegrator",
+    "Input",
+    "NearIdentityUnicycle",
+    "Plant",
+    "SingleIntegrator",
+    "Unicycle",
+    "VelocityTrackingDoubleIntegrator",
+    "derivative",
+]

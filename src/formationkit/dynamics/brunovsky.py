@@ -11,31 +11,24 @@ The unknowns are checked against Assumption 4.2.1 at construction (see
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
-from formationkit.dynamics.integrators import Plant, _as_agents, _check_size, _is_int
+from formationkit.dynamics.assumption_4_2_1 import (
+    ASSUMPTION,
+    BetaBounds,
+    beta_array,
+    check_assumption_4_2_1,
+)
+from formationkit.dynamics.integrators import VELOCITY_VARIABLE
+from formationkit.dynamics.plant import Input, Plant, as_agents, check_size, derivative, is_int
 from formationkit.errors import FormationError
 from formationkit.references import Expression, parse_expression
-
-_ASSUMPTION = "Assumption 4.2.1"
-
-
-class BetaBounds(NamedTuple):
-    """A priori bounds of Assumption 4.2.1 (ii) on the entries of beta.
-
-    ``|beta_jj| >= m1[j]`` and ``|beta_jk| <= m2[j]`` (k != j). ``m1`` is a number or one
-    value per row; ``m2`` defaults to ``m1 / (m - 1) - eps_m`` as in the thesis (``inf``
-    when m = 1), which makes every matrix inside the bounds strictly diagonally dominant.
-    """
-
-    m1: float | Sequence[float]
-    m2: float | Sequence[float] | None = None
-    eps_m: float = 1e-6
+from formationkit.variables import Variable
 
 
 def state_names(order: int) -> tuple[str, ...]:
@@ -45,123 +38,6 @@ def state_names(order: int) -> tuple[str, ...]:
 
 def _fmt(x: float) -> str:
     return f"{float(x):.6g}"
-
-
-def _beta_array(beta, n_agents: int | None, m: int | None, field: str = "beta"):
-    """beta as float ``(N, m, m)`` plus whether one shared matrix was given."""
-    try:
-        arr = np.asarray(beta, dtype=float)
-    except (TypeError, ValueError):
-        raise FormationError(
-            f"{field}: expected an (m, m) matrix of numbers, got {beta!r}"
-        ) from None
-    shared = arr.ndim == 2
-    if shared:
-        arr = arr[None] if n_agents is None else np.broadcast_to(arr, (n_agents, *arr.shape))
-    want = "(m, m)" if m is None else f"({m}, {m})"
-    want_n = f"({'N' if n_agents is None else n_agents}, {'m' if m is None else m}, ...)"
-    if arr.ndim != 3 or arr.shape[1] != arr.shape[2] or arr.shape[1] < 1:
-        raise FormationError(
-            f"{field}: expected shape {want} or {want_n} square, got {np.shape(beta)}"
-        )
-    if m is not None and arr.shape[1] != m:
-        raise FormationError(
-            f"{field}: expected {want} matrices for dim = {m}, got {np.shape(beta)}"
-        )
-    if n_agents is not None and arr.shape[0] != n_agents:
-        raise FormationError(
-            f"{field}: expected one matrix per agent ({n_agents}), got {arr.shape[0]}"
-        )
-    return arr, shared
-
-
-def _row_bounds(value, m: int, name: str) -> np.ndarray:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (m,)) if np.ndim(value) <= 1 else None
-    if arr is None or arr.shape != (m,):
-        raise FormationError(f"bounds.{name}: expected a number or {m} values, got {value!r}")
-    if not np.all(arr > 0) or np.any(np.isnan(arr)):
-        raise FormationError(f"bounds.{name}: must be > 0, got {arr.tolist()}")
-    return arr
-
-
-def check_assumption_4_2_1(beta, bounds: BetaBounds | dict | None = None, diag_signs=None) -> None:
-    """Check beta against Assumption 4.2.1 (i)-(ii); raise one-line FormationError.
-
-    Parameters
-    ----------
-    beta:
-        One ``(m, m)`` matrix (named ``beta`` in messages) or ``(N, m, m)``, one per agent
-        (named ``beta[i]``, agents 1-based). Rows and entries are 1-based as in the thesis.
-    bounds:
-        :class:`BetaBounds` (or a dict of its fields) for part (ii); ``None`` skips (ii).
-    diag_signs:
-        The known signs of the diagonal (part (i)): ``m`` values of +1/-1; ``None`` only
-        requires a nonzero diagonal.
-
-    Raises
-    ------
-    FormationError
-        Non-finite entries, wrong shape, zero diagonal, wrong diagonal sign, a row that
-        is not strictly diagonally dominant (|beta_jj| > sum_{k != j} |beta_jk|), or an
-        entry outside the bounds.
-    """
-    arr, shared = _beta_array(beta, None, None)
-    n, m = arr.shape[0], arr.shape[1]
-    if bounds is not None and not isinstance(bounds, BetaBounds):
-        bounds = BetaBounds(**bounds) if isinstance(bounds, dict) else BetaBounds(*bounds)
-    signs = None
-    if diag_signs is not None:
-        signs = np.asarray(diag_signs, dtype=float)
-        if signs.shape != (m,) or not np.all(np.isin(signs, (-1.0, 1.0))):
-            raise FormationError(f"diag_signs: expected {m} values of +1 or -1, got {diag_signs!r}")
-    m1 = m2 = None
-    if bounds is not None:
-        m1 = _row_bounds(bounds.m1, m, "m1")
-        if not (isinstance(bounds.eps_m, (int, float)) and bounds.eps_m > 0):
-            raise FormationError(f"bounds.eps_m: must be > 0, got {bounds.eps_m!r}")
-        if bounds.m2 is None:
-            m2 = np.full(m, np.inf) if m == 1 else m1 / (m - 1) - bounds.eps_m
-        else:
-            m2 = _row_bounds(bounds.m2, m, "m2")
-    for a in range(n):
-        name = "beta" if shared else f"beta[{a + 1}]"
-        b = arr[a]
-        bad = np.argwhere(~np.isfinite(b))
-        if bad.size:
-            j, k = bad[0]
-            raise FormationError(f"{name}: entry ({j + 1}, {k + 1}) is not finite ({b[j, k]})")
-        for j in range(m):
-            d = abs(b[j, j])
-            off = [abs(b[j, k]) for k in range(m) if k != j]
-            tag = f"beta_{j + 1}{j + 1}"
-            if d == 0.0:
-                raise FormationError(
-                    f"{name}: {tag} = 0, the diagonal must be nonzero ({_ASSUMPTION} (i))"
-                )
-            if signs is not None and np.sign(b[j, j]) != signs[j]:
-                raise FormationError(
-                    f"{name}: {tag} = {_fmt(b[j, j])} has not the known sign {int(signs[j]):+d} "
-                    f"({_ASSUMPTION} (i))"
-                )
-            if m > 1 and not d > sum(off):
-                terms = " + ".join(_fmt(v) for v in off)
-                raise FormationError(
-                    f"{name}: row {j + 1} is not diagonally dominant: |{tag}| = {_fmt(d)} <= "
-                    f"{terms} ({_ASSUMPTION} (i))"
-                )
-            if m1 is None:
-                continue
-            if d < m1[j]:
-                raise FormationError(
-                    f"{name}: |{tag}| = {_fmt(d)} < M_{j + 1},1 = {_fmt(m1[j])} "
-                    f"({_ASSUMPTION} (ii))"
-                )
-            for k in range(m):
-                if k != j and abs(b[j, k]) > m2[j]:
-                    raise FormationError(
-                        f"{name}: |beta_{j + 1}{k + 1}| = {_fmt(abs(b[j, k]))} > M_{j + 1},2 = "
-                        f"{_fmt(m2[j])} ({_ASSUMPTION} (ii))"
-                    )
 
 
 def _expression(value, field: str) -> Expression:
@@ -193,7 +69,7 @@ def _alpha_table(alpha, n_agents: int, m: int):
         row = list(row)
         name = f"alpha[{a + 1}]" if per_agent else "alpha"
         if len(row) != m:
-            raise FormationError(f"{name}: expected {m} entries (one per axis), got {len(row)}")
+            raise FormationError(f"expected {m} entries (one per axis), got {len(row)}", field=name)
         table.append([_expression(v, f"{name}[{j + 1}]") for j, v in enumerate(row)])
     return table, per_agent
 
@@ -235,6 +111,9 @@ class Brunovsky(Plant):
     ``"xr"``, each ``(N, m)``. ``ClosedLoop.record`` saves the ``x3``... entries as they are.
     """
 
+    name = "brunovsky"
+    n_agents: int = eqx.field(static=True)
+    dim: int = eqx.field(static=True)
     order: int = eqx.field(static=True)
     beta: jax.Array
     expressions: tuple[Expression, ...]
@@ -253,15 +132,15 @@ class Brunovsky(Plant):
         alpha_bounds: tuple[float, float] | None = None,
         t_grid=None,
     ):
-        _check_size(n_agents, dim, (1, 2, 3))
-        if not _is_int(order) or int(order) < 2:
+        check_size(n_agents, dim, (1, 2, 3))
+        if not is_int(order) or int(order) < 2:
             raise FormationError(
                 f"order: must be an integer >= 2 (relative degree r), got {order!r}"
             )
         self.n_agents, self.dim, self.order = int(n_agents), int(dim), int(order)
         m = self.dim
         beta = np.eye(m) if beta is None else beta
-        arr, shared = _beta_array(beta, self.n_agents, m)
+        arr, shared = beta_array(beta, self.n_agents, m)
         check_assumption_4_2_1(arr[0] if shared else arr, bounds, diag_signs)
         self.beta = jnp.asarray(arr)
         table, per_agent = _alpha_table(alpha, self.n_agents, m)
@@ -275,10 +154,68 @@ class Brunovsky(Plant):
         if alpha_bounds is not None:
             self._check_alpha_bounds(alpha_bounds, t_grid, per_agent)
 
+    class Params(BaseModel):
+        """The ``[plant]`` table of a Brunovsky chain (4.22): order r, alpha_i(t), beta_i.
+
+        ``alpha``: m entries (numbers or expressions of ``t``) shared by every agent, or
+        one such list per agent (default zero). ``beta``: one ``(m, m)`` matrix for every
+        agent, or one per agent (default the identity).
+        """
+
+        model_config = ConfigDict(extra="forbid", frozen=True)
+
+        order: int = Field(default=2, ge=2, le=6)
+        alpha: list[str | float] | list[list[str | float]] | None = None
+        beta: list[list[float]] | list[list[list[float]]] | None = None
+
+    @classmethod
+    def build(cls, params, n_agents, dim):
+        return cls(n_agents, order=params.order, dim=dim, alpha=params.alpha, beta=params.beta)
+
+    @property
+    def input(self) -> Input:
+        return derivative(self.order)
+
     @property
     def chain_states(self) -> tuple[str, ...]:
         """State entries beyond position and velocity (``x3`` .. ``xr``), each (agent, axis)."""
         return state_names(self.order)[2:]
+
+    def variables(self) -> dict[str, Variable]:
+        out = {"velocity": VELOCITY_VARIABLE}
+        for k in range(3, self.order + 1):
+            out[f"x{k}"] = Variable(
+                ("agent", "axis"), f"m/s^{k - 1}", f"chain state x_i{k} = p_i^({k - 1}) of (4.22)"
+            )
+        return out
+
+    def input_gain(self):
+        return self.beta
+
+    def derived(self, ds):
+        """``ds`` with ``theta_star`` = [alpha_i(t), beta_i] (4.22) where the law estimates it.
+
+        Also ``parameter_error`` = max over entries of abs(theta_hat - theta_star) per
+        agent and time: the quantity Lemma 4.3.1 (iv) sends to zero under persistent
+        excitation. The truth comes from the plant, never from the law. A result
+        without ``theta_hat`` is returned as it is.
+        """
+        if "theta_hat" not in ds:
+            return ds
+        times = ds["time"].values
+        alpha = np.asarray(jax.vmap(self.alpha)(jnp.asarray(times)))  # (T, N, m)
+        beta = np.broadcast_to(np.asarray(self.beta), (times.size, *np.shape(self.beta)))
+        theta_star = np.concatenate([alpha[..., None], beta], axis=-1)
+        dims = ds["theta_hat"].dims
+        ds = ds.assign(theta_star=(dims, theta_star))
+        error = np.abs(ds["theta_hat"].values - theta_star).max(axis=(-2, -1))
+        ds = ds.assign(parameter_error=(dims[:2], error))
+        from formationkit.variables import annotate
+
+        units = self.input.units
+        return annotate(
+            ds, {k: v.with_input_units(units) for k, v in TRUTH.items()}, names=list(TRUTH)
+        )
 
     def alpha(self, t):
         """alpha_i(t) for every agent, ``(N, m)``."""
@@ -291,8 +228,10 @@ class Brunovsky(Plant):
         out[names[-1]] = self.alpha(t) + jnp.einsum("nij,nj->ni", self.beta, u)  # eq. (4.22)
         return out
 
-    def initial_state(self, position, velocity=None, **extra) -> dict:
+    def initial_state(self, position, velocity=None, heading=None, **extra) -> dict:
         """State from ``position``, ``velocity``, ``x3=...``, ..., ``xr=...`` (zeros if absent)."""
+        if heading is not None:
+            raise FormationError("heading: a Brunovsky chain's state has no heading")
         names = state_names(self.order)
         unknown = sorted(set(extra) - set(names[2:]))
         if unknown:
@@ -301,13 +240,13 @@ class Brunovsky(Plant):
                 f"(states: {', '.join(names)})"
             )
         zeros = jnp.zeros((self.n_agents, self.dim))
-        state = {"position": _as_agents(position, self.n_agents, self.dim, "position")}
-        state["velocity"] = _as_agents(
+        state = {"position": as_agents(position, self.n_agents, self.dim, "position")}
+        state["velocity"] = as_agents(
             zeros if velocity is None else velocity, self.n_agents, self.dim, "velocity"
         )
         for name in names[2:]:
             value = extra.get(name)
-            state[name] = _as_agents(
+            state[name] = as_agents(
                 zeros if value is None else value, self.n_agents, self.dim, name
             )
         return state
@@ -333,8 +272,25 @@ class Brunovsky(Plant):
                 name = f"alpha[{a + 1}]" if per_agent else "alpha"
                 raise FormationError(
                     f"{name}: ||{what}(t)|| = {_fmt(norms[k, a])} > {c} = {_fmt(bound)} at "
-                    f"t = {_fmt(grid[k])} ({_ASSUMPTION} (iv))"
+                    f"t = {_fmt(grid[k])} ({ASSUMPTION} (iv))"
                 )
+
+
+TRUTH = {
+    "theta_star": Variable(
+        ("agent", "axis", "parameter"),
+        "{input}, 1",
+        "true parameters theta_j* = [alpha_j(t), beta_j^T] of (4.7), (4.22), from the plant",
+    ),
+    "parameter_error": Variable(
+        ("agent",),
+        "{input}, 1",
+        "max over entries of |theta_hat - theta*| (Lemma 4.3.1 iv): alpha (m/s^r) and beta (1) "
+        "entries mixed",
+        error=True,
+    ),
+}
+"""What :meth:`Brunovsky.derived` adds to a result of an estimating law."""
 
 
 __all__ = ["BetaBounds", "Brunovsky", "check_assumption_4_2_1", "state_names"]

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from formationkit.errors import FormationError
 from formationkit.estimation.filters import LowPassFilter, parametric_model, regressor_signal
 from formationkit.estimation.least_squares import LeastSquares
+from formationkit.variables import Variable
 
 
 class ParameterEstimator(eqx.Module):
@@ -106,11 +107,24 @@ class ParameterEstimator(eqx.Module):
             "uses_estimate": jnp.ones(n) if uses_estimate is None else uses_estimate,
         }
 
-    @staticmethod
-    def record_dims() -> dict:
-        return {
-            "prediction_error": ("agent", "axis"),
-            "theta_hat": ("agent", "axis", "parameter"),
-            "det_beta_hat": ("agent",),
-            "uses_estimate": ("agent",),
-        }
+
+ESTIMATOR_VARIABLES = {
+    "prediction_error": Variable(
+        ("agent", "axis"),
+        "{input}",
+        "prediction error z - theta_hat^T phi = -theta_tilde^T phi of (4.8)-(4.9)",
+        error=True,
+    ),
+    "theta_hat": Variable(
+        ("agent", "axis", "parameter"),
+        "{input}, 1",
+        "estimates theta_hat_j = [alpha_hat_j, beta_hat_j^T] of (4.7), (4.9)",
+    ),
+    "det_beta_hat": Variable(
+        ("agent",), "1", "det(beta_hat), kept away from 0 by the projection (4.10), Remark 4.3.2"
+    ),
+    "uses_estimate": Variable(
+        ("agent",), "1", "1 where the agent's input (4.6) applies its estimates, else 0"
+    ),
+}
+"""What :meth:`Adaptation.record` records, for the laws that run the estimator."""

@@ -15,6 +15,10 @@ Per agent, with channels ``j`` sharing the regressor ``phi`` and one covariance 
   ``lambda_max(P) = rho_max``), reset to ``P0 = rho0 I`` when ``lambda_min(P)``
   reaches ``rho_min`` (``mu``), and the ball projection of radius R; each row is a
   position vector (``layout="vector"``).
+
+The settings are checked in :mod:`~formationkit.estimation.least_squares_settings`;
+the rows are projected by ``project_rows`` and ``project_rows_rate`` of
+:mod:`~formationkit.estimation.projection`.
 """
 
 from __future__ import annotations
@@ -26,10 +30,18 @@ import numpy as np
 
 from formationkit.errors import FormationError
 from formationkit.estimation import bound
-from formationkit.estimation.projection import BallSet, BetaRowSet, BoxSet, describe_outside
+from formationkit.estimation.least_squares_settings import RESET_TARGETS, check_settings
+from formationkit.estimation.projection import (
+    BallSet,
+    BetaRowSet,
+    BoxSet,
+    describe_outside,
+    project_rows,
+    project_rows_rate,
+)
 from formationkit.linalg import small_inverse, symmetric_eigh, symmetric_eigvalsh
 
-RESET_TARGETS = ("mu", "P0", "none")
+__all__ = ["RESET_TARGETS", "LeastSquares"]
 
 
 class LeastSquares(eqx.Module):
@@ -116,61 +128,9 @@ class LeastSquares(eqx.Module):
         weighted_projection: bool = True,
         layout: str = "alpha_beta",
     ):
-        mu_a = np.asarray(mu, dtype=float)
-        if mu_a.shape != () or not np.isfinite(mu_a) or mu_a <= 0:
-            raise FormationError(f"estimator.mu: must be a finite scalar > 0, got {mu!r}")
-        beta = np.asarray(forgetting, dtype=float)
-        if beta.shape != () or not np.isfinite(beta) or beta < 0:
-            raise FormationError(
-                f"estimator.forgetting: must be a finite scalar >= 0, got {forgetting!r}"
-            )
-        top = np.asarray(rho_max, dtype=float)
-        if top.shape != () or np.isnan(top) or top <= mu_a:
-            raise FormationError(
-                f"estimator.rho_max: must be > mu = {float(mu_a)}, got {rho_max!r}"
-            )
-        if layout not in ("alpha_beta", "vector"):
-            raise FormationError(
-                f"estimator.layout: must be 'alpha_beta' or 'vector', got {layout!r}"
-            )
-        p0 = np.asarray(P0, dtype=float)
-        if not np.all(np.isfinite(p0)):
-            raise FormationError(f"estimator.P0: must be finite, got {P0!r}")
-        if p0.ndim == 0:
-            if p0 <= 0:
-                raise FormationError(f"estimator.P0: must be > 0, got {P0!r}")
-            lam_min = float(p0)
-        elif p0.ndim == 2 and p0.shape[0] == p0.shape[1]:
-            if not np.allclose(p0, p0.T, rtol=1e-12, atol=0.0):
-                raise FormationError("estimator.P0: must be symmetric")
-            lam_min = float(np.linalg.eigvalsh(p0)[0])
-            if lam_min <= 0:
-                raise FormationError(
-                    f"estimator.P0: must be positive definite, lambda_min = {lam_min:.3g}"
-                )
-        else:
-            raise FormationError(
-                f"estimator.P0: must be a scalar or a square matrix, got shape {p0.shape}"
-            )
-        if reset_to not in RESET_TARGETS:
-            raise FormationError(
-                f"estimator.reset_to: must be 'mu', 'P0' or 'none', got {reset_to!r}"
-            )
-        if reset_to == "P0" and lam_min < mu_a:
-            raise FormationError(
-                f"estimator.P0: lambda_min(P0) = {lam_min:.3g} < mu = {float(mu_a)} "
-                "with reset_to='P0'"
-            )
-        if projection is not None and not isinstance(projection, (BoxSet, BallSet, BetaRowSet)):
-            raise FormationError(
-                "estimator.projection: must be None, BoxSet, BallSet or BetaRowSet, "
-                f"got {type(projection).__name__}"
-            )
-        lam_max = float(p0) if p0.ndim == 0 else float(np.linalg.eigvalsh(p0)[-1])
-        if lam_max > top:
-            raise FormationError(
-                f"estimator.P0: lambda_max(P0) = {lam_max:.6g} > rho_max = {float(top):.6g}"
-            )
+        mu_a, p0, beta, top = check_settings(
+            mu, P0, projection, reset_to, forgetting, rho_max, layout
+        )
         self.mu = jnp.asarray(mu_a)
         self.P0 = jnp.asarray(p0)
         self.projection = projection
@@ -257,24 +217,11 @@ class LeastSquares(eqx.Module):
         return (z - self.estimate(theta_hat, phi)) / psi2[..., None]  # eq. (4.9): eps_j
 
     def _project_rate(self, theta_hat, v, P):
-        proj = self.projection
-        if proj is None:
-            return v
-        if isinstance(proj, BetaRowSet):
-            dbeta = proj.project_rate(theta_hat[..., 1:], v[..., 1:])  # eq. (4.10): v_pr
-            return jnp.concatenate([v[..., :1], dbeta], axis=-1)
-        if isinstance(proj, BallSet):
-            weight = P[..., None, :, :] if self.weighted_projection else None
-            return proj.project_rate(theta_hat, v, weight)  # Proj of (4.10) / (5.14)
-        return proj.project_rate(theta_hat, v)
+        weight = P if self.weighted_projection else None
+        return project_rows_rate(self.projection, theta_hat, v, weight)  # Proj of (4.10) / (5.14)
 
     def _project(self, theta_hat):
-        proj = self.projection
-        if proj is None:
-            return theta_hat
-        if isinstance(proj, BetaRowSet):
-            return jnp.concatenate([theta_hat[..., :1], proj.project(theta_hat[..., 1:])], axis=-1)
-        return proj.project(theta_hat)
+        return project_rows(self.projection, theta_hat)
 
     # ---------------------------------------------------------------- dynamics
     def rate(self, theta_hat, P, z, phi, update=None, held=None):

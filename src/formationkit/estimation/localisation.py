@@ -107,7 +107,9 @@ class RangeLocaliser(eqx.Module):
         def positive(name, value):
             v = float(value)
             if not np.isfinite(v) or v <= 0:
-                raise FormationError(f"law.{name}: must be a finite number > 0, got {value!r}")
+                raise FormationError(
+                    f"must be a finite number > 0, got {value!r}", field=f"law.{name}"
+                )
             return v
 
         alpha, beta = positive("alpha", alpha), positive("beta", beta)
@@ -128,7 +130,7 @@ class RangeLocaliser(eqx.Module):
                 f"law.filter_start: must be one of {FILTER_STARTS}, got {filter_start!r}"
             )
         if form not in FORMS:
-            raise FormationError(f"law.form: must be one of {FORMS}, got {form!r}")
+            raise FormationError(f"must be one of {FORMS}, got {form!r}", field="law.form")
         if n_stations <= dim:
             raise FormationError(
                 f"stations: {dim}D station keeping needs more than {dim} stations, got {n_stations}"

@@ -55,13 +55,17 @@ def _gain(values, name: str, r: int | None = None) -> np.ndarray:
     try:
         arr = np.asarray(values, dtype=float)
     except (TypeError, ValueError):
-        raise FormationError(f"{name}: expected a 1-D array of numbers, got {values!r}") from None
+        raise FormationError(
+            f"expected a 1-D array of numbers, got {values!r}", field=name
+        ) from None
     if arr.ndim != 1 or arr.size < 1:
-        raise FormationError(f"{name}: expected a 1-D array of r >= 1 gains, got shape {arr.shape}")
+        raise FormationError(
+            f"expected a 1-D array of r >= 1 gains, got shape {arr.shape}", field=name
+        )
     if r is not None and arr.size != r:
-        raise FormationError(f"{name}: expected {r} gains (order r = {r}), got {arr.size}")
+        raise FormationError(f"expected {r} gains (order r = {r}), got {arr.size}", field=name)
     if not np.all(np.isfinite(arr)):
-        raise FormationError(f"{name}: every gain must be finite, got {arr.tolist()}")
+        raise FormationError(f"every gain must be finite, got {arr.tolist()}", field=name)
     return arr
 
 
@@ -69,14 +73,18 @@ def _poles(values, name: str) -> np.ndarray:
     try:
         arr = np.atleast_1d(np.asarray(values, dtype=complex))
     except (TypeError, ValueError):
-        raise FormationError(f"{name}: expected a list of poles, got {values!r}") from None
+        raise FormationError(f"expected a list of poles, got {values!r}", field=name) from None
     if arr.ndim != 1 or arr.size < 1 or not np.all(np.isfinite(arr)):
-        raise FormationError(f"{name}: expected a non-empty list of finite poles, got {values!r}")
+        raise FormationError(
+            f"expected a non-empty list of finite poles, got {values!r}", field=name
+        )
     if not np.all(arr.real < 0):
-        raise FormationError(f"{name}: every pole must have Re < 0, got {arr.tolist()}")
+        raise FormationError(f"every pole must have Re < 0, got {arr.tolist()}", field=name)
     coefficients = np.poly(arr)
     if np.max(np.abs(coefficients.imag)) > 1e-9 * np.max(np.abs(coefficients)):
-        raise FormationError(f"{name}: complex poles must come in conjugate pairs, got {values!r}")
+        raise FormationError(
+            f"complex poles must come in conjugate pairs, got {values!r}", field=name
+        )
     return coefficients.real
 
 

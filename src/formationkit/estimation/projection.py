@@ -26,9 +26,9 @@ EDGE_RTOL = 1e-12
 def _finite_array(name: str, value, *, ndim_min: int = 0) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim < ndim_min:
-        raise FormationError(f"{name}: needs at least {ndim_min} axis, got shape {arr.shape}")
+        raise FormationError(f"needs at least {ndim_min} axis, got shape {arr.shape}", field=name)
     if not np.all(np.isfinite(arr)):
-        raise FormationError(f"{name}: must be finite, got {value!r}")
+        raise FormationError(f"must be finite, got {value!r}", field=name)
     return arr
 
 
@@ -286,3 +286,35 @@ def describe_outside(proj, target, inside) -> str:
             f"[{lower[j, k]:.6g}, {upper[j, k]:.6g}], the bounds of the set S (4.10)"
         )
     return f"theta_hat(0){where} lies outside the projection set"
+
+
+def project_rows(proj, theta_hat):
+    """The rows ``theta_hat`` ``(..., channels, k)`` of an estimator projected onto ``proj``.
+
+    A :class:`BetaRowSet` acts on ``beta_hat = theta_hat[..., 1:]`` (rows ``[alpha_hat_j,
+    beta_hat_j^T]`` of (4.10)), a :class:`BoxSet` or :class:`BallSet` on each row (the
+    ball of (5.14)); ``None`` leaves ``theta_hat`` as it is.
+    """
+    if proj is None:
+        return theta_hat
+    if isinstance(proj, BetaRowSet):
+        return jnp.concatenate([theta_hat[..., :1], proj.project(theta_hat[..., 1:])], axis=-1)
+    return proj.project(theta_hat)
+
+
+def project_rows_rate(proj, theta_hat, v, P=None):
+    """The projection operator of (4.10) / (5.14) on a rate ``v`` of the rows ``theta_hat``.
+
+    The sets act on the rows as in :func:`project_rows`. A :class:`BallSet` projects with
+    the covariance ``P`` ``(..., k, k)`` (shared by the channels), or orthogonally when
+    ``P`` is None.
+    """
+    if proj is None:
+        return v
+    if isinstance(proj, BetaRowSet):
+        dbeta = proj.project_rate(theta_hat[..., 1:], v[..., 1:])  # eq. (4.10): v_pr
+        return jnp.concatenate([v[..., :1], dbeta], axis=-1)
+    if isinstance(proj, BallSet):
+        weight = None if P is None else P[..., None, :, :]
+        return proj.project_rate(theta_hat, v, weight)  # Proj of (4.10) / (5.14)
+    return proj.project_rate(theta_hat, v)

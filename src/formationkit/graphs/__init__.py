@@ -4,6 +4,8 @@
   ``1..N``, degrees, DOF, cycles, sensing graph; input helpers.
 * :mod:`~formationkit.graphs.rigidity`: rigidity matrix, infinitesimal,
   generic (pebble game / exact random rank) and minimal rigidity.
+* :mod:`~formationkit.graphs.pebble_game`: the (2,3) pebble game (generic
+  rigidity in 2D).
 * :mod:`~formationkit.graphs.persistence`: constraint consistence,
   persistence, minimal persistence, acyclic MPF roles.
 * :mod:`~formationkit.graphs.henneberg`: Henneberg moves and random acyclic MPFs.
@@ -20,6 +22,7 @@ from formationkit.graphs.geometry import (
     sphere_intersections,
 )
 from formationkit.graphs.henneberg import HennebergMPF, edge_split, henneberg_mpf, vertex_addition
+from formationkit.graphs.pebble_game import pebble_game_rank
 from formationkit.graphs.persistence import (
     MPFRoles,
     is_constraint_consistent,
@@ -32,7 +35,6 @@ from formationkit.graphs.rigidity import (
     is_infinitesimally_rigid,
     is_minimally_rigid,
     is_rigid,
-    pebble_game_rank,
     rigidity_matrix,
     rigidity_rank_target,
 )

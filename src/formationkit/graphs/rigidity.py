@@ -3,9 +3,10 @@
 * The rigidity matrix ``R(p)`` of a realisation and infinitesimal rigidity
   (Asimow & Roth 1978; the Rigidity Matrix Theorem of the thesis's ref. [1]).
 * Generic rigidity: in 2D by Laman's theorem (Laman 1970) decided with the
-  (2,3) pebble game of Jacobs & Hendrickson (1997); in any dimension by the rank
-  of ``R`` at seeded random realisations (Gluck 1975: generic rigidity is a
-  property of the graph).
+  (2,3) pebble game of Jacobs & Hendrickson (1997), in
+  :mod:`~formationkit.graphs.pebble_game`; in any dimension by the rank of ``R``
+  at seeded random realisations (Gluck 1975: generic rigidity is a property of
+  the graph).
 * Minimal rigidity: rigid with exactly ``dN - d(d+1)/2`` edges (``2N - 3`` in
   2D, ``3N - 6`` in 3D) for ``N >= d``.
 
@@ -27,6 +28,7 @@ from formationkit.graphs.formation import (
     as_positions,
     num_agents,
 )
+from formationkit.graphs.pebble_game import _pebble_rank, pebble_game_rank
 
 __all__ = [
     "rigidity_matrix",
@@ -129,69 +131,6 @@ def is_infinitesimally_rigid(edges: EdgesLike, positions: Any, tol: float = 1e-9
     s = np.linalg.svd(_rigidity_matrix(n, bars, p), compute_uv=False)
     rank = int(np.sum(s > tol * s[0])) if s.size and s[0] > 0 else 0
     return rank == target
-
-
-def pebble_game_rank(edges: EdgesLike, n: int | None = None) -> int:
-    """Generic rank of the 2D rigidity matroid by the (2,3) pebble game.
-
-    Jacobs & Hendrickson (1997): every agent holds two pebbles; a bar is
-    accepted (independent) iff four pebbles can be gathered on its ends by
-    reversing paths of the pebble digraph, and then one pebble covers it. The
-    number of accepted bars is the size of a largest (2,3)-sparse ("Laman")
-    subgraph, which by Laman's theorem is the rank of ``R(p)`` at a generic
-    ``p`` in the plane. Runs in ``O(N |E|)``.
-    ``n`` gives the number of agents if some have no edge.
-    """
-    size, bars = _undirected(edges, n)
-    return _pebble_rank(size, bars)
-
-
-def _pebble_rank(n: int, bars: list[tuple[int, int]], stop_at: int | None = None) -> int:
-    pebbles = [2] * n
-    out: list[set[int]] = [set() for _ in range(n)]  # u -> v: bar uv covered by a pebble of u
-    mark = [0] * n
-    stamp = 0
-    parent = [0] * n
-
-    def fetch(u: int, hold: int) -> bool:
-        """Move one free pebble to ``u`` from a vertex reachable from it (not ``u``, ``hold``)."""
-        nonlocal stamp
-        stamp += 1
-        mark[u] = stamp
-        stack = [u]
-        while stack:
-            x = stack.pop()
-            for y in out[x]:
-                if mark[y] == stamp:
-                    continue
-                mark[y] = stamp
-                parent[y] = x
-                if y != hold and pebbles[y] > 0:
-                    pebbles[y] -= 1
-                    pebbles[u] += 1
-                    z = y
-                    while z != u:  # reverse the path u -> ... -> y
-                        w = parent[z]
-                        out[w].remove(z)
-                        out[z].add(w)
-                        z = w
-                    return True
-                stack.append(y)
-        return False
-
-    rank = 0
-    for u, v in bars:
-        while pebbles[u] < 2 and fetch(u, v):
-            pass
-        while pebbles[v] < 2 and fetch(v, u):
-            pass
-        if pebbles[u] == 2 and pebbles[v] == 2:
-            pebbles[u] -= 1
-            out[u].add(v)
-            rank += 1
-            if stop_at is not None and rank >= stop_at:
-                break
-    return rank
 
 
 def _peel(n: int, bars: list[tuple[int, int]], dim: int) -> tuple[int, int, list[tuple[int, int]]]:

@@ -15,7 +15,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from formationkit.analysis.claims import Claim
+from formationkit.analysis.claims_base import Claim
 from formationkit.atomic import write_text
 from formationkit.errors import ScenarioError
 from formationkit.scenarios import natural_key
@@ -44,7 +44,7 @@ class Section:
     animation_seconds:
         Wall-clock seconds of writing its animations (``None`` if none were written).
     claims:
-        The checked claims (:class:`~formationkit.analysis.claims.Claim`).
+        The checked claims (:class:`~formationkit.analysis.claims_base.Claim`).
     order:
         Sort key in the thesis's order: (chapter, first figure's numbers).
     note:

@@ -49,10 +49,18 @@ def resolve(name_or_file: str) -> tuple[str, str]:
     return str(path), read_text(path)
 
 
+def compose(law, problem, params, plant=None, **sensing):
+    """:func:`formationkit.scenarios.build.compose`: a law's loop on a problem, from Python."""
+    from formationkit.scenarios.build import compose as compose_loop
+
+    return compose_loop(law, problem, params, plant, **sensing)
+
+
 __all__ = [
     "Scenario",
     "apply_overrides",
     "builtin_names",
+    "compose",
     "load_scenario",
     "parse_toml",
     "resolve",

@@ -1,15 +1,31 @@
-"""Scenario -> ClosedLoop and initial state: the semantic checks pydantic cannot make."""
+"""Scenario -> ClosedLoop and initial state: the scenario composes the loop.
+
+One path for every law, plant and measurement kind, built-in or registered by a user
+(:mod:`formationkit.registry`):
+
+1. ``[law] name`` picks the law class; its ``Params`` check the ``[law]`` table.
+2. The law's ``problem`` class reads its tables (``[formation]`` and ``[reference]``,
+   or ``[world]``) and ``[initial]``.
+3. ``[plant] model`` (default: the law's ``default_plant``) picks the plant class; its
+   ``Params`` check the ``[plant]`` table, and it is built for the problem's agents.
+   The law's ``input`` must be one the plant takes.
+4. The sensor makes the law's ``measurements`` on the sensing graph of
+   ``[sensing] edges`` (default: the problem's), with the file's noise and dropouts.
+5. The law is built from its parameters, the problem, the sensor and the plant; the
+   loop records the problem's constraint edges and the law's tracking.
+
+Every error is a ScenarioError naming the file and the field; a part reports its
+field as data (``FormationError.field``), never inside its message.
+"""
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
-import numpy as np
 from pydantic import ValidationError
 
 from formationkit.errors import FormationError, GraphError, ScenarioError
-from formationkit.scenarios.schema import Scenario, _field_path, _message
+from formationkit.scenarios.schema import Scenario, error_message, field_path
 
 
 @dataclass(frozen=True)
@@ -21,58 +37,51 @@ class Built:
     run_kwargs: dict
 
 
-def _agents(sc: Scenario, source: str) -> int:
-    edges = sc.formation.edges
-    n = sc.formation.n_agents
-    if n is None:
-        n = len(sc.formation.shape) if sc.formation.shape else max(max(e) for e in edges)
-    for k, (i, j) in enumerate(edges):
-        for a in (i, j):
-            if not 1 <= a <= n:
-                raise ScenarioError(
-                    f"agent {a} in edge ({i}, {j}) is not one of 1..{n}",
-                    source=source,
-                    field=f"formation.edges[{k}]",
-                )
-        if i == j:
-            raise ScenarioError(
-                f"self-loop ({i}, {j})", source=source, field=f"formation.edges[{k}]"
-            )
-    return n
-
-
-def _matrix(rows, n: int, dim: int, field: str, source: str) -> np.ndarray:
-    if len(rows) != n:
+def _validated(model, data: dict, table: str, source: str):
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
         raise ScenarioError(
-            f"need {n} rows (one per agent), got {len(rows)}", source=source, field=field
-        )
-    for k, row in enumerate(rows):
-        if len(row) != dim:
-            raise ScenarioError(
-                f"need a vector of dimension {dim}, got {len(row)}",
-                source=source,
-                field=f"{field}[{k}]",
-            )
-    return np.asarray(rows, dtype=float)
+            error_message(err), source=source, field=field_path((table, *err["loc"]))
+        ) from None
 
 
-def _vector(row, dim: int, field: str, source: str) -> np.ndarray:
-    if len(row) != dim:
-        raise ScenarioError(
-            f"need a vector of dimension {dim}, got {len(row)}", source=source, field=field
-        )
-    return np.asarray(row, dtype=float)
-
-
-_FIELD = re.compile(r"^([A-Za-z_][\w.\[\]]*): (.*)$")
+TABLES = (
+    "formation", "world", "plant", "sensing", "law", "reference", "initial", "simulation",
+    "outputs",
+)  # fmt: skip
+"""The scenario's tables: a part's field outside them is one of ``default_field``'s."""
 
 
 def _as_scenario_error(err: FormationError, source: str, default_field: str) -> ScenarioError:
-    """A FormationError 'field: detail' from a law's builder as a ScenarioError on that field."""
-    m = _FIELD.match(str(err))
-    if m and "." in m.group(1):
-        return ScenarioError(m.group(2), source=source, field=m.group(1))
-    return ScenarioError(str(err), source=source, field=default_field)
+    """A part's FormationError as a ScenarioError on its field (``default_field`` if none).
+
+    A field that names no scenario table (a component's own parameter name, ``h``) is
+    taken as a field of ``default_field`` (``law.h``).
+    """
+    if err.field is None:
+        return ScenarioError(str(err), source=source, field=default_field)
+    field = err.field
+    if field.split(".")[0].split("[")[0] not in TABLES:
+        field = f"{default_field}.{field}"
+    return ScenarioError(err.detail, source=source, field=field)
+
+
+def law_class(sc: Scenario, source: str = "<scenario>"):
+    """The registered law class that ``[law] name`` names; ScenarioError on ``law.name``."""
+    from formationkit.registry import LAWS
+
+    try:
+        return LAWS.get(sc.law.name)
+    except FormationError as err:
+        raise ScenarioError(str(err), source=source, field="law.name") from None
+
+
+def law_params(sc: Scenario, source: str = "<scenario>"):
+    """``(law class, validated [law] parameters)`` of a scenario."""
+    cls = law_class(sc, source)
+    return cls, _validated(cls.Params, sc.law.params(), "law", source)
 
 
 def build(sc: Scenario, source: str = "<scenario>") -> Built:
@@ -81,54 +90,61 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
     Raises
     ------
     ScenarioError
-        Naming the file and field: unknown agents, a graph the law cannot use,
-        vectors of the wrong dimension, a plant the law does not drive, an
-        unsafe or malformed reference expression, a time grid that is not whole.
+        Naming the file and field: an unknown law or plant, a plant whose input the law
+        does not produce, a graph the law cannot use, a sensing graph that misses an
+        edge the law reads, vectors of the wrong dimension, an unsafe or malformed
+        reference expression, a reference the law cannot follow, a time grid that is
+        not whole.
     """
-    from formationkit.control import LAWS
+    from formationkit.control.problems import reference_kind
+    from formationkit.registry import PLANTS
 
-    if sc.law.name not in LAWS:
-        raise ScenarioError(
-            f"unknown law {sc.law.name!r}, expected one of {sorted(LAWS)}",
-            source=source,
-            field="law.name",
-        )
-    module = LAWS[sc.law.name]
-    if sc.plant is not None and sc.plant.model != module.PLANT:
-        raise ScenarioError(
-            f"law {sc.law.name!r} drives {module.PLANT} agents, got {sc.plant.model!r}",
-            source=source,
-            field="plant.model",
-        )
-    try:
-        params = module.Params.model_validate(sc.law.params())
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ScenarioError(
-            _message(err), source=source, field=_field_path(("law", *err["loc"]))
-        ) from None
+    law_cls, params = law_params(sc, source)
     _check_time_grid(sc, source)
-    needs = getattr(module, "NEEDS", "formation")
-    for table, wanted in (
-        ("formation", "formation"),
-        ("reference", "formation"),
-        ("world", "world"),
-    ):
-        given = getattr(sc, table) is not None
-        if given and needs != wanted:
+    problem = law_cls.problem.from_scenario(sc, law_cls, source)
+    if law_cls.references and not {"trajectory", "goal"} & set(law_cls.references):
+        kind = reference_kind(problem.motion.reference, float(sc.simulation.duration))
+        if kind not in law_cls.references:
             raise ScenarioError(
-                f"law {sc.law.name!r} takes no [{table}] table (it needs [{needs}])",
+                f"law {law_cls.name!r} follows a {' or '.join(law_cls.references)} leader "
+                f"reference only; this one accelerates (p*''(t) != 0)",
                 source=source,
-                field=table,
+                field="reference.leader",
             )
-        if not given and needs == wanted:
-            raise ScenarioError(
-                f"law {sc.law.name!r} needs a [{table}] table", source=source, field=table
-            )
-    if needs == "world":
-        loop, state0 = _build_world(sc, module, params, source)
-    else:
-        loop, state0 = _build_formation(sc, module, params, source)
+    plant_name = law_cls.default_plant if sc.plant is None else sc.plant.model
+    try:
+        plant_cls = PLANTS.get(plant_name)
+    except FormationError as err:
+        raise ScenarioError(str(err), source=source, field="plant.model") from None
+    table = {} if sc.plant is None else sc.plant.params()
+    plant_params = _validated(plant_cls.Params, table, "plant", source)
+    try:
+        plant = plant_cls.build(plant_params, problem.n_agents, problem.dim)
+    except FormationError as err:
+        raise _with_prefix(err, "plant", source) from None
+    plant = _adapted(sc, law_cls, plant, source)
+    noise = _scenario_noise(sc, law_cls, source)
+    dropout = {k: v for k, v in sc.sensing.dropout.model_dump().items() if v > 0}
+    try:
+        loop, state0 = compose(
+            law_cls,
+            problem,
+            params,
+            plant,
+            sensing_edges=sc.sensing.edges,
+            noise=noise,
+            dropout=dropout,
+        )
+    except GraphError as err:
+        raise ScenarioError(
+            f"law {law_cls.name!r} needs an acyclic MPF: {err}",
+            source=source,
+            field="formation.edges",
+        ) from None
+    except FormationError as err:
+        raise _as_scenario_error(err, source, "law") from None
+    _check_method(sc, loop, law_cls, params, source)
+    _check_figures(sc, loop, source)
     sim = sc.simulation
     run_kwargs = dict(
         t1=sim.duration,
@@ -140,6 +156,172 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
         atol=sim.atol,
     )
     return Built(loop, state0, run_kwargs)
+
+
+def compose(
+    law,
+    problem,
+    params,
+    plant=None,
+    *,
+    sensing_edges=None,
+    noise: dict | None = None,
+    dropout: dict | None = None,
+):
+    """``(ClosedLoop, state0)`` of a law on a problem: the Python path of a scenario file.
+
+    Parameters
+    ----------
+    law:
+        A registered law's name or a final :class:`formationkit.control.Law` subclass.
+    problem:
+        A :class:`~formationkit.control.FormationProblem` or
+        :class:`~formationkit.control.WorldProblem`, as the law declares.
+    params:
+        The law's ``Params`` model, or a dict of its fields.
+    plant:
+        A plant for the problem's agents (default: the law's ``default_plant``).
+    sensing_edges:
+        The sensing graph, 1-based ``(i, j)``: agent i measures agent j (default: the
+        problem's, the bidirectional constraint graph of a formation).
+    noise, dropout:
+        Standard deviation by measurement kind; dropout probability by kind.
+
+    Raises
+    ------
+    FormationError
+        With ``field`` set to the scenario field at fault: ``plant.model`` for a plant
+        whose input the law does not produce, ``sensing.edges`` for a sensing graph
+        that misses an edge the law reads, ``law.*`` for its parameters.
+    """
+    from formationkit.registry import LAWS, PLANTS
+    from formationkit.sensing import Sensor
+    from formationkit.sim.system import ClosedLoop
+
+    law_cls = LAWS.get(law) if isinstance(law, str) else law
+    if not isinstance(problem, law_cls.problem):
+        raise FormationError(
+            f"law {law_cls.name!r} is built on a {law_cls.problem.__name__}, got "
+            f"{type(problem).__name__}",
+            field="problem",
+        )
+    if isinstance(params, dict):
+        try:
+            params = law_cls.Params.model_validate(params)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            raise FormationError(
+                error_message(err), field=field_path(("law", *err["loc"]))
+            ) from None
+    if plant is None:
+        plant_cls = PLANTS.get(law_cls.default_plant)
+        plant = plant_cls.build(plant_cls.Params(), problem.n_agents, problem.dim)
+    if not law_cls.input.accepts(plant.input):
+        raise FormationError(
+            f"law {law_cls.name!r} commands {law_cls.input.describe()}; plant "
+            f"{plant.name!r} takes {plant.input.describe()}",
+            field="plant.model",
+        )
+    edges = problem.sensing_edges() if sensing_edges is None else sensing_edges
+    try:
+        sensor = Sensor(
+            problem.n_agents,
+            edges,
+            kinds=law_cls.measurements,
+            noise=noise or {},
+            stations=problem.stations,
+            dropout=dropout or {},
+        )
+    except FormationError as err:
+        if err.field is not None:
+            raise
+        raise FormationError(str(err), field="sensing") from None
+    law_instance = law_cls.build(problem, params, sensor, plant)
+    tracking = law_instance.tracking()
+    loop = ClosedLoop(
+        plant,
+        sensor,
+        law_instance,
+        **problem.loop_fields(),
+        reference=None if tracking is None else tracking.reference,
+        tracked_agents=() if tracking is None else tuple(tracking.agents),
+    )
+    return loop, loop.initial_state(law_instance.initial_plant_state(plant, problem.initial))
+
+
+def _adapted(sc: Scenario, law_cls, plant, source: str):
+    """``plant``, or the adapter of ``plant.adapters()`` whose input the law commands.
+
+    ScenarioError on ``plant.adapter`` for adapter parameters the loop does not need, or
+    that the adapter's ``Params`` refuse; on ``plant.model`` when the law commands an input
+    neither the plant nor any of its adapters takes.
+    """
+    table = None if sc.plant is None else sc.plant.adapter
+    if law_cls.input.accepts(plant.input):
+        if table is not None:
+            raise ScenarioError(
+                f"plant {plant.name!r} takes the {law_cls.input.describe()} law "
+                f"{law_cls.name!r} commands: it needs no adapter",
+                source=source,
+                field="plant.adapter",
+            )
+        return plant
+    for adapter in plant.adapters():
+        defaults = adapter.wrap(adapter.Params(), plant)
+        if law_cls.input.accepts(defaults.input):
+            params = _validated(adapter.Params, table or {}, "plant.adapter", source)
+            try:
+                return adapter.wrap(params, plant)
+            except FormationError as err:
+                raise _as_scenario_error(err, source, "plant.adapter") from None
+    raise ScenarioError(
+        f"law {law_cls.name!r} commands {law_cls.input.describe()}; plant {plant.name!r} "
+        f"takes {plant.input.describe()}, and has no adapter from it",
+        source=source,
+        field="plant.model",
+    )
+
+
+def _with_prefix(err: FormationError, table: str, source: str) -> ScenarioError:
+    """A plant's FormationError on its own field name as the scenario's ``table.field``."""
+    if err.field is not None:
+        field = err.field if err.field.startswith(f"{table}.") else f"{table}.{err.field}"
+        return ScenarioError(err.detail, source=source, field=field)
+    name, sep, detail = str(err).partition(": ")
+    if sep and name.replace("[", "").replace("]", "").replace(".", "").isidentifier():
+        return ScenarioError(detail, source=source, field=f"{table}.{name}")
+    return ScenarioError(str(err), source=source, field=table)
+
+
+def _check_method(sc: Scenario, loop, law_cls, params, source: str) -> None:
+    if sc.simulation.method != "adaptive":
+        return
+    if loop.sensor.noisy:
+        raise ScenarioError(
+            "the adaptive solver needs a noise-free sensor: use 'rk4' with noise",
+            source=source,
+            field="simulation.method",
+        )
+    if loop.law.has_reset and not loop.law.locates_resets:
+        hint = " or set law.resetting = 'none'" if "resetting" in type(params).model_fields else ""
+        raise ScenarioError(
+            f"law {law_cls.name!r} jumps after each step, which the adaptive solver "
+            f"cannot apply: use 'rk4'{hint}",
+            source=source,
+            field="simulation.method",
+        )
+
+
+def _check_figures(sc: Scenario, loop, source: str) -> None:
+    from formationkit.plotting import FIGURES
+
+    for k, name in enumerate(sc.outputs.figures or ()):
+        if name not in FIGURES:
+            raise ScenarioError(
+                f"unknown figure {name!r}, expected one of {sorted(FIGURES)}",
+                source=source,
+                field=f"outputs.figures[{k}]",
+            )
 
 
 def _check_time_grid(sc: Scenario, source: str) -> None:
@@ -154,189 +336,14 @@ def _check_time_grid(sc: Scenario, source: str) -> None:
         raise ScenarioError(detail, source=source, field=field) from None
 
 
-def _build_world(sc: Scenario, module, params, source: str):
-    """Vehicles among stations: the ``[world]`` table, ``initial.positions`` and the law's table."""
-    import equinox as eqx
-
-    from formationkit.sensing import Sensor
-    from formationkit.world import Stations
-
-    world = sc.world
-    dim = world.dim
-    stations = _matrix(world.stations, len(world.stations), dim, "world.stations", source)
-    velocity = None
-    if world.station_velocity is not None:
-        velocity = _vector(world.station_velocity, dim, "world.station_velocity", source)
-    if sc.initial.positions is None:
-        raise ScenarioError(
-            "need the vehicles' start positions, one per vehicle",
-            source=source,
-            field="initial.positions",
-        )
-    p0 = _matrix(sc.initial.positions, len(sc.initial.positions), dim, "initial.positions", source)
-    if sc.sensing.edges is not None:
-        raise ScenarioError(
-            f"law {sc.law.name!r}: vehicles among stations do not sense each other",
-            source=source,
-            field="sensing.edges",
-        )
-    extra = {}
-    if sc.initial.headings is not None:
-        if module.PLANT != "unicycle":
-            raise ScenarioError(
-                f"law {sc.law.name!r} drives {module.PLANT} vehicles, which have no heading",
-                source=source,
-                field="initial.headings",
-            )
-        if len(sc.initial.headings) != len(p0):
-            raise ScenarioError(
-                f"need one heading per vehicle ({len(p0)}), got {len(sc.initial.headings)}",
-                source=source,
-                field="initial.headings",
-            )
-        extra["headings"] = np.asarray(sc.initial.headings, dtype=float)
-    try:
-        loop, state0 = module.build_world(Stations(stations, velocity), params, p0, **extra)
-        noise = _scenario_noise(sc, loop.sensor, source)
-        dropout = {k: v for k, v in sc.sensing.dropout.model_dump().items() if v > 0}
-        if noise or dropout:
-            old = loop.sensor
-            kinds = {k: (k in old.kinds) for k in Sensor.KINDS}
-            sensor = Sensor(
-                old.n_agents, (), noise=noise, stations=old.stations, dropout=dropout, **kinds
-            )
-            loop = eqx.tree_at(lambda lp: lp.sensor, loop, sensor)
-    except ScenarioError as err:
-        raise ScenarioError(err.detail, source=source, field=err.field) from None
-    except FormationError as err:
-        raise _as_scenario_error(err, source, "law") from None
-    if sc.simulation.method == "adaptive" and loop.sensor.noisy:
-        raise ScenarioError(
-            "the adaptive solver needs a noise-free sensor: use 'rk4' with noise",
-            source=source,
-            field="simulation.method",
-        )
-    return loop, state0
-
-
-def _build_formation(sc: Scenario, module, params, source: str):
-    """A formation law: the ``[formation]`` and ``[reference]`` tables."""
-    from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
-    from formationkit.references import Reference
-
-    n = _agents(sc, source)
-    dim = sc.formation.dim
-    if sc.formation.shape is None:
-        raise ScenarioError(
-            f"law {sc.law.name!r} needs the desired shape", source=source, field="formation.shape"
-        )
-    shape = _matrix(sc.formation.shape, n, dim, "formation.shape", source)
-    spec = FormationSpec(tuple(sc.formation.edges), shape)
-
-    if len(sc.reference.leader) != dim:
-        raise ScenarioError(
-            f"need {dim} components, got {len(sc.reference.leader)}",
-            source=source,
-            field="reference.leader",
-        )
-    try:
-        reference = Reference.from_strings(sc.reference.leader, field="reference.leader")
-    except ScenarioError as err:
-        raise ScenarioError(err.detail, source=source, field=err.field) from None
-    final = (
-        None
-        if sc.reference.final_point is None
-        else _vector(sc.reference.final_point, dim, "reference.final_point", source)
-    )
-    waypoints = tuple(
-        _vector(w, dim, f"reference.waypoints[{k}]", source)
-        for k, w in enumerate(sc.reference.waypoints)
-    )
-    if final is None:  # documented default: where the reference is at the end of the run
-        final = np.asarray(reference(float(sc.simulation.duration)), dtype=float)
-    motion = LeaderMotion(reference, final, waypoints)
-
-    if sc.initial.positions is not None:
-        p0 = _matrix(sc.initial.positions, n, dim, "initial.positions", source)
-    else:
-        try:
-            leader = spec.roles().leader
-        except GraphError:
-            leader = 1
-        p0 = np.asarray(reference(0.0))[None, :] + shape - shape[leader - 1]  # Assumption 3.2.1
-    v0 = (
-        None
-        if sc.initial.velocities is None
-        else _matrix(sc.initial.velocities, n, dim, "initial.velocities", source)
-    )
-
-    sim = sc.simulation
-    try:
-        extra = {"plant": sc.plant} if getattr(module, "PLANT_FROM_SCENARIO", False) else {}
-        loop, state0 = module.build_loop(spec, motion, params, InitialState(p0, v0), **extra)
-    except GraphError as err:
-        raise ScenarioError(
-            f"law {sc.law.name!r} needs an acyclic MPF: {err}",
-            source=source,
-            field="formation.edges",
-        ) from None
-    except ScenarioError as err:
-        raise ScenarioError(err.detail, source=source, field=err.field) from None
-    except FormationError as err:
-        raise _as_scenario_error(err, source, "law") from None
-    if sim.method == "adaptive" and loop.law.has_reset:
-        raise ScenarioError(
-            f"law {sc.law.name!r} jumps after each step, which the adaptive solver "
-            "cannot apply: use 'rk4'"
-            + (
-                " or set law.resetting = 'none'" if "resetting" in type(params).model_fields else ""
-            ),
-            source=source,
-            field="simulation.method",
-        )
-    if any(v > 0 for v in sc.sensing.dropout.model_dump().values()):
-        raise ScenarioError(
-            f"law {sc.law.name!r} has no station ranges to drop",
-            source=source,
-            field="sensing.dropout",
-        )
-    if sc.sensing.edges is not None or any(v > 0 for v in sc.sensing.noise.model_dump().values()):
-        loop = _with_sensing(loop, sc, n, source)
-    return loop, state0
-
-
-def _scenario_noise(sc: Scenario, sensor, source: str) -> dict:
-    """The non-zero noise deviations; ScenarioError for a kind the law's sensor does not make."""
+def _scenario_noise(sc: Scenario, law_cls, source: str) -> dict:
+    """The non-zero noise deviations; ScenarioError for a kind the law does not measure."""
     noise = {k: v for k, v in sc.sensing.noise.model_dump().items() if v > 0}
-    unused = sorted(set(noise) - set(sensor.kinds))
+    unused = sorted(set(noise) - set(law_cls.measurements))
     if unused:
         raise ScenarioError(
-            f"the law does not measure {unused[0]}",
+            f"law {law_cls.name!r} does not measure {unused[0]}",
             source=source,
             field=f"sensing.noise.{unused[0]}",
         )
     return noise
-
-
-def _with_sensing(loop, sc: Scenario, n: int, source: str):
-    """The loop with the scenario's sensing edges and noise on the law's own measurement kinds."""
-    import equinox as eqx
-
-    from formationkit.sensing import Sensor
-
-    old = loop.sensor
-    edges = old.edges if sc.sensing.edges is None else sc.sensing.edges
-    noise = _scenario_noise(sc, old, source)
-    if tuple(map(tuple, edges)) != old.edges:
-        raise ScenarioError(
-            "custom sensing edges are not supported by this law yet; "
-            "it senses both directions of every constraint edge",
-            source=source,
-            field="sensing.edges",
-        )
-    kinds = {k: (k in old.kinds) for k in Sensor.KINDS}
-    try:
-        sensor = Sensor(n, edges, noise=noise, **kinds)
-    except FormationError as err:
-        raise _as_scenario_error(err, source, "sensing") from None
-    return eqx.tree_at(lambda lp: lp.sensor, loop, sensor)

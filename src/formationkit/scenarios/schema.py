@@ -43,13 +43,22 @@ class Formation(_Strict):
     n_agents: int | None = Field(default=None, ge=1)
 
 
-class Plant(_Strict):
-    """The agents' model; a ``brunovsky`` plant (4.22) also takes ``order``, ``alpha``, ``beta``."""
+class Plant(BaseModel):
+    """``model`` picks a registered plant; its other fields (but ``adapter``) are its ``Params``.
 
-    model: Literal["single_integrator", "double_integrator", "unicycle", "brunovsky"]
-    order: int = Field(default=2, ge=2, le=6)
-    alpha: list[Annotated[str, Field(min_length=1)] | Finite] | None = None
-    beta: list[Vector] | None = None
+    They are checked when the scenario is built, against the plant's own model (a
+    ``brunovsky`` chain (4.22) takes ``order``, ``alpha`` and ``beta``).
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    model: str = Field(min_length=1)
+    adapter: dict[str, Any] | None = None
+    """Parameters of the adapter through which a law of another input drives the plant
+    (a velocity law on a unicycle or a double integrator), checked by its ``Params``."""
+
+    def params(self) -> dict:
+        return dict(self.model_extra or {})
 
 
 class Noise(_Strict):
@@ -123,25 +132,10 @@ class Simulation(_Strict):
 
 
 class Outputs(_Strict):
-    figures: list[
-        Literal[
-            "paths",
-            "zeta",
-            "distance_error",
-            "tracking_error",
-            "velocity_error",
-            "velocities",
-            "speeds",
-            "prediction_error",
-            "formation_totals",
-            "parameter_error",
-            "station_path",
-            "station_errors",
-            "capture_signals",
-            "heading_inputs",
-            "range_error",
-        ]
-    ] = []
+    """Figures to draw (names of registered figures; default: the law's own) and the
+    transient the claims skip."""
+
+    figures: list[Annotated[str, Field(min_length=1)]] | None = None
     transient: NonNegative = 10.0
 
 
@@ -229,7 +223,7 @@ class Scenario(_Strict):
         return value
 
 
-def _field_path(loc: tuple) -> str:
+def field_path(loc: tuple) -> str:
     out = ""
     for part in loc:
         if isinstance(part, int):
@@ -239,7 +233,7 @@ def _field_path(loc: tuple) -> str:
     return out
 
 
-def _message(err: dict) -> str:
+def error_message(err: dict) -> str:
     kind = err.get("type", "")
     got = err.get("input")
     if kind == "extra_forbidden":
@@ -269,7 +263,7 @@ def validate(data: dict, source: str = "<scenario>") -> Scenario:
         err = exc.errors()[0]
         # Pydantic reports a union's alternatives as extra path parts: drop their tags.
         loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and ("[" in p or p in _TAGS)))
-        raise ScenarioError(_message(err), source=source, field=_field_path(loc)) from None
+        raise ScenarioError(error_message(err), source=source, field=field_path(loc)) from None
 
 
 _TAGS = {"str", "float", "int", "constrained-str", "tuple"}

@@ -80,7 +80,7 @@ def _concrete(name: str, value) -> float:
             f"{name}: must be a concrete number (it fixes the number of steps), got a traced value"
         ) from None
     except (TypeError, ValueError):
-        raise FormationError(f"{name}: must be a number, got {value!r}") from None
+        raise FormationError(f"must be a number, got {value!r}", field=name) from None
 
 
 def simulate_records(

@@ -267,7 +267,7 @@ def time_grid(t0: float, t1: float, dt: float, save_dt: float | None) -> tuple[i
     """``(n_save, steps_per_save)`` of a run; FormationError naming the field unless whole."""
     for name, value in (("t0", t0), ("t1", t1), ("dt", dt)):
         if not np.isfinite(value):
-            raise FormationError(f"{name}: must be finite, got {value}")
+            raise FormationError(f"must be finite, got {value}", field=name)
     if dt <= 0:
         raise FormationError(f"dt: must be > 0, got {dt}")
     if t1 <= t0:

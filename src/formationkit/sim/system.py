@@ -1,97 +1,23 @@
-"""The closed loop: plant, sensor and a distributed law (DESIGN.md, "Core abstractions")."""
+"""The closed loop: plant, sensor and a distributed law (docs/architecture.md).
+
+:class:`ClosedLoop` composes the three parts; :func:`check_locality` proves a law
+distributed. The law contract itself is :class:`formationkit.control.Law`, re-exported
+here.
+"""
 
 from __future__ import annotations
-
-from typing import ClassVar
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from formationkit.dynamics.integrators import Plant
+from formationkit.control.law import Law
+from formationkit.dynamics.plant import Plant
 from formationkit.errors import FormationError
+from formationkit.measurements import EDGE_KINDS as _EDGE_KINDS
 from formationkit.sensing import Measurements, Sensor
-
-
-class Law(eqx.Module):
-    """A distributed law with its own internal state (estimators, filters).
-
-    Agent i's command must read only agent i's row of the measurements:
-    ``check_locality`` proves it with the Jacobian. Hybrid parts are
-    ``jnp.where`` in :meth:`command`/:meth:`rate`, or jumps in :meth:`reset`.
-    """
-
-    n_agents: int = eqx.field(static=True)
-    has_reset: ClassVar[bool] = False
-    """Class flag: True for laws whose :meth:`reset` jumps after each fixed step."""
-    locates_resets: ClassVar[bool] = False
-    """Class flag: the law's jumps are due where :meth:`reset_margin` reaches 0, and the
-    adaptive method can locate them as events and apply :meth:`jump` (else it refuses
-    laws with ``has_reset``)."""
-
-    def reads(self) -> dict | None:
-        """The measurements the law reads: ``{kind: rows}``, or ``None`` for all of them.
-
-        ``rows`` are the sensing-edge positions (edge kinds) or zero-based agents
-        (own kinds) read by :meth:`init`, :meth:`command`, :meth:`rate`,
-        :meth:`reset` and :meth:`record`, or ``None`` for every row; kinds left
-        out are not read. The sensor then computes, and draws noise for, only
-        these rows; the law reads them with :meth:`Measurements.take`, which
-        refuses an undeclared row at trace time, so a declaration cannot be
-        short. The default ``None`` measures every row of every enabled kind.
-        """
-        return None
-
-    def init(self, y0: Measurements):
-        """Internal state z0; ``{}`` for a static law."""
-        return {}
-
-    def command(self, t, y: Measurements, z):
-        """Input u, ``(N, m)``."""
-        raise NotImplementedError
-
-    def rate(self, t, y: Measurements, z):
-        """dz/dt."""
-        return jax.tree_util.tree_map(jnp.zeros_like, z)
-
-    def reset(self, t, y: Measurements, z):
-        """Jumps applied after each integration step (covariance resetting, projection)."""
-        return z
-
-    def reset_margin(self, t, y: Measurements, z):
-        """A continuous scalar, positive while no jump is due; a jump is due where it reaches 0.
-
-        Only for laws with ``locates_resets``: the adaptive method locates its zero
-        as an event (root finding in time), applies :meth:`jump` and restarts.
-        """
-        raise NotImplementedError
-
-    def jump(self, t, y: Measurements, z):
-        """The jump applied at a located :meth:`reset_margin` event (default: :meth:`reset`)."""
-        return self.reset(t, y, z)
-
-    def record(self, t, y: Measurements, z) -> dict:
-        """Named quantities worth saving (e.g. ``zeta``), each with leading agent axis."""
-        return {}
-
-    def record_dims(self) -> dict[str, tuple[str, ...]]:
-        """Dimension names (after ``time``) of each entry of :meth:`record`."""
-        return {}
-
-    def step(self, t, y: Measurements, z, dt):
-        """One sampled-data step for a vehicle's own loop: ``(u, z_next)``.
-
-        The command is held over ``[t, t + dt)`` and the internal state advanced
-        by one Euler step, then :meth:`reset` applied, the same code the simulator uses.
-        The reset sees ``y``, the measurement taken at the start of the step (a
-        vehicle has no later one); the simulator's reset sees the measurement of
-        the new state, so the two differ only for resets that read measurements.
-        """
-        u = self.command(t, y, z)
-        dz = self.rate(t, y, z)
-        z_next = jax.tree_util.tree_map(lambda a, b: a + dt * b, z, dz)
-        return u, self.reset(t + dt, y, z_next)
+from formationkit.variables import LOOP_VARIABLES, Variable
 
 
 class ClosedLoop(eqx.Module):
@@ -121,6 +47,12 @@ class ClosedLoop(eqx.Module):
     tracked_agents: tuple[int, ...] = eqx.field(static=True, default=())
 
     def __check_init__(self):
+        if not self.law.input.accepts(self.plant.input):
+            raise FormationError(
+                f"law {self.law.name!r} commands {self.law.input.describe()}; plant "
+                f"{self.plant.name!r} takes {self.plant.input.describe()}",
+                field="plant.model",
+            )
         self.plan()  # the law's declared reads are measurements this sensor makes
         n = {self.plant.n_agents, self.sensor.n_agents, self.law.n_agents}
         if len(n) != 1:
@@ -154,7 +86,7 @@ class ClosedLoop(eqx.Module):
 
     def observe(self, t, x: dict, noise: dict | None = None) -> Measurements:
         """What the law reads of plant state ``x`` under a noise sample of :meth:`draw_noise`."""
-        return self.sensor.observe(t, x, noise, self.plan())
+        return self.sensor.observe(t, self.plant.sensed(x), noise, self.plan())
 
     def initial_state(self, x0: dict, key=None):
         """``(x0, z0)`` with the law's internal state initialised from noise-free measurements.
@@ -214,7 +146,9 @@ class ClosedLoop(eqx.Module):
         """:meth:`record` under a given noise sample of :meth:`draw_noise`."""
         x, z = state
         y = self.observe(t, x, noise)
-        out = {"position": self.plant.position(x), "control": self.law.command(t, y, z)}
+        u = self.law.command(t, y, z)
+        out = {"position": self.plant.position(x), "control": u}
+        out.update(self.plant.records(x, u))
         velocity = self.plant.velocity(x)
         if velocity is not None:
             out["velocity"] = velocity
@@ -233,14 +167,76 @@ class ClosedLoop(eqx.Module):
         out.update(self.law.record(t, y, z))
         return out
 
+    def variables(self) -> dict[str, Variable]:
+        """Every variable the loop may record, units final: its own, the plant's, the law's.
+
+        ``{input}`` in a unit becomes the plant's input units; ``control`` is labelled by
+        the input's component names (``input`` dim) when they are not the space axes.
+        """
+        out = dict(LOOP_VARIABLES)
+        if self.plant.input.names:
+            out["control"] = Variable(("agent", "input"), *_units_and_name(out["control"]))
+        out.update(self.plant.variables())
+        out.update(self.law.variables)
+        units = self.plant.input.units
+        return {name: v.with_input_units(units) for name, v in out.items()}
+
     def record_dims(self) -> dict[str, tuple[str, ...]]:
-        dims = {"position": ("agent", "axis"), "velocity": ("agent", "axis")}
-        dims["control"] = ("agent", "input") if self.plant.input_names else ("agent", "axis")
-        dims.update({name: ("agent",) for name in self.plant.scalar_states})
-        dims.update({name: ("agent", "axis") for name in self.plant.chain_states})
-        dims.update(distance_error=("edge",), tracking_error=("tracked_agent",))
-        dims.update(self.law.record_dims())
-        return dims
+        """Dimension names (after ``time``) of every variable of :meth:`variables`."""
+        return {name: v.dims for name, v in self.variables().items()}
+
+
+def _units_and_name(v: Variable) -> tuple[str, str, bool]:
+    return v.units, v.long_name, v.error
+
+
+def _measurers(loop, kind: str, rows) -> np.ndarray:
+    """Zero-based agent that measures each stored row of ``kind`` (``rows``: the plan's)."""
+    from formationkit.measurements import AGENT_KINDS, STATION_KINDS
+
+    sensor = loop.sensor
+    index = np.arange(sensor.rows(kind)) if rows is None else np.asarray(rows, dtype=np.int64)
+    if kind in AGENT_KINDS:
+        return index
+    if kind in STATION_KINDS:
+        return index // sensor.stations.count
+    return sensor.source[index]
+
+
+def _check_reads_own_rows(loop, state, t, atol: float) -> None:
+    """FormationError naming the measurement when agent i's outputs read a row i does not make."""
+    n = loop.n_agents
+    x, z = state
+    y = loop.observe(t, x)
+    plan = dict(loop.plan())
+
+    def outputs(values):
+        yy = Measurements(values, y.partial)
+        rates = jax.tree_util.tree_leaves(loop.law.rate(t, yy, z))
+        per_agent = [r for r in rates if jnp.ndim(r) and r.shape[0] == n]
+        return [loop.law.command(t, yy, z), *per_agent]
+
+    jac = jax.jit(jax.jacfwd(outputs))(y.values)
+    for k, by_kind in enumerate(jac):
+        what = "command" if k == 0 else "internal state"
+        for kind, block in by_kind.items():
+            value = y.values[kind]
+            out_rank = block.ndim - value.ndim
+            dep = np.abs(np.asarray(block))
+            dep = dep.reshape(n, -1, value.shape[0], _size(value.shape[1:])).max(axis=(1, 3))
+            dep = np.where(np.isfinite(dep), dep, 0.0)  # non-finite: the state check names it
+            who = _measurers(loop, kind, plan.get(kind))
+            foreign = dep * (who[None, :] != np.arange(n)[:, None])
+            if out_rank >= 1 and foreign.max(initial=0.0) > atol:
+                i, r = np.unravel_index(int(np.argmax(foreign)), foreign.shape)
+                row = ""
+                if kind in _EDGE_KINDS:
+                    edge = int(plan[kind][r]) if plan.get(kind) else int(r)
+                    row = f" on sensing edge {loop.sensor.edges[edge]}"
+                raise FormationError(
+                    f"locality: agent {i + 1}'s {what} reads {kind}{row} measured by agent "
+                    f"{int(who[r]) + 1} (|derivative| = {foreign[i, r]:.3g}), not its own"
+                )
 
 
 def _size(shape) -> int:
@@ -259,6 +255,12 @@ def check_locality(loop: ClosedLoop, state, t: float = 0.0, atol: float = 1e-12)
     (the sensing neighbours of i) must be zero to ``atol``. Leaves of ``z``
     without a leading agent axis are not per-agent and are not checked.
 
+    First, the same derivatives are taken with respect to the measurements themselves:
+    agent i may read only the rows it measures (its own rows of own kinds, the
+    sensing edges ``(i, j)`` of edge kinds, its own ranges), so a law that reads
+    another agent's reading is refused naming the measurement, even where the
+    sensing graph would let agent i sense that agent.
+
     Returns
     -------
     dict
@@ -267,9 +269,11 @@ def check_locality(loop: ClosedLoop, state, t: float = 0.0, atol: float = 1e-12)
     Raises
     ------
     FormationError
-        Naming the first agent whose command or internal state depends on an
-        agent it cannot sense, or whose derivative is not finite.
+        Naming the first agent whose command or internal state reads a measurement
+        another agent makes, or depends on an agent it cannot sense, or whose
+        derivative is not finite.
     """
+    _check_reads_own_rows(loop, state, t, atol)
     n = loop.n_agents
     leaves, treedef = jax.tree_util.tree_flatten(state)
     agent_idx = [k for k, leaf in enumerate(leaves) if jnp.ndim(leaf) and leaf.shape[0] == n]

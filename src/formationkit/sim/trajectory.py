@@ -1,6 +1,7 @@
 """Results: a :class:`Trajectory` and its labelled ``xarray.Dataset``, saved as NetCDF.
 
-The result contract: dimensions ``time``, ``agent`` (1..N), ``axis`` (x, y, z);
+The result contract: dimensions ``time``, ``agent`` (1..N), ``axis`` (x, y, z),
+``sensing_edge`` (labelled ``"i-j"``) for variables a law records per sensing edge;
 ``position(time, agent, axis)``; ``velocity`` when the plant has one;
 ``control``; ``distance_error(time, edge)`` with edges labelled ``"i-j"`` for
 formations with distance constraints; ``tracking_error(time, tracked_agent)``
@@ -38,9 +39,9 @@ class Trajectory:
         Coordinate labels (``agent``, ``axis``, ``edge``, ``tracked_agent``).
     attrs:
         Run metadata.
-    units:
-        Name -> units that depend on the plant (``control``, ...), overriding those of
-        :data:`formationkit.sim.variables.VARIABLES`.
+    variables:
+        Name -> :class:`formationkit.variables.Variable` (units final) of the loop's
+        declared variables: the dataset's ``units`` and ``long_name``.
     """
 
     time: np.ndarray
@@ -48,45 +49,52 @@ class Trajectory:
     dims: dict[str, tuple[str, ...]]
     coords: dict[str, list]
     attrs: dict = field(default_factory=dict)
-    units: dict[str, str] = field(default_factory=dict)
+    variables: dict = field(default_factory=dict)
 
     @classmethod
     def from_records(cls, loop, times, recs, meta) -> Trajectory:
         from formationkit import __version__
-        from formationkit.sim.variables import plant_units
+        from formationkit.errors import FormationError
 
         data = {k: np.asarray(v) for k, v in recs.items()}
-        dims_all = loop.record_dims()
-        dims = {}
-        for name, arr in data.items():
-            dims[name] = dims_all.get(name, tuple(f"{name}_dim{k}" for k in range(arr.ndim - 1)))
+        variables = loop.variables()
+        undeclared = sorted(set(data) - set(variables))
+        if undeclared:
+            raise FormationError(
+                f"law {loop.law.name!r} records {undeclared[0]!r}, which neither it nor its "
+                f"plant declares in variables (dims, units, long name)",
+                field="variables",
+            )
+        dims = {name: variables[name].dims for name in data}
         coords = {
             "agent": list(range(1, loop.n_agents + 1)),
             "axis": list(AXES[: loop.plant.dim]),
         }
-        if loop.plant.input_names:
-            coords["input"] = list(loop.plant.input_names)
+        if loop.plant.input.names:
+            coords["input"] = list(loop.plant.input.names)
+        coords.update(loop.plant.coords())
         if loop.constraint_edges:
             coords["edge"] = [f"{i}-{j}" for i, j in loop.constraint_edges]
+        if loop.sensor.edges:
+            coords["sensing_edge"] = [f"{i}-{j}" for i, j in loop.sensor.edges]
         if loop.reference is not None:
             coords["tracked_agent"] = list(loop.tracked)
         attrs = {"formationkit_version": __version__, "scenario": "", **meta}
-        units = plant_units(loop.plant)
-        return cls(np.asarray(times, dtype=float), data, dims, coords, attrs, units)
+        return cls(np.asarray(times, dtype=float), data, dims, coords, attrs, variables)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[name]
 
     def to_dataset(self) -> xr.Dataset:
         """The labelled dataset of the result contract, ``units`` and ``long_name`` on each
-        variable of :data:`formationkit.sim.variables.VARIABLES`."""
-        from formationkit.sim.variables import annotate
+        declared variable (:func:`formationkit.variables.annotate`)."""
+        from formationkit.variables import annotate
 
         variables = {name: (("time", *self.dims[name]), arr) for name, arr in self.data.items()}
         used = {d for dims in self.dims.values() for d in dims}
         coords = {"time": self.time, **{k: v for k, v in self.coords.items() if k in used}}
         ds = xr.Dataset(variables, coords=coords, attrs=_netcdf_attrs(self.attrs))
-        return annotate(ds, self.units)
+        return annotate(ds, self.variables)
 
 
 def _netcdf_attrs(attrs: dict) -> dict:

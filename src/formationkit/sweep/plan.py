@@ -91,13 +91,11 @@ def _base_value(key: str, data: dict, scenario, built):
         return np.asarray(built.state0[0]["velocity"])
     head, _, rest = key.partition(".")
     if head == "law" and rest and "." not in rest:
-        from formationkit.control import LAWS
+        from formationkit.scenarios.build import law_params
 
-        module = LAWS.get(scenario.law.name)
-        if module is not None:
-            params = module.Params.model_validate(scenario.law.params()).model_dump()
-            if rest in params:
-                return params[rest]
+        params = law_params(scenario)[1].model_dump()
+        if rest in params:
+            return params[rest]
     dumped = scenario.model_dump()
     for part in key.split("."):
         if not isinstance(dumped, dict) or part not in dumped:

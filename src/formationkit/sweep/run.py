@@ -105,8 +105,15 @@ def _local(tasks: Iterable[ChunkTask], workers: int) -> Iterator[ChunkResult]:
         for task in tasks:
             yield run_chunk(task)
         return
+    from formationkit.registry import load_plugins, loaded_plugins
+
     tasks = iter(tasks)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(  # workers load the user's plugin files before any task
+        max_workers=workers,
+        mp_context=get_context("spawn"),
+        initializer=load_plugins,
+        initargs=(loaded_plugins(),),
+    ) as pool:
         pending = set()
         for task in tasks:
             pending.add(pool.submit(run_chunk, task))
@@ -136,7 +143,11 @@ def connect(scheduler: str, timeout: float = 10.0):
 def _dask(tasks: Iterable[ChunkTask], client) -> Iterator[ChunkResult]:
     from distributed import as_completed
 
+    from formationkit.registry import load_plugins, loaded_plugins
+
     try:
+        if loaded_plugins():  # the workers need the user's parts to unpickle the chunks
+            client.run(load_plugins, loaded_plugins())
         limit = 2 * max(1, len(client.scheduler_info().get("workers", {})))
         tasks = iter(tasks)
         futures = as_completed()

@@ -26,7 +26,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from formationkit.errors import ScenarioError
-from formationkit.scenarios.schema import _field_path, _message, check_key, read_text
+from formationkit.scenarios.schema import check_key, error_message, field_path, read_text
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Count = Annotated[int, Field(ge=1)]
@@ -135,7 +135,7 @@ def _where(err: dict) -> str:
         p for p in err["loc"] if not (isinstance(p, str) and p.startswith(("tuple[", "list[")))
     )
     loc = tuple(p for p in loc if p not in ("int", "list[...]", "constrained-int"))
-    return _field_path(loc)
+    return field_path(loc)
 
 
 def parse_sweep(text: str, source: str = "<sweep>") -> SweepFile:
@@ -148,7 +148,7 @@ def parse_sweep(text: str, source: str = "<sweep>") -> SweepFile:
         sweep = SweepFile.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        message = _message(err)
+        message = error_message(err)
         if err.get("type") == "value_error":
             message = str(err.get("ctx", {}).get("error", err["msg"]))
         raise ScenarioError(message, source=source, field=_where(err) or None) from None

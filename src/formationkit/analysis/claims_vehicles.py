@@ -1,0 +1,77 @@
+"""Claims of the built-ins that run a thesis law on another vehicle (beyond the thesis).
+
+``ch3-unicycles`` runs fig3.6's regulation law (3.24)-(3.26) on unicycles (2.3)-(2.5)
+through the point q_i = p_i + l e_i ahead of each axle. The near-identity mapping makes
+q_i' = u_i exactly, so the steered points must move as fig3.6's single integrators (the
+reference run is fig3.6 itself on the same time grid), the axles must trail them by l, and
+the turn rate is bounded by norm(u_i) / l: the price of a small offset.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formationkit.analysis.claims_base import Claim, scenario_of
+from formationkit.analysis.metrics import shape_error
+
+
+def _single_integrator_run(sc):
+    """fig3.6 on the time grid of scenario ``sc`` (the reference the steered points follow)."""
+    from formationkit.runner import run_scenario
+
+    sim = sc.simulation
+    overrides = [f"simulation.duration={sim.duration}", f"simulation.dt={sim.dt}"]
+    if sim.save_dt is not None:
+        overrides.append(f"simulation.save_dt={sim.save_dt}")
+    return run_scenario("fig3.6", overrides=overrides).dataset
+
+
+def _unicycles(ds, transient: float) -> list[Claim]:
+    sc, _ = scenario_of(ds)
+    offset = float((sc.plant.adapter or {}).get("offset", 0.1))
+    reference = _single_integrator_run(sc)
+    gap = float(np.abs(ds["position"].values - reference["position"].values).max())
+    mine, theirs = shape_error(ds, transient)["max"], shape_error(reference, transient)["max"]
+    trail = np.linalg.norm(ds["position"].values - ds["axle_position"].values, axis=-1)
+    omega = np.abs(ds["vehicle_input"].sel(input="omega").values)
+    bound = np.linalg.norm(ds["control"].values, axis=-1) / offset
+    return [
+        Claim(
+            scenario="ch3-unicycles",
+            where="Sec. 3.5.2 on (2.3)-(2.5)",
+            claim="the steered points q_i move as fig3.6's single integrators (q_i' = u_i)",
+            thesis_value="(beyond the thesis)",
+            measured=f"max norm(q_i - p_i of fig3.6) over the run = {gap:.2e} m",
+            holds=bool(gap < 1e-6),
+        ),
+        Claim(
+            scenario="ch3-unicycles",
+            where="Thm 3.5.1, Fig. 3.6",
+            claim="the formation error after the transient is fig3.6's",
+            thesis_value="(beyond the thesis)",
+            measured=f"max abs(d_ij - d_ij*) for t >= {transient:g} s = {mine:.6f} m "
+            f"(fig3.6: {theirs:.6f} m)",
+            holds=bool(abs(mine - theirs) < 1e-6),
+        ),
+        Claim(
+            scenario="ch3-unicycles",
+            where="(2.3)-(2.5)",
+            claim=f"the axles trail the steered points by l = {offset:g} m",
+            thesis_value="(beyond the thesis)",
+            measured=f"norm(q_i - p_i) in [{trail.min():.12f}, {trail.max():.12f}] m",
+            holds=bool(np.abs(trail - offset).max() < 1e-9),
+        ),
+        Claim(
+            scenario="ch3-unicycles",
+            where="(2.3)-(2.5)",
+            claim="the turn rate pays for the offset: abs(omega_i) <= norm(u_i) / l",
+            thesis_value="(beyond the thesis)",
+            measured=f"max abs(omega_i) = {omega.max():.3f} rad/s, max norm(u_i) / l = "
+            f"{bound.max():.3f} rad/s at l = {offset:g} m",
+            holds=bool(np.all(omega <= bound + 1e-12)),
+        ),
+    ]
+
+
+CLAIMS_VEHICLES = {"ch3-unicycles": _unicycles}
+"""Built-in scenario name -> its check, for the thesis's laws on other vehicles."""

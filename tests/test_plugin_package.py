@@ -1,0 +1,136 @@
+"""A user's law through every command: from a file (``--plugin``) and as an installed package.
+
+``examples/plugin`` is a minimal package whose entry point registers the distance-gradient
+law. It is installed into a temporary virtual environment (which sees formationkit and its
+dependencies through a ``.pth`` file, nothing downloaded), and its law is run there through
+``run``, ``sweep``, ``show``, ``animate``, ``report`` and ``compare`` without ``--plugin``.
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+import site
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PLUGIN = ROOT / "examples" / "plugin"
+LAW_FILE = PLUGIN / "src" / "formationkit_gradient" / "law.py"
+
+pytestmark = pytest.mark.slow
+
+
+def _cli(python: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [python, "-m", "formationkit.cli", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def _ok(done: subprocess.CompletedProcess) -> str:
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "Traceback" not in done.stderr
+    return done.stdout
+
+
+def _final_shape_errors(summary: Path) -> dict[float, float]:
+    with summary.open() as f:
+        rows = list(csv.DictReader(f))
+    return {float(r["law.gain"]): float(r["final_shape_error"]) for r in rows}
+
+
+def test_plugin_file_through_run_sweep_show_animate_report_compare(tmp_path):
+    for name in ("hexagon.toml", "hexagon-gains.toml"):
+        shutil.copy(PLUGIN / name, tmp_path / name)
+    py, law = sys.executable, str(LAW_FILE)
+    _ok(_cli(py, "run", "hexagon.toml", "--plugin", law, "--out", "runs/hexagon", cwd=tmp_path))
+    assert {p.name for p in (tmp_path / "runs" / "hexagon").iterdir()} == {
+        "result.nc",
+        "paths.png",
+        "distance_error.png",
+    }
+    refused = _cli(py, "run", "hexagon.toml", "--out", "runs/x", cwd=tmp_path)
+    assert refused.returncode == 2 and "Traceback" not in refused.stderr
+    assert "law.name: unknown law 'distance_gradient'" in refused.stderr
+    out = _ok(_cli(py, "show", "runs/hexagon", "--plugin", law, cwd=tmp_path))
+    assert "squared_error" in out and "m^2" in out
+    sweep = ["sweep", "hexagon-gains.toml", "--plugin", law, "--out", "sw", "--workers", "2"]
+    _ok(_cli(py, *sweep, cwd=tmp_path))
+    errors = _final_shape_errors(tmp_path / "sw" / "summary.csv")
+    assert sorted(errors) == [0.25, 0.5, 1.0, 2.0, 4.0]
+    # a larger gain settles faster: the final shape error falls with k
+    values = [errors[k] for k in sorted(errors)]
+    assert all(a > b for a, b in zip(values, values[1:], strict=False)), values
+    anim = ["animate", "runs/hexagon/result.nc", "--plugin", law, "--out", "hex.gif"]
+    _ok(_cli(py, *anim, "--frames", "8", cwd=tmp_path))
+    assert (tmp_path / "hex.gif").stat().st_size > 1000
+    _ok(_cli(py, "report", "runs", "--plugin", law, cwd=tmp_path))
+    assert "hexagon" in (tmp_path / "runs" / "index.html").read_text()
+    compare = ["compare", "--plugin", law, "--law", "distance_gradient", "--law", "regulation"]
+    out = _ok(_cli(py, *compare, "--duration", "10", "--out", "cmp", cwd=tmp_path))
+    assert "| distance_gradient | single_integrator |" in out and "| regulation |" in out
+
+
+def _temporary_venv(tmp_path: Path) -> str:
+    """A venv that sees this environment's packages (formationkit, hatchling) via a .pth."""
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    python = str(venv / "bin" / "python")
+    target = subprocess.run(
+        [python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    ours = [sysconfig.get_paths()["purelib"], *site.getsitepackages()]
+    lines = [f"import site; site.addsitedir({path!r})" for path in dict.fromkeys(ours)]
+    Path(target, "formationkit-test-parent.pth").write_text("\n".join(lines) + "\n")
+    return python
+
+
+def test_installed_plugin_package_is_found_by_its_entry_point(tmp_path):
+    python = _temporary_venv(tmp_path)
+    install = [sys.executable, "-m", "pip", "--python", python, "install", "--quiet"]
+    install += ["--no-deps", "--no-build-isolation", "--no-index", str(PLUGIN)]
+    done = subprocess.run(install, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for name in ("hexagon.toml", "hexagon-gains.toml"):
+        shutil.copy(PLUGIN / name, tmp_path / name)
+    where = subprocess.run(
+        [python, "-c", "import formationkit_gradient, formationkit; print(formationkit.__file__)"],
+        capture_output=True,
+        text=True,
+    )
+    assert where.returncode == 0 and str(ROOT / "src") in where.stdout, where.stderr
+    _ok(_cli(python, "run", "hexagon.toml", "--out", "runs/hexagon", cwd=tmp_path))
+    _ok(_cli(python, "sweep", "hexagon-gains.toml", "--out", "sw", "--workers", "2", cwd=tmp_path))
+    assert len(_final_shape_errors(tmp_path / "sw" / "summary.csv")) == 5
+    assert "squared_error" in _ok(_cli(python, "show", "runs/hexagon", cwd=tmp_path))
+    anim = ["animate", "runs/hexagon/result.nc", "--out", "hex.gif", "--frames", "8"]
+    _ok(_cli(python, *anim, cwd=tmp_path))
+    _ok(_cli(python, "report", "runs", cwd=tmp_path))
+    out = _ok(
+        _cli(
+            python,
+            "compare",
+            "--law",
+            "distance_gradient",
+            "--duration",
+            "10",
+            "--out",
+            "cmp",
+            cwd=tmp_path,
+        )
+    )
+    row = next(line for line in out.splitlines() if line.startswith("| distance_gradient"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "single_integrator" and np.isfinite(float(cells[2]))
