@@ -75,6 +75,8 @@ nav:
   - Architecture: architecture.md
   - Tutorials:
       - Your own law: tutorials/own-law.md
+      - Your own vehicle: tutorials/own-vehicle.md
+      - Your own sensor: tutorials/own-sensor.md
   - Scenarios and runs:
       - Scenario files: scenario-format.md
       - Sweep files: sweep-format.md

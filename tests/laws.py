@@ -11,7 +11,16 @@ import equinox as eqx
 
 from formationkit.control import FormationProblem, Law
 from formationkit.dynamics.plant import VELOCITY, NoParams
-from formationkit.measurements import KINDS
+
+BUILTIN_KINDS = (
+    "own_position",
+    "own_velocity",
+    "relative_position",
+    "distance",
+    "neighbour_velocity",
+    "station_range",
+    "station_range_slope",
+)
 
 
 class BareLaw(Law):
@@ -22,7 +31,7 @@ class BareLaw(Law):
     problem = FormationProblem
     input = VELOCITY
     default_plant = "single_integrator"
-    measurements = KINDS
+    measurements = BUILTIN_KINDS
     references = ("trajectory",)
     variables = {}
     figures = ()

@@ -234,7 +234,7 @@ def test_take_refuses_undeclared_rows_and_the_whole_array():
         Sensor(4, chain_edges(4), distance=False).plan({"distance": None})
     with pytest.raises(FormationError, match=r"reads.relative_position: row 9 is not one of 0..5"):
         sensor.plan({"relative_position": [9]})
-    with pytest.raises(FormationError, match="reads.heading: unknown measurement"):
+    with pytest.raises(FormationError, match="reads.heading: unknown measurement 'heading'"):
         sensor.plan({"heading": None})
     # a plan whose rows cover a kind entirely is the whole array again
     assert sensor.plan({"own_position": [3, 2, 1, 0]}) == (("own_position", None),)

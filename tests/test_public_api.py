@@ -19,6 +19,7 @@ PUBLIC = {
         "__version__",
         "load_plugin",
         "register_law",
+        "register_measurement",
         "register_plant",
     ],
     "formationkit.control": [

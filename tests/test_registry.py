@@ -309,3 +309,76 @@ class TestPluginFiles:
         first = load_plugin(counter)
         assert load_plugin(counter) is first and builtins.formationkit_test_loads == 1
         del builtins.formationkit_test_loads
+
+
+def test_a_law_that_measures_what_the_plant_lacks_is_refused_naming_both(gradient):
+    class Damped(gradient):
+        """The gradient law with damping -c v_i: it needs a velocity to measure."""
+
+        name = "test_damped_gradient"
+        measurements = ("relative_position", "own_velocity")
+
+        def command(self, t, y, z):
+            return super().command(t, y, z) - 0.5 * y.own_velocity
+
+    fk.register_law(Damped)
+    try:
+        text = HEXAGON.replace('"distance_gradient"', '"test_damped_gradient"')
+        with pytest.raises(ScenarioError) as info:
+            _built(text)
+        assert str(info.value) == (
+            "hexagon.toml: plant.model: the law measures own_velocity, but the plant has no "
+            "velocity state"
+        )
+        # through the velocity-tracking adapter the double integrator has one to measure
+        built = _built(text.replace("[law]", '[plant]\nmodel = "double_integrator"\n\n[law]'))
+        assert "own_velocity" in built.loop.sensor.kinds
+    finally:
+        LAWS.unregister("test_damped_gradient")
+
+
+class TestMeasurementKinds:
+    def test_builtin_kinds_come_from_entry_points_in_plan_order(self):
+        from formationkit.measurements import in_plan_order
+        from formationkit.registry import MEASUREMENTS
+
+        builtin = ["own_position", "own_velocity", "relative_position", "distance"]
+        builtin += ["neighbour_velocity", "station_range", "station_range_slope"]
+        assert set(builtin) <= set(MEASUREMENTS.names())
+        assert list(in_plan_order(reversed(builtin))) == builtin  # by each kind's order
+
+    def test_a_kind_with_rows_of_nothing_known_is_refused(self):
+        from formationkit.measurements import Measurement
+
+        class Sideways(Measurement):
+            name = "test_sideways"
+            rows = "pixel"
+            vector = False
+            order = 100
+            units = "1"
+            long_name = "a row per pixel"
+
+            @classmethod
+            def measure(cls, t, x, sensor, index):
+                return jnp.zeros(1)
+
+        with pytest.raises(FormationError, match=r"Sideways.rows must be one of .*got 'pixel'"):
+            fk.register_measurement(Sideways)
+        with pytest.raises(FormationError, match="unknown measurement 'test_sideways'"):
+            from formationkit.sensing import Sensor
+
+            Sensor(2, [(1, 2)], kinds=("test_sideways",))
+
+    def test_a_users_kind_is_made_on_the_rows_a_law_reads_with_noise(self):
+        from formationkit.sensing import Sensor
+
+        module = load_plugin(ROOT / "examples" / "sensor" / "bearing.py")
+        assert module.Bearing.name == "bearing"
+        sensor = Sensor(3, [(1, 2), (2, 3), (3, 1)], kinds=("bearing",), noise={"bearing": 0.5})
+        x = {"position": jnp.array([[0.0, 0.0], [2.0, 0.0], [2.0, 3.0]])}
+        y = sensor.observe(0.0, x)
+        np.testing.assert_allclose(y["bearing"], [[1, 0], [0, 1], [-0.5547, -0.83205]], atol=1e-5)
+        assert sensor.noise_shapes(2) == {"bearing": (3, 2)}  # a vector kind: (rows, dim)
+        noisy = sensor.measure(0.0, x, jax.random.PRNGKey(0))
+        assert 0.01 < float(np.abs(noisy["bearing"] - y["bearing"]).max()) < 3.0
+        np.testing.assert_array_equal(sensor.measurers("bearing"), [0, 1, 2])

@@ -16,7 +16,12 @@ from formationkit.errors import (  # noqa: E402
     ScenarioError,
     SimulationError,
 )
-from formationkit.registry import load_plugin, register_law, register_plant  # noqa: E402
+from formationkit.registry import (  # noqa: E402
+    load_plugin,
+    register_law,
+    register_measurement,
+    register_plant,
+)
 
 __version__ = "0.1.0"
 
@@ -28,5 +33,6 @@ __all__ = [
     "__version__",
     "load_plugin",
     "register_law",
+    "register_measurement",
     "register_plant",
 ]

@@ -1,10 +1,18 @@
-"""What a law reads: one sample of the measurements, and the kinds a sensor can make.
+"""What a law reads: one sample of the measurements, and the contract of a measurement kind.
 
-Kept apart from :mod:`formationkit.sensing` (which makes them) so that laws and
-the simulator share one small type.
+A measurement kind is a final subclass of :class:`Measurement`, registered by name
+(:func:`formationkit.register_measurement`, or the entry-point group
+``formationkit.measurements``, through which formationkit's own kinds in
+:mod:`formationkit.kinds` are registered). It declares its rows (one per agent, per
+sensing edge, or per (agent, station) pair), whether a row is a vector of the space's
+dimension or one number, its units and the place it takes in a reading plan, and measures
+the rows asked for from the plant state as the sensors see it. Kept apart from
+:mod:`formationkit.sensing` (which composes the kinds) so that laws and the simulator share
+one small type.
 """
 
-from __future__ import annotations
+import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -13,18 +21,52 @@ import numpy as np
 
 from formationkit.errors import FormationError
 
-AGENT_KINDS = ("own_position", "own_velocity")
-"""Measurement kinds with one row per agent."""
-EDGE_KINDS = ("relative_position", "distance", "neighbour_velocity")
-"""Measurement kinds with one row per sensing edge."""
-STATION_KINDS = ("station_range", "station_range_slope")
-"""Measurement kinds with one row per (agent, station) pair, agent-major: row ``a M + s``.
+ROWS = ("agent", "edge", "station")
+"""What a kind has one row per: an agent, a sensing edge ``(i, j)`` (measured by agent i),
+or an (agent, station) pair (agent-major: row ``a M + s``)."""
 
-``station_range_slope`` is the derivative of the range along the vehicle's heading,
-``dd_i/ds = (p_A - p_i)^T [cos theta_h, sin theta_h] / d_i = -cos(theta_hi)`` (6.3), (6.17):
-what a range-rate sensor reads divided by the vehicle's own speed, for plants with a heading."""
-KINDS = AGENT_KINDS + EDGE_KINDS + STATION_KINDS
-"""Every measurement kind, in the order a reading plan lists them."""
+
+class Measurement(eqx.Module):
+    """Abstract base of measurement kinds (stateless: their methods are classmethods).
+
+    A final kind declares ``name``, ``rows`` (one of :data:`ROWS`), ``vector`` (a row is
+    a ``dim``-vector, else one number), ``order`` (its place in a reading plan, hence in
+    the noise stream: formationkit's kinds take 0..6, a user's kind 100 or more),
+    ``units``, ``long_name`` and ``needs`` (the plant state entries it reads besides the
+    position, e.g. ``("heading",)``), and implements :meth:`measure`.
+    """
+
+    name: eqx.AbstractClassVar[str]
+    rows: eqx.AbstractClassVar[str]
+    vector: eqx.AbstractClassVar[bool]
+    order: eqx.AbstractClassVar[int]
+    units: eqx.AbstractClassVar[str]
+    long_name: eqx.AbstractClassVar[str]
+    needs: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    @abc.abstractmethod
+    def measure(cls, t, x: dict, sensor, index):
+        """The rows ``index`` (a static integer array, or ``None``: every row) at time ``t``.
+
+        ``x`` is the plant state as the sensors see it (``position`` the point the law
+        steers); ``sensor`` gives the sensing edges (``sensor.source``, ``sensor.target``:
+        zero-based measuring and measured agent of each edge) and ``sensor.stations``.
+        Returns ``(rows, dim)`` for a vector kind, ``(rows,)`` otherwise.
+        """
+
+
+def measurement_kind(name: str) -> type:
+    """The registered :class:`Measurement` kind ``name``; FormationError naming the known ones."""
+    from formationkit.registry import MEASUREMENTS
+
+    return MEASUREMENTS.get(name)
+
+
+def in_plan_order(names) -> tuple[str, ...]:
+    """``names`` sorted as a reading plan lists them: by each kind's ``order``, then name."""
+    return tuple(sorted(set(names), key=lambda k: (measurement_kind(k).order, k)))
+
 
 Reads = tuple[tuple[str, "tuple[int, ...] | None"], ...]
 """A normalised reading plan: (kind, sorted rows read or ``None`` for every row), in kind order."""
@@ -80,12 +122,14 @@ class Measurements(eqx.Module):
     partial: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
 
     def __init__(self, values: dict | None = None, partial=(), **kinds):
+        from formationkit.registry import MEASUREMENTS
+
         merged = dict(values or {})
         merged.update({k: v for k, v in kinds.items() if v is not None})
-        unknown = sorted(set(merged) - set(KINDS))
+        unknown = sorted(set(merged) - set(MEASUREMENTS.names()))
         if unknown:
             raise FormationError(
-                f"measurements: unknown kind {unknown[0]!r}, expected one of {KINDS}"
+                f"measurements: unknown kind {unknown[0]!r}, expected one of {MEASUREMENTS.names()}"
             )
         self.values = merged
         self.partial = tuple(partial)
@@ -104,6 +148,13 @@ class Measurements(eqx.Module):
     distance = property(lambda self: self._whole("distance"))
     neighbour_velocity = property(lambda self: self._whole("neighbour_velocity"))
     station_range = property(lambda self: self._whole("station_range"))
+    station_range_slope = property(lambda self: self._whole("station_range_slope"))
+
+    def __getitem__(self, kind: str):
+        """Every row of measurement ``kind`` (any registered kind): ``y["bearing"]``."""
+        if kind not in self.values:
+            raise FormationError(f"measurements[{kind!r}]: {kind!r} is not measured")
+        return self._whole(kind)
 
     def take(self, kind: str, rows):
         """Rows ``rows`` of measurement ``kind``, as ``array[rows]`` on the sensor's layout.

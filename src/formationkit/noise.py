@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
-from formationkit.measurements import STATION_KINDS
+from formationkit.measurements import measurement_kind
 
 _LOW = np.nextafter(np.float32(-1.0), np.float32(0.0))
 
@@ -52,16 +52,22 @@ def dropout_levels(dropout, kinds) -> dict:
 
     levels = {}
     for name, p in dict(dropout or {}).items():
-        if name not in STATION_KINDS:
-            raise FormationError(f"dropout.{name}: dropouts are modelled for {STATION_KINDS} only")
+        if measurement_kind(name).rows != "station":
+            raise FormationError(
+                "dropouts are modelled for ranges to stations only", field=f"sensing.dropout.{name}"
+            )
         try:
             ok = np.ndim(p) == 0 and bool(0 <= float(p) < 1)
         except (TypeError, ValueError):
             ok = False
         if not ok:
-            raise FormationError(f"dropout.{name}: must be a probability in [0, 1), got {p!r}")
+            raise FormationError(
+                f"must be a probability in [0, 1), got {p!r}", field=f"sensing.dropout.{name}"
+            )
         if name not in kinds:
-            raise FormationError(f"dropout.{name}: the sensor does not measure {name}")
+            raise FormationError(
+                f"the sensor does not measure {name}", field=f"sensing.dropout.{name}"
+            )
         if float(p) > 0:
             levels[name] = jnp.asarray(NormalDist().inv_cdf(float(p)))
     return levels

@@ -1,13 +1,15 @@
-"""Registries of laws and plants: how a name in a file becomes a part.
+"""Registries of laws, plants and measurement kinds: how a name in a file becomes a part.
 
 A scenario or sweep file only *names* registered parts (``[law] name``, ``[plant]
-model``): reading a file never imports or runs code. Parts are registered
+model``, the kinds a law measures): reading a file never imports or runs code. Parts are
+registered
 
-* in Python, with :func:`register_law` and :func:`register_plant` (each usable as a
-  class decorator);
-* by an installed package, through the entry-point groups ``formationkit.laws`` and
-  ``formationkit.plants`` (each entry point names a class, ``"package.module:ClassName"``;
-  it is imported when its name is first looked up). formationkit registers its own
+* in Python, with :func:`register_law`, :func:`register_plant` and
+  :func:`register_measurement` (each usable as a class decorator);
+* by an installed package, through the entry-point groups ``formationkit.laws``,
+  ``formationkit.plants`` and ``formationkit.measurements`` (each entry point names a
+  class, ``"package.module:ClassName"``; it is imported when its name is first looked
+  up). formationkit registers its own
   parts this way (its ``pyproject.toml``), so a built-in part travels exactly the path
   a user's does;
 * from a file, with :func:`load_plugin` (``--plugin FILE.py`` on every command): the
@@ -28,7 +30,7 @@ from formationkit.errors import FormationError
 
 
 class Registry:
-    """Name -> class for one role (law or plant).
+    """Name -> class for one role (law, plant or measurement kind).
 
     Parameters
     ----------
@@ -87,10 +89,17 @@ class Registry:
                 f"got {name!r}"
             )
         have = self._classes.get(name)
-        if have is not None and _same_class(have, cls) is False:
+        if have is not None and not _same_class(have, cls):
             raise FormationError(
                 f"register_{self.role}: the name {name!r} is taken by "
                 f"{have.__module__}.{have.__qualname__}"
+            )
+        ep = self._entry_points().get(name)
+        if have is None and ep is not None and ep.value != f"{cls.__module__}:{cls.__qualname__}":
+            where = ep.value.replace(":", ".")
+            raise FormationError(
+                f"register_{self.role}: the name {name!r} is taken by {where} (an installed "
+                "entry point)"
             )
         self._classes[name] = cls
         return cls
@@ -145,6 +154,9 @@ def _same_class(a: type, b: type) -> bool:
 
 LAWS = Registry("law", "formationkit.laws", "formationkit.control.law:Law")
 PLANTS = Registry("plant", "formationkit.plants", "formationkit.dynamics.plant:Plant")
+MEASUREMENTS = Registry(
+    "measurement", "formationkit.measurements", "formationkit.measurements:Measurement"
+)
 
 
 def register_law(cls: type) -> type:
@@ -155,6 +167,22 @@ def register_law(cls: type) -> type:
 def register_plant(cls: type) -> type:
     """Register a final :class:`formationkit.dynamics.Plant` subclass under its ``name``."""
     return PLANTS.register(cls)
+
+
+def register_measurement(cls: type) -> type:
+    """Register a final :class:`formationkit.measurements.Measurement` kind under its ``name``.
+
+    Refused also when its ``rows`` is not one of ``"agent"``, ``"edge"``, ``"station"``.
+    """
+    from formationkit.measurements import ROWS
+
+    cls = MEASUREMENTS.register(cls)
+    if cls.rows not in ROWS:
+        MEASUREMENTS.unregister(cls.name)
+        raise FormationError(
+            f"register_measurement: {cls.__qualname__}.rows must be one of {ROWS}, got {cls.rows!r}"
+        )
+    return cls
 
 
 _LOADED: list[str] = []

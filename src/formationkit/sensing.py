@@ -21,15 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError
-from formationkit.measurements import (  # noqa: F401  (re-exported: laws import them from here)
-    AGENT_KINDS,
-    EDGE_KINDS,
-    KINDS,
-    STATION_KINDS,
-    Measurements,
-    Reads,
-    rows_of,
-)
+from formationkit.measurements import Measurements, Reads, in_plan_order, measurement_kind
 from formationkit.noise import dropout_levels, standard_normals
 
 
@@ -100,8 +92,6 @@ class Sensor(eqx.Module):
     dropout_level: dict = None
     """Kind -> ``Phi^-1(p)``: a step's row is lost when its standard normal falls below it."""
 
-    KINDS = KINDS
-
     def __init__(
         self,
         n_agents: int,
@@ -121,56 +111,45 @@ class Sensor(eqx.Module):
     ):
         self.n_agents = int(n_agents)
         self.edges = _edge_tuple(edges, self.n_agents)
-        if kinds is not None:  # what a law declares it measures (the scenario's sensor)
-            kinds = tuple(kinds)
-            unknown = sorted(set(kinds) - set(self.KINDS))
-            if unknown:
-                raise FormationError(
-                    f"unknown measurement {unknown[0]!r}, expected one of {self.KINDS}",
-                    field="law.measurements",
-                )
-            own_position, own_velocity, relative_position, distance, neighbour_velocity = (
-                k in kinds
-                for k in (
-                    "own_position",
-                    "own_velocity",
-                    "relative_position",
-                    "distance",
-                    "neighbour_velocity",
-                )
+        if kinds is None:  # the flags: a shorthand for formationkit's own kinds
+            flags = dict(
+                own_position=own_position,
+                own_velocity=own_velocity,
+                relative_position=relative_position,
+                distance=distance,
+                neighbour_velocity=neighbour_velocity,
+                station_range=(stations is not None) if station_range is None else station_range,
+                station_range_slope=station_range_slope,
             )
-            station_range = "station_range" in kinds
-            station_range_slope = "station_range_slope" in kinds
-        flags = dict(
-            own_position=own_position,
-            own_velocity=own_velocity,
-            relative_position=relative_position,
-            distance=distance,
-            neighbour_velocity=neighbour_velocity,
-            station_range=(stations is not None) if station_range is None else station_range,
-            station_range_slope=station_range_slope,
-        )
-        for kind in STATION_KINDS:
-            if flags[kind] and stations is None:
+            kinds = [k for k, on in flags.items() if on]
+        for kind in kinds:
+            try:
+                cls = measurement_kind(kind)
+            except FormationError as err:
+                raise FormationError(err.detail, field="law.measurements") from None
+            if cls.rows == "station" and stations is None:
                 raise FormationError(f"{kind}: the sensor has no stations to range to")
         self.stations = stations
-        self.kinds = tuple(k for k in self.KINDS if flags[k])
+        self.kinds = in_plan_order(kinds)
         noise = dict(noise or {})
         for name, std in noise.items():
-            if name not in self.KINDS:
-                raise FormationError(
-                    f"noise.{name}: unknown measurement, expected one of {self.KINDS}"
-                )
+            try:
+                measurement_kind(name)
+            except FormationError as err:
+                raise FormationError(err.detail, field=f"sensing.noise.{name}") from None
             try:
                 ok = np.ndim(std) == 0 and bool(np.isfinite(std) and std >= 0)
             except TypeError:
                 ok = False
             if not ok:
-                raise FormationError(f"noise.{name}: must be a finite number >= 0, got {std!r}")
+                raise FormationError(
+                    f"must be a finite number >= 0, got {std!r}", field=f"sensing.noise.{name}"
+                )
         unmeasured = sorted(k for k, std in noise.items() if std > 0 and k not in self.kinds)
         if unmeasured:
             raise FormationError(
-                f"noise.{unmeasured[0]}: the sensor does not measure {unmeasured[0]}"
+                f"the sensor does not measure {unmeasured[0]}",
+                field=f"sensing.noise.{unmeasured[0]}",
             )
         # Only kinds with a non-zero standard deviation carry one: which kinds are noisy is a
         # static fact of the sensor, so the compiled step of a noise-free loop draws nothing.
@@ -211,11 +190,22 @@ class Sensor(eqx.Module):
 
     def rows(self, kind: str) -> int:
         """How many rows kind ``kind`` has: agents, sensing edges or (agent, station) pairs."""
-        if kind in AGENT_KINDS:
+        per = measurement_kind(kind).rows
+        if per == "agent":
             return self.n_agents
-        if kind in STATION_KINDS:
+        if per == "station":
             return self.n_agents * (0 if self.stations is None else self.stations.count)
         return len(self.edges)
+
+    def measurers(self, kind: str, rows=None) -> np.ndarray:
+        """Zero-based agent that measures each row ``rows`` (default: all) of ``kind``."""
+        index = np.arange(self.rows(kind)) if rows is None else np.asarray(rows, dtype=np.int64)
+        per = measurement_kind(kind).rows
+        if per == "agent":
+            return index
+        if per == "station":
+            return index // self.stations.count
+        return self.source[index]
 
     def plan(self, reads: dict | None = None) -> Reads:
         """Normalise a law's declared reads (:meth:`formationkit.control.Law.reads`).
@@ -229,15 +219,13 @@ class Sensor(eqx.Module):
         """
         if reads is None:
             return tuple((kind, None) for kind in self.kinds)
-        unknown = sorted(set(reads) - set(self.KINDS))
-        if unknown:
-            raise FormationError(
-                f"reads.{unknown[0]}: unknown measurement, expected one of {self.KINDS}"
-            )
+        for kind in reads:
+            try:
+                measurement_kind(kind)
+            except FormationError as err:
+                raise FormationError(err.detail, field=f"reads.{kind}") from None
         out = []
-        for kind in self.KINDS:
-            if kind not in reads:
-                continue
+        for kind in in_plan_order(reads):
             if kind not in self.kinds:
                 raise FormationError(f"reads.{kind}: the sensor does not measure {kind}")
             limit = self.rows(kind)
@@ -263,8 +251,8 @@ class Sensor(eqx.Module):
         for name in self.noise_std:
             if name in plan:
                 n_rows = self.rows(name) if plan[name] is None else len(plan[name])
-                scalar = name in ("distance", *STATION_KINDS)
-                shapes[name] = (n_rows,) if scalar else (n_rows, dim)
+                vector = measurement_kind(name).vector
+                shapes[name] = (n_rows, dim) if vector else (n_rows,)
         for name in self.dropout_level:
             if name in plan:
                 n_rows = self.rows(name) if plan[name] is None else len(plan[name])
@@ -332,33 +320,10 @@ class Sensor(eqx.Module):
         not computed: the result holds only the rows read (:meth:`Measurements.take`).
         """
         plan = self.plan() if plan is None else plan
-        position = x["position"]
-        velocity = x.get("velocity")
-        src, dst = self.source, self.target
         out: dict[str, jax.Array] = {}
         for kind, rows in plan:
             index = None if rows is None else np.asarray(rows, dtype=np.int64)
-            if kind in STATION_KINDS:
-                if kind == "station_range":
-                    value = self.stations.ranges(t, position)  # d_i = ||p_A - p_i||
-                else:
-                    value = self.stations.range_slopes(t, position, _heading(x))
-                value = value.reshape(-1)
-                out[kind] = value if index is None else rows_of(value, index)
-                continue
-            if kind in AGENT_KINDS:
-                value = position if kind == "own_position" else _require(velocity, kind)
-                out[kind] = value if index is None else rows_of(value, index)
-                continue
-            s, d = (src, dst) if index is None else (src[index], dst[index])
-            if kind == "neighbour_velocity":
-                out[kind] = rows_of(_require(velocity, kind), d)
-                continue
-            relative = rows_of(position, s) - rows_of(position, d)  # r_ij = p_i - p_j
-            if kind == "relative_position":
-                out[kind] = relative
-            else:
-                out[kind] = jnp.linalg.norm(relative, axis=-1)
+            out[kind] = measurement_kind(kind).measure(t, x, self, index)
         for name, sample in (noise or {}).items():
             kind, _, dropout = name.partition(".")
             if not dropout:
@@ -377,15 +342,3 @@ class Sensor(eqx.Module):
         """
         noise = self.draw_noise(key, x["position"].shape[-1], plan)
         return self.observe(t, x, noise, plan)
-
-
-def _require(value, name):
-    if value is None:
-        raise FormationError("the plant has no velocity state to measure", field=name)
-    return value
-
-
-def _heading(x):
-    if "heading" not in x:
-        raise FormationError("station_range_slope: the plant has no heading to measure along")
-    return x["heading"]

@@ -117,7 +117,8 @@ class NearIdentityUnicycle(AdaptedPlant):
     differential-drive robots use to run single-integrator laws). The heading is the zero
     dynamics of this output: nothing steers it.
 
-    The state is the unicycle's, ``{"position": p, "heading": theta}``; :meth:`position`
+    The state is the wrapped plant's (a :class:`Unicycle`'s ``{"position": p, "heading":
+    theta}``, or any plant of unicycle kinematics with those entries); :meth:`position`
     (what the sensors measure and the result records as ``position``) is q, and the result
     also gets the axle's ``axle_position`` (:meth:`derived`). ``initial_state`` takes where
     q starts.
@@ -176,7 +177,7 @@ class NearIdentityUnicycle(AdaptedPlant):
         """The state with the steered points at ``position`` (the axles l behind them)."""
         start = self.plant.initial_state(position, velocity, heading)
         along, _ = heading_vectors(start["heading"])
-        return {"position": start["position"] - self.offset * along, "heading": start["heading"]}
+        return {**start, "position": start["position"] - self.offset * along}
 
     def derived(self, ds):
         """``ds`` with ``axle_position`` = q - l e(theta) (the recorded position is q)."""

@@ -61,21 +61,22 @@ class Plant(BaseModel):
         return dict(self.model_extra or {})
 
 
-class Noise(_Strict):
-    """Standard deviations of the Gaussian noise on each measurement kind."""
+class Noise(BaseModel):
+    """Standard deviation of the Gaussian noise on each measurement kind, keyed by its name.
 
-    own_position: NonNegative = 0.0
-    own_velocity: NonNegative = 0.0
-    relative_position: NonNegative = 0.0
-    distance: NonNegative = 0.0
-    neighbour_velocity: NonNegative = 0.0
-    station_range: NonNegative = 0.0
+    Any registered kind (``own_position``, ``station_range``, a plugin's); a kind the law
+    does not measure is refused when the scenario is built.
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    __pydantic_extra__: dict[str, NonNegative]
 
 
-class Dropout(_Strict):
-    """Probability that a sample is lost, per row and step."""
+class Dropout(BaseModel):
+    """Probability that a sample of a kind is lost, per row and step (ranges to stations)."""
 
-    station_range: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
+    model_config = ConfigDict(extra="allow", frozen=True)
+    __pydantic_extra__: dict[str, Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)]]
 
 
 class Sensing(_Strict):

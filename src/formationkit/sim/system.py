@@ -15,7 +15,7 @@ import numpy as np
 from formationkit.control.law import Law
 from formationkit.dynamics.plant import Plant
 from formationkit.errors import FormationError
-from formationkit.measurements import EDGE_KINDS as _EDGE_KINDS
+from formationkit.measurements import measurement_kind
 from formationkit.sensing import Measurements, Sensor
 from formationkit.variables import LOOP_VARIABLES, Variable
 
@@ -190,19 +190,6 @@ def _units_and_name(v: Variable) -> tuple[str, str, bool]:
     return v.units, v.long_name, v.error
 
 
-def _measurers(loop, kind: str, rows) -> np.ndarray:
-    """Zero-based agent that measures each stored row of ``kind`` (``rows``: the plan's)."""
-    from formationkit.measurements import AGENT_KINDS, STATION_KINDS
-
-    sensor = loop.sensor
-    index = np.arange(sensor.rows(kind)) if rows is None else np.asarray(rows, dtype=np.int64)
-    if kind in AGENT_KINDS:
-        return index
-    if kind in STATION_KINDS:
-        return index // sensor.stations.count
-    return sensor.source[index]
-
-
 def _check_reads_own_rows(loop, state, t, atol: float) -> None:
     """FormationError naming the measurement when agent i's outputs read a row i does not make."""
     n = loop.n_agents
@@ -225,12 +212,12 @@ def _check_reads_own_rows(loop, state, t, atol: float) -> None:
             dep = np.abs(np.asarray(block))
             dep = dep.reshape(n, -1, value.shape[0], _size(value.shape[1:])).max(axis=(1, 3))
             dep = np.where(np.isfinite(dep), dep, 0.0)  # non-finite: the state check names it
-            who = _measurers(loop, kind, plan.get(kind))
+            who = loop.sensor.measurers(kind, plan.get(kind))
             foreign = dep * (who[None, :] != np.arange(n)[:, None])
             if out_rank >= 1 and foreign.max(initial=0.0) > atol:
                 i, r = np.unravel_index(int(np.argmax(foreign)), foreign.shape)
                 row = ""
-                if kind in _EDGE_KINDS:
+                if measurement_kind(kind).rows == "edge":
                     edge = int(plan[kind][r]) if plan.get(kind) else int(r)
                     row = f" on sensing edge {loop.sensor.edges[edge]}"
                 raise FormationError(
