@@ -86,7 +86,7 @@ def test_noise_free_run_holds_no_random_generator(zero_noise):
     s0 = start(loop, np.arange(12.0).reshape(6, 2))
     assert not loop.sensor.noisy
     jaxpr = jax.make_jaxpr(
-        lambda s: scan_module._scan_fixed(loop, s, None, 0.0, 0.01, 5, 4, "rk4")[0][0]
+        lambda s: scan_module.scan_fixed(loop, s, None, 0.0, 0.01, 5, 4, "rk4")[0][0]
     )(s0)
     found = [p for p in primitives(jaxpr.jaxpr) if p in RANDOM_PRIMITIVES]
     assert found == [], found

@@ -148,3 +148,17 @@ def test_the_long_module_allow_list_is_not_stale(name):
     counts = _line_counts()
     assert name in counts, f"{name} is gone: take it off LONG_MODULES_ALLOWED"
     assert counts[name] > MAX_LINES, f"{name} is {counts[name]} lines: take it off the list"
+
+
+def test_no_private_name_is_imported_across_modules():
+    """A name another module needs is public: ``from formationkit.x import _y`` is refused."""
+    offenders = []
+    for path in SRC.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("formationkit"):
+                offenders += [
+                    f"{path.relative_to(SRC)}: {a.name}"
+                    for a in node.names
+                    if a.name.startswith("_") and not a.name.startswith("__")
+                ]
+    assert not offenders, offenders

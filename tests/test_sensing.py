@@ -161,7 +161,7 @@ def test_invalid_edges(edges, match):
 @pytest.mark.parametrize(
     ("noise", "match"),
     [
-        ({"bearing": 0.1}, r"noise\.bearing: unknown measurement 'bearing'"),
+        ({"sonar": 0.1}, r"noise\.sonar: unknown measurement 'sonar'"),
         ({"distance": -0.1}, r"noise\.distance: must be a finite number >= 0, got -0.1"),
         ({"own_position": float("nan")}, r"noise\.own_position: must be a finite number"),
         ({"own_position": float("inf")}, r"noise\.own_position: must be a finite number"),

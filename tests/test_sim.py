@@ -481,7 +481,7 @@ def test_run_jaxpr_scans_over_steps():
         loop = linear_loop(n)
         s0 = start(loop, np.zeros((n, 2)))
         jaxpr = jax.make_jaxpr(
-            lambda s, k, lp=loop, a=n_save, b=per_save: scan_module._scan_fixed(
+            lambda s, k, lp=loop, a=n_save, b=per_save: scan_module.scan_fixed(
                 lp, s, k, 0.0, 0.01, a, b, "rk4"
             )[0][0]  # the packed records (the layout beside them is static)
         )(s0, jax.random.PRNGKey(0))

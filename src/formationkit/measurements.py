@@ -43,6 +43,7 @@ class Measurement(eqx.Module):
     units: eqx.AbstractClassVar[str]
     long_name: eqx.AbstractClassVar[str]
     needs: ClassVar[tuple[str, ...]] = ()
+    ROWS: ClassVar[tuple[str, ...]] = ROWS
 
     @classmethod
     @abc.abstractmethod

@@ -174,13 +174,12 @@ def register_measurement(cls: type) -> type:
 
     Refused also when its ``rows`` is not one of ``"agent"``, ``"edge"``, ``"station"``.
     """
-    from formationkit.measurements import ROWS
-
     cls = MEASUREMENTS.register(cls)
-    if cls.rows not in ROWS:
+    if cls.rows not in cls.ROWS:
         MEASUREMENTS.unregister(cls.name)
         raise FormationError(
-            f"register_measurement: {cls.__qualname__}.rows must be one of {ROWS}, got {cls.rows!r}"
+            f"register_measurement: {cls.__qualname__}.rows must be one of {cls.ROWS}, got "
+            f"{cls.rows!r}"
         )
     return cls
 

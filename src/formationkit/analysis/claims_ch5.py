@@ -148,7 +148,7 @@ def _noise(name, ds, sd: float) -> Claim:
 def _case_claims(name: str):
     def check(ds, transient: float) -> list[Claim]:
         sc, params = scenario_of(ds)
-        sd = float(sc.sensing.noise.station_range)
+        sd = float(sc.sensing.noise.model_dump().get("station_range", 0.0))
         claims = [] if sd > 0 else _convergence(name, ds)
         if sd > 0:
             claims.append(_noise(name, ds, sd))

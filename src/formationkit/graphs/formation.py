@@ -41,7 +41,7 @@ def _check_n(n: Any) -> int:
     return n
 
 
-def _check_dim(dim: Any, allowed: tuple[int, ...] | None = None) -> int:
+def check_dim(dim: Any, allowed: tuple[int, ...] | None = None) -> int:
     """``dim`` as an int, or ``GraphError`` if not a positive integer (in ``allowed``)."""
     if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
         raise GraphError(f"dim: must be a positive integer, got {dim!r}")
@@ -141,14 +141,14 @@ def num_agents(edges: EdgesLike, n: int | None = None) -> int:
     return size
 
 
-def _materialise(edges: EdgesLike) -> list[Edge] | nx.Graph:
+def materialise(edges: EdgesLike) -> list[Edge] | nx.Graph:
     """A NetworkX graph as is, any other iterable (even a generator) as a checked list."""
     return edges if isinstance(edges, nx.Graph) else as_edge_list(edges)
 
 
-def _undirected(edges: EdgesLike, n: int | None) -> tuple[int, list[tuple[int, int]]]:
+def undirected_pairs(edges: EdgesLike, n: int | None) -> tuple[int, list[tuple[int, int]]]:
     """``(N, bars)``: distinct undirected edges as 0-based sorted pairs, first-seen order."""
-    edges = _materialise(edges)
+    edges = materialise(edges)
     size = num_agents(edges, n)
     seen: dict[tuple[int, int], None] = {}
     for i, j in as_edge_list(edges):
@@ -198,10 +198,10 @@ def as_positions(positions: Any, n: int | None = None, dim: int | None = None) -
     return arr
 
 
-def _digraph_of(edges: EdgesLike, n: int | None = None) -> nx.DiGraph:
+def digraph_of(edges: EdgesLike, n: int | None = None) -> nx.DiGraph:
     """Directed constraint graph on nodes ``1..N``; an undirected NetworkX graph
     stands for mutual constraints, so each of its edges becomes both directions."""
-    edges = _materialise(edges)
+    edges = materialise(edges)
     size = num_agents(edges, n)
     g = nx.DiGraph()
     g.add_nodes_from(range(1, size + 1))
@@ -237,8 +237,8 @@ class FormationGraph:
     _digraph: nx.DiGraph = field(init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "edges", _materialise(self.edges))
-        g = _digraph_of(self.edges, self.n)
+        object.__setattr__(self, "edges", materialise(self.edges))
+        g = digraph_of(self.edges, self.n)
         seen: dict[Edge, None] = {}
         if isinstance(self.edges, nx.Graph) and not self.edges.is_directed():
             pairs = [e for i, j in as_edge_list(self.edges) for e in ((i, j), (j, i))]
@@ -284,7 +284,7 @@ class FormationGraph:
 
     def dof(self, i: int, dim: int = 2) -> int:
         """Degrees of freedom of agent ``i``: ``max(dim - d_i^+, 0)`` (section 2.1.1)."""
-        return max(_check_dim(dim) - self.out_degree(i), 0)
+        return max(check_dim(dim) - self.out_degree(i), 0)
 
     def cycles(self) -> list[list[int]]:
         """Directed cycles (``nx.simple_cycles``), each starting at its smallest agent, sorted."""

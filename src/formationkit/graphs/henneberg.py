@@ -19,9 +19,9 @@ import numpy as np
 from formationkit.errors import GraphError
 from formationkit.graphs.formation import (
     EdgesLike,
-    _check_dim,
-    _materialise,
     as_edge_list,
+    check_dim,
+    materialise,
     num_agents,
 )
 from formationkit.graphs.persistence import MPFRoles, mpf_roles
@@ -127,7 +127,7 @@ def henneberg_mpf(
             f"n: a formation built from leader and first follower needs n >= 2, got {n!r}"
         )
     n = int(n)
-    dim = _check_dim(dim, (2, 3))
+    dim = check_dim(dim, (2, 3))
     if not (isinstance(min_spread, float | int) and 0 < min_spread < 1):
         raise GraphError(f"min_spread: must be in (0, 1), got {min_spread!r}")
     side = float(n ** (1.0 / dim)) if box is None else box
@@ -205,7 +205,7 @@ def vertex_addition(
     With ``d`` distinct leaders it keeps minimal rigidity in ``R^d`` (and
     minimal persistence, as in thesis Fig. 2.3). Returns the new edge list.
     """
-    edges = _materialise(edges)
+    edges = materialise(edges)
     size = num_agents(edges, n)
     new = size + 1
     return as_edge_list(edges) + [(new, j) for j in _existing(leaders, size, "leaders")]
@@ -221,7 +221,7 @@ def edge_split(
     different from ``i`` and ``j`` (Tay & Whiteley 1985). The new agent has
     ``d + 1`` leaders, so the result is not persistent as given.
     """
-    edges = _materialise(edges)
+    edges = materialise(edges)
     size = num_agents(edges, n)
     pairs = as_edge_list(edges)
     try:

@@ -8,7 +8,7 @@ as one bar.
 
 from __future__ import annotations
 
-from formationkit.graphs.formation import EdgesLike, _undirected
+from formationkit.graphs.formation import EdgesLike, undirected_pairs
 
 __all__ = ["pebble_game_rank"]
 
@@ -24,11 +24,13 @@ def pebble_game_rank(edges: EdgesLike, n: int | None = None) -> int:
     ``p`` in the plane. Runs in ``O(N |E|)``.
     ``n`` gives the number of agents if some have no edge.
     """
-    size, bars = _undirected(edges, n)
-    return _pebble_rank(size, bars)
+    size, bars = undirected_pairs(edges, n)
+    return pebble_rank(size, bars)
 
 
-def _pebble_rank(n: int, bars: list[tuple[int, int]], stop_at: int | None = None) -> int:
+def pebble_rank(n: int, bars: list[tuple[int, int]], stop_at: int | None = None) -> int:
+    """Rank of the (2, 3) pebble game on ``n`` nodes and 0-based ``bars``, stopping early at
+    ``stop_at`` independent bars if given."""
     pebbles = [2] * n
     out: list[set[int]] = [set() for _ in range(n)]  # u -> v: bar uv covered by a pebble of u
     mark = [0] * n

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import networkx as nx
 
 from formationkit.errors import GraphError
-from formationkit.graphs.formation import EdgesLike, _check_dim, _digraph_of
+from formationkit.graphs.formation import EdgesLike, check_dim, digraph_of
 from formationkit.graphs.rigidity import generic_rank, is_rigid, rigidity_rank_target
 
 __all__ = [
@@ -94,9 +94,9 @@ def is_persistent(
     seed:
         Seed of the randomised rank test (3D).
     """
-    dim = _check_dim(dim, (2, 3))
+    dim = check_dim(dim, (2, 3))
     max_subgraphs = _check_max(max_subgraphs)
-    g = _digraph_of(edges, n)
+    g = digraph_of(edges, n)
     size = g.number_of_nodes()
     if not is_rigid(list(g.edges), dim, seed=seed, n=size):
         return False
@@ -138,9 +138,9 @@ def is_constraint_consistent(
 
     Parameters are as in :func:`is_persistent`.
     """
-    dim = _check_dim(dim, (2, 3))
+    dim = check_dim(dim, (2, 3))
     max_subgraphs = _check_max(max_subgraphs)
-    g = _digraph_of(edges, n)
+    g = digraph_of(edges, n)
     size = g.number_of_nodes()
     if all(g.out_degree(v) <= dim for v in g.nodes):
         return True
@@ -165,8 +165,8 @@ def is_minimally_persistent(
     flexible strict min subgraph, and with all out-degrees ``<= dim``
     persistence equals rigidity.
     """
-    dim = _check_dim(dim, (2, 3))
-    g = _digraph_of(edges, n)
+    dim = check_dim(dim, (2, 3))
+    g = digraph_of(edges, n)
     size = g.number_of_nodes()
     if g.number_of_edges() != rigidity_rank_target(size, dim):
         return False
@@ -232,8 +232,8 @@ def mpf_roles(edges: EdgesLike, dim: int = 2, *, n: int | None = None) -> MPFRol
         Naming the offending agent(s): a cycle, more than ``dim`` leaders, two
         agents without a leader, or a wrong number of leaders for a role.
     """
-    dim = _check_dim(dim, (2, 3))
-    g = _digraph_of(edges, n)
+    dim = check_dim(dim, (2, 3))
+    g = digraph_of(edges, n)
     if not nx.is_directed_acyclic_graph(g):  # fast; find_cycle only to name the agents
         cycle = nx.find_cycle(g)
         path = [u for u, _ in cycle]

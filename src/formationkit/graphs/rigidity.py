@@ -22,13 +22,13 @@ import numpy as np
 from formationkit.errors import GraphError
 from formationkit.graphs.formation import (
     EdgesLike,
-    _check_dim,
-    _undirected,
     as_edge_list,
     as_positions,
+    check_dim,
     num_agents,
+    undirected_pairs,
 )
-from formationkit.graphs.pebble_game import _pebble_rank, pebble_game_rank
+from formationkit.graphs.pebble_game import pebble_game_rank, pebble_rank
 
 __all__ = [
     "rigidity_matrix",
@@ -53,7 +53,7 @@ def rigidity_rank_target(n: int, dim: int) -> int:
     convention (Asimow & Roth 1978): a realisation is infinitesimally rigid iff
     its only infinitesimal motions are the trivial ones of its affine span.
     """
-    dim = _check_dim(dim)
+    dim = check_dim(dim)
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
         raise GraphError(f"n: must be a non-negative integer, got {n!r}")
     if n >= dim:
@@ -122,7 +122,7 @@ def is_infinitesimally_rigid(edges: EdgesLike, positions: Any, tol: float = 1e-9
     if not (isinstance(tol, float | int) and 0 < tol < 1):
         raise GraphError(f"tol: must be a number in (0, 1), got {tol!r}")
     p = as_positions(positions)
-    n, bars = _undirected(edges, p.shape[0])
+    n, bars = undirected_pairs(edges, p.shape[0])
     target = rigidity_rank_target(n, p.shape[1])
     if target == 0:
         return True
@@ -261,11 +261,11 @@ def generic_rank(
     peeling vertices of degree ``<= dim``; may under-estimate with the
     probability bounded there).
     """
-    dim = _check_dim(dim)
+    dim = check_dim(dim)
     how = _method(method, dim)
-    size, bars = _undirected(edges, n)
+    size, bars = undirected_pairs(edges, n)
     if how == "pebble":
-        return _pebble_rank(size, bars)
+        return pebble_rank(size, bars)
     return _random_rank(size, bars, dim, np.random.default_rng(seed), _check_trials(trials))
 
 
@@ -315,8 +315,8 @@ def is_rigid(
     n:
         Number of agents, if some have no edge (else inferred from the labels).
     """
-    dim = _check_dim(dim)
-    size, bars = _undirected(edges, n)
+    dim = check_dim(dim)
+    size, bars = undirected_pairs(edges, n)
     return _rigid(size, bars, dim, _method(method, dim), seed, _check_trials(trials))
 
 
@@ -327,7 +327,7 @@ def _rigid(size, bars, dim, how, seed, trials) -> bool:
     if target == 0:
         return True
     if how == "pebble":
-        return _pebble_rank(size, bars, stop_at=target) == target
+        return pebble_rank(size, bars, stop_at=target) == target
     return _random_rank(size, bars, dim, np.random.default_rng(seed), trials) == target
 
 
@@ -347,9 +347,9 @@ def is_minimally_rigid(
     ``N >= dim``, and the complete graph ``N(N-1)/2`` for smaller ``N``. Then
     removing any edge makes the graph flexible (Laman 1970 in 2D).
     """
-    dim = _check_dim(dim)
+    dim = check_dim(dim)
     how, trials = _method(method, dim), _check_trials(trials)
-    size, bars = _undirected(edges, n)
+    size, bars = undirected_pairs(edges, n)
     if len(bars) != rigidity_rank_target(size, dim):
         return False
     return _rigid(size, bars, dim, how, seed, trials)

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from formationkit.errors import ScenarioError
+from formationkit.plotting.figures import load_pyplot
 from formationkit.plotting.video import (  # noqa: F401  (animation_formats is public here)
     animation_formats,
     check_out,
@@ -41,15 +42,6 @@ EDGE_DIM_RELATIVE = 0.2  # |distance error| / current edge length at which an ed
 EDGE_ALPHA = (0.15, 1.0)  # alpha of an edge at |e| >= EDGE_DIM_RELATIVE * length, and at e = 0
 EDGE_RGB = (0.15, 0.15, 0.15)
 TRACKED_COLOR = "tab:red"
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _array(ds, name: str, *dims: str) -> np.ndarray:
@@ -173,7 +165,7 @@ class AnimationScene:
         return lo - pad, hi + pad
 
     def _build(self, ds, dpi: float) -> None:
-        plt = _plt()
+        plt = load_pyplot()
         from matplotlib.collections import LineCollection
         from matplotlib.lines import Line2D
 
@@ -300,7 +292,7 @@ class AnimationScene:
 
     def close(self) -> None:
         """Release the figure."""
-        _plt().close(self.fig)
+        load_pyplot().close(self.fig)
 
 
 def animate_many(

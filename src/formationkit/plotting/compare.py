@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.plotting.figures import _plt
+from formationkit.plotting.figures import load_pyplot
 
 
 def plot_comparison(datasets: dict, leader: int, reference, title: str = ""):
     """Max |d_ij - d_ij*| over the constraint edges, and the leader's tracking error, per law."""
-    plt = _plt()
+    plt = load_pyplot()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     for name, ds in datasets.items():
         t = ds["time"].values

@@ -23,7 +23,8 @@ from formationkit.atomic import atomic_target
 from formationkit.sim.trajectory import estimating_agents
 
 
-def _plt():
+def load_pyplot():
+    """``matplotlib.pyplot`` on the Agg backend, imported only when a figure is drawn."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -44,7 +45,7 @@ def plot_paths(ds, snapshots: int = 4, title: str | None = None):
     Each snapshot draws every constraint edge (i, j) as an arrow from follower i
     to its leader j, so the shape can be seen moving along the paths (Fig. 3.6).
     """
-    plt = _plt()
+    plt = load_pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.8))
     pos = ds["position"].values  # (T, N, dim)
     agents = [int(a) for a in ds["agent"].values]
@@ -85,7 +86,7 @@ def plot_paths(ds, snapshots: int = 4, title: str | None = None):
 
 def _component_panels(ds, name: str, symbol: str, title: str, legend_loc: str):
     """One panel per axis with the component of ``ds[name]`` ``(T, N, dim)`` of every agent."""
-    plt = _plt()
+    plt = load_pyplot()
     values = ds[name].values
     t = ds["time"].values
     names = [str(a) for a in ds["axis"].values]
@@ -111,7 +112,7 @@ def plot_zeta(ds, title: str | None = None):
 
 def plot_distance_error(ds, title: str | None = None):
     """d_ij - d_ij* of every constraint edge over time."""
-    plt = _plt()
+    plt = load_pyplot()
     fig, ax = plt.subplots(figsize=(9, 3.2))
     for e, label in enumerate(ds["edge"].values):
         ax.plot(ds["time"].values, ds["distance_error"].values[:, e], lw=1.0, label=f"({label})")
@@ -139,7 +140,7 @@ def formation_totals(ds) -> tuple[np.ndarray, np.ndarray]:
 
 def plot_formation_totals(ds, title: str | None = None):
     """Total distance error and total speed difference over time, log axes (thesis Fig. 4.6)."""
-    plt = _plt()
+    plt = load_pyplot()
     distance, speed = formation_totals(ds)
     t = ds["time"].values
     fig, axes = plt.subplots(2, 1, figsize=(9, 5.2), sharex=True)
@@ -182,7 +183,7 @@ def plot_tracking_error(ds, title: str | None = None):
     second panel shows max_axis |e_i| of each follower's sliding variable: the
     followers track their sliding surfaces e_i = 0 rather than trajectories.
     """
-    plt = _plt()
+    plt = load_pyplot()
     sliding = "sliding_error" in ds
     fig, axes = plt.subplots(
         2 if sliding else 1, 1, figsize=(9, 5.6 if sliding else 3.4), sharex=True
@@ -213,7 +214,7 @@ def plot_tracking_error(ds, title: str | None = None):
 
 def plot_velocity_error(ds, title: str | None = None, level: float = 1e-3):
     """||v_i - v_1|| of every follower over time (log axis), with the level ``level`` dotted."""
-    plt = _plt()
+    plt = load_pyplot()
     fig, ax = plt.subplots(figsize=(9, 3.4))
     t = ds["time"].values
     err = ds["velocity_error"].values  # (T, N); zero for the flocking leader
@@ -244,7 +245,7 @@ def plot_speeds(ds, title: str | None = None):
     (variables ``s_1``, ``s_2``, ``f_12``) shows the speed terms of (3.37),
     (3.39) in one panel and the backward function f_12 (3.35) in another.
     """
-    plt = _plt()
+    plt = load_pyplot()
     t = ds["time"].values
     if {"s_1", "s_2", "f_12"} <= set(ds.data_vars):
         fig, axes = plt.subplots(2, 1, figsize=(9, 5.4), sharex=True)
@@ -277,7 +278,7 @@ def plot_speeds(ds, title: str | None = None):
 
 def plot_prediction_error(ds, title: str | None = None):
     """|theta_tilde^T phi| per channel over time, one panel per agent (thesis Fig. 4.4)."""
-    plt = _plt()
+    plt = load_pyplot()
     ds = estimating_agents(ds)  # leave out agents whose input ignores the estimates
     err = np.abs(ds["prediction_error"].values)  # (T, N, m)
     agents = [int(a) for a in ds["agent"].values]
@@ -301,7 +302,7 @@ def plot_prediction_error(ds, title: str | None = None):
 
 def plot_parameter_error(ds, title: str | None = None):
     """max abs(theta_hat - theta*) per agent over time, log axis (Lemma 4.3.1 (iv))."""
-    plt = _plt()
+    plt = load_pyplot()
     ds = estimating_agents(ds)
     err = ds["parameter_error"].values  # (T, N)
     fig, ax = plt.subplots(figsize=(9, 3.4))
@@ -333,7 +334,7 @@ FIGURES = {
 
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
     """Save ``fig`` as PNG atomically (temporary name, then rename) and close it."""
-    plt = _plt()
+    plt = load_pyplot()
     try:
         with atomic_target(path) as tmp:
             fig.savefig(tmp, dpi=dpi, format="png")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.plotting.figures import _plt
+from formationkit.plotting.figures import load_pyplot
 
 
 def plot_phase_portrait(gamma, eps_theta, v_over_d=(0.05, 0.2, 1.0)):
@@ -13,7 +13,7 @@ def plot_phase_portrait(gamma, eps_theta, v_over_d=(0.05, 0.2, 1.0)):
     marked (filled: stable) and arrows of the flow on the axis."""
     from formationkit.control.range_capture import angle_rate, equilibria
 
-    plt = _plt()
+    plt = load_pyplot()
     theta = np.linspace(0.0, 2 * np.pi, 2001)
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
     for ratio in v_over_d:
@@ -51,7 +51,7 @@ def plot_phase_portrait(gamma, eps_theta, v_over_d=(0.05, 0.2, 1.0)):
 
 def _over_time(t, panels, title: str, figsize=(7.5, 5.5)):
     """Stacked panels over time: ``panels`` is ``[(ylabel, [(y, style, label), ...]), ...]``."""
-    plt = _plt()
+    plt = load_pyplot()
     fig, axes = plt.subplots(len(panels), 1, figsize=figsize, sharex=True)
     for ax, (ylabel, curves) in zip(axes, panels, strict=True):
         for y, style, label in curves:
@@ -119,7 +119,7 @@ CAPTURE_FIGURES = {
 def plot_capture_times(headings, times, alphas, alpha_times, thesis_time=None):
     """Capture time against the initial heading (one curve per law, ``times`` a dict of
     arrays) and, beside it, against the filter pole alpha of (6.15)."""
-    plt = _plt()
+    plt = load_pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
     degrees = np.degrees(np.asarray(headings))
     for label, values in times.items():

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.plotting.figures import _plt
+from formationkit.plotting.figures import load_pyplot
 
 
 def plot_station_path(ds, title: str | None = None):
     """Paths of the vehicles (start circle, end square), stations (triangles), targets (stars)."""
-    plt = _plt()
+    plt = load_pyplot()
     pos = ds["position"].values
     stations = ds["station_position"].values
     targets = ds["target"].values
@@ -62,7 +62,7 @@ def plot_station_path(ds, title: str | None = None):
 
 def plot_station_errors(ds, title: str | None = None):
     """Four panels over time, log axes: the target, generator and localisation errors."""
-    plt = _plt()
+    plt = load_pyplot()
     t = ds["time"].values
     fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
     panels = [
@@ -101,7 +101,7 @@ def plot_end_maps(maps, titles, target, stations, suptitle: str):
     A start is green when its end is within 1e-3 of the target, else coloured by
     ``norm(end - p_A*)``; the ends away from the target (false minima) are crosses.
     """
-    plt = _plt()
+    plt = load_pyplot()
     fig, axes = plt.subplots(1, len(maps), figsize=(5.2 * len(maps), 5.0), squeeze=False)
     for ax, m, title in zip(axes[0], maps, titles, strict=True):
         reached = m.reached()
@@ -130,7 +130,7 @@ def plot_end_maps(maps, titles, target, stations, suptitle: str):
 
 def plot_drift(speed, rms, final):
     """The error left by drifting stations (Remark 5.1.1) against the drift speed."""
-    plt = _plt()
+    plt = load_pyplot()
     order = np.argsort(speed)
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     ax.plot(np.asarray(speed)[order], np.asarray(rms)[order], "o-", label="rms over 100-200 s")

@@ -19,7 +19,7 @@ import numpy as np
 import optimistix as optx
 
 from formationkit.errors import FormationError, SimulationError
-from formationkit.sim.scan import _first_bad, _leaf_names
+from formationkit.sim.scan import first_bad, leaf_names
 
 MAX_JUMPS = 100_000
 """Most located jumps in one adaptive run (a Zeno-like loop of resets stops the run)."""
@@ -42,7 +42,7 @@ def _largest(state):
     return leaf, agents[leaf], peaks[leaf]
 
 
-def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
+def run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
     """Records at ``n_save + 1`` even times, and the number of jumps located (0 without)."""
     if loop.law.has_reset and not loop.law.locates_resets:
         raise FormationError(
@@ -67,7 +67,7 @@ def _run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
             f"clear its reset condition, or more than {MAX_JUMPS} jumps were due",
             time=float(t_end),
         )
-    names = _leaf_names(state0)
+    names = leaf_names(state0)
     leaf, agent, kind = (int(v) for v in bad)  # kind: 0 state, 1 rate non-finite, 2 largest
     if bool(ok) and kind == 2:
         return recs, jumps
@@ -130,8 +130,8 @@ def _failure(loop, key, t_end, y_end):
     ``bad`` = (leaf, agent, kind) with kind 0 (a non-finite state), 1 (a
     non-finite rate) or 2 (finite: the largest entry, in ``biggest``).
     """
-    leaf, agent = _first_bad(y_end)
-    rate_leaf, rate_agent = _first_bad(loop.rate(t_end, y_end, key))
+    leaf, agent = first_bad(y_end)
+    rate_leaf, rate_agent = first_bad(loop.rate(t_end, y_end, key))
     big_leaf, big_agent, biggest = _largest(y_end)
     kind = jnp.where(leaf >= 0, 0, jnp.where(rate_leaf >= 0, 1, 2))
     bad = jnp.stack(

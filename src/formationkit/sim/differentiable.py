@@ -3,7 +3,7 @@
 :func:`formationkit.sim.simulate` returns a NumPy :class:`~formationkit.sim.Trajectory` and
 raises :class:`~formationkit.errors.SimulationError` on a blow-up, so it cannot be traced.
 :func:`simulate_records` runs the engine's own nested ``lax.scan`` of Euler or RK4 steps
-(:func:`formationkit.sim.scan._scan_fixed`) and returns the records as a dict of JAX
+(:func:`formationkit.sim.scan.scan_fixed`) and returns the records as a dict of JAX
 arrays, so a scalar cost of a run, e.g. the time integral of ``||zeta||^2`` of the regulation
 law (3.24), can be differentiated with respect to any array leaf of the loop (the gains ``k_i``
 of (3.25)), the initial state or the reference.
@@ -64,8 +64,8 @@ METHODS = ("euler", "rk4")
 def _scan_records(
     loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str, checkpoint, draws
 ):
-    """The packed rows ``(n_save + 1, P)`` and layout of the engine's scan (``_scan_fixed``)."""
-    packed, _, _ = scan._scan_fixed(
+    """The packed rows ``(n_save + 1, P)`` and layout of the engine's scan (``scan_fixed``)."""
+    packed, _, _ = scan.scan_fixed(
         loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint, draws
     )
     return packed

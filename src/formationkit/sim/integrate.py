@@ -14,16 +14,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import FormationError, SimulationError
-from formationkit.sim.adaptive import _run_adaptive
+from formationkit.sim.adaptive import run_adaptive
 from formationkit.sim.scan import (
-    _blow_up,
-    _leaf_names,
-    _run_fixed,
-    _scan_fixed,
-    _unpack,
+    blow_up,
     fixed_step,
+    leaf_names,
     noise_draws,
+    run_fixed,
+    scan_fixed,
     time_grid,
+    unpack,
 )
 from formationkit.sim.system import ClosedLoop
 from formationkit.sim.trajectory import Trajectory
@@ -74,19 +74,19 @@ def simulate(
     n_save, steps_per_save = time_grid(float(t0), float(t1), float(dt), save_dt)
     if key is None and loop.sensor.noisy:  # a noise-free run needs no key
         key = jax.random.PRNGKey(int(seed))
-    names = _leaf_names(state0)
+    names = leaf_names(state0)
     if method == "adaptive":
-        recs, jumps = _run_adaptive(
+        recs, jumps = run_adaptive(
             loop, state0, key, float(t0), float(t1), float(dt), n_save, rtol, atol, solver
         )
         times = float(t0) + (float(t1) - float(t0)) * np.arange(n_save + 1) / n_save
     else:
         draws = noise_draws(loop, n_save, steps_per_save, whole_run=True)
-        packed, _, bad_save = _run_fixed(
+        packed, _, bad_save = run_fixed(
             loop, state0, key, float(t0), float(dt), n_save, steps_per_save, method, False, draws
         )
         if int(bad_save) >= 0:
-            time, name, agent = _blow_up(
+            time, name, agent = blow_up(
                 loop, state0, key, t0, dt, int(bad_save), steps_per_save, method, names
             )
             raise SimulationError(
@@ -95,7 +95,7 @@ def simulate(
                 time=time,
                 variable=name,
             )
-        recs = _unpack(packed)
+        recs = unpack(packed)
         times = float(t0) + float(dt) * steps_per_save * np.arange(n_save + 1)
     meta = {"integrator": method, "dt": float(dt), "seed": int(seed)}
     if method == "adaptive":
@@ -135,7 +135,7 @@ def simulate_batch(
     batch = jax.tree_util.tree_leaves(states0)[0].shape[0]
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(batch)) if keys is None else keys
 
-    packed, _, bad_save = _run_batch(
+    packed, _, bad_save = run_batch(
         loop, states0, keys, float(t0), float(dt), n_save, steps_per_save, method, loop_axes
     )
     bad_save = np.asarray(bad_save)
@@ -143,8 +143,8 @@ def simulate_batch(
         run = int(np.argmax(bad_save >= 0))
         one = jax.tree_util.tree_map(lambda a: a[run], states0)
         one_loop = _select_run(loop, loop_axes, run)
-        names = _leaf_names(jax.tree_util.tree_map(lambda a: a[0], states0))
-        t_bad, name, agent = _blow_up(
+        names = leaf_names(jax.tree_util.tree_map(lambda a: a[0], states0))
+        t_bad, name, agent = blow_up(
             one_loop, one, keys[run], t0, dt, int(bad_save[run]), steps_per_save, method, names
         )
         raise SimulationError(
@@ -152,18 +152,18 @@ def simulate_batch(
             time=t_bad,
             variable=name,
         )
-    out = _unpack(packed)
+    out = unpack(packed)
     out["time"] = float(t0) + float(dt) * steps_per_save * np.arange(n_save + 1)
     return out
 
 
 @eqx.filter_jit
-def _run_batch(loop, states0, keys, t0, dt, n_save: int, steps_per_save: int, method, loop_axes):
-    """:func:`_scan_fixed` vmapped over runs, compiled once per shape and ``loop_axes``."""
+def run_batch(loop, states0, keys, t0, dt, n_save: int, steps_per_save: int, method, loop_axes):
+    """:func:`scan_fixed` vmapped over runs, compiled once per shape and ``loop_axes``."""
 
     def one(lp, s0, k):
         draws = noise_draws(lp, n_save, steps_per_save, whole_run=False)
-        return _scan_fixed(lp, s0, k, t0, dt, n_save, steps_per_save, method, False, draws)
+        return scan_fixed(lp, s0, k, t0, dt, n_save, steps_per_save, method, False, draws)
 
     return eqx.filter_vmap(one, in_axes=(loop_axes, 0, 0))(loop, states0, keys)
 

@@ -49,7 +49,8 @@ def _step_with(loop: ClosedLoop, method: str, t, state, noise: dict, dt):
     return loop.reset_with(t + dt, new, noise)
 
 
-def _leaf_names(state) -> list[str]:
+def leaf_names(state) -> list[str]:
+    """Names of the state's leaves for messages: ``plant.position``, ``law.theta_hat``, ..."""
     names = []
     for path, _ in jax.tree_util.tree_flatten_with_path(state)[0]:
         head = "plant" if path[0].idx == 0 else "law"
@@ -60,7 +61,7 @@ def _leaf_names(state) -> list[str]:
     return names
 
 
-def _first_bad(state):
+def first_bad(state):
     """(index of the first non-finite leaf or -1, first agent row in it or -1)."""
     leaves = jax.tree_util.tree_leaves(state)
     leaf_bad = jnp.array([~jnp.all(jnp.isfinite(leaf)) for leaf in leaves])
@@ -121,7 +122,7 @@ def noise_draws(loop: ClosedLoop, n_save: int, steps_per_save: int, whole_run: b
     return "step", 1
 
 
-def _scan_fixed(
+def scan_fixed(
     loop,
     state0,
     key,
@@ -140,7 +141,7 @@ def _scan_fixed(
     :func:`jax.checkpoint`, so that reverse mode keeps one state per record
     instead of the residuals of every step (:func:`formationkit.sim.simulate_records`).
 
-    Returns the packed records and their layout (:func:`_unpack`), the final
+    Returns the packed records and their layout (:func:`unpack`), the final
     state and the index of the first record interval after which the state was
     not finite (-1 if none), which :func:`_locate_blow_up` replays step by step.
     """
@@ -199,7 +200,7 @@ def _pack(rec: dict):
 
 
 def _layout(rec: dict) -> tuple:
-    """What :func:`_unpack` needs to cut packed rows: (treedef, shapes, dtype names), all static."""
+    """What :func:`unpack` needs to cut packed rows: (treedef, shapes, dtype names), all static."""
     leaves, treedef = jax.tree_util.tree_flatten(rec)
     return treedef, tuple(leaf.shape for leaf in leaves), tuple(str(leaf.dtype) for leaf in leaves)
 
@@ -221,13 +222,13 @@ def unpack_rows(rows, layout) -> dict:
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
-def _unpack(packed) -> dict:
+def unpack(packed) -> dict:
     """Records from ``(rows, layout)`` as NumPy arrays."""
     rows, layout = packed
     return unpack_rows(np.asarray(rows), layout)
 
 
-_run_fixed = eqx.filter_jit(_scan_fixed)
+run_fixed = eqx.filter_jit(scan_fixed)
 
 
 @eqx.filter_jit
@@ -249,7 +250,7 @@ def _locate_blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save: int, me
     def one_step(carry, k):
         state, bad_leaf, bad_agent, bad_step = carry
         new = advance(k, state)
-        leaf, agent = _first_bad(new)
+        leaf, agent = first_bad(new)
         first = (bad_leaf < 0) & (leaf >= 0)
         return (
             new,
@@ -286,7 +287,7 @@ def time_grid(t0: float, t1: float, dt: float, save_dt: float | None) -> tuple[i
     return n_save, steps_per_save
 
 
-def _blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save, method, names):
+def blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save, method, names):
     """(time, variable, 1-based agent) of the first non-finite step in interval ``bad_save``."""
     leaf, agent, step = (
         int(v)

@@ -135,8 +135,8 @@ def _initial_states(loop, x0, loop_axes):
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Run a chunk's runs as one vmapped batch and reduce them to metrics and trajectories."""
     import formationkit  # noqa: F401  (float64 in a fresh worker)
-    from formationkit.sim.integrate import _run_batch
-    from formationkit.sim.scan import _blow_up, _leaf_names, time_grid
+    from formationkit.sim.integrate import run_batch
+    from formationkit.sim.scan import blow_up, leaf_names, time_grid
 
     kw = task.run_kwargs
     t0, dt, method = 0.0, float(kw["dt"]), kw["method"]
@@ -151,7 +151,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     else:
         states0 = _stack([task.states0[k] for k in task.loop_of])
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(task.seeds))
-    packed, _, bad_save = _run_batch(
+    packed, _, bad_save = run_batch(
         loop, states0, keys, t0, dt, n_save, steps_per_save, method, loop_axes
     )
     rows, layout = packed
@@ -176,11 +176,11 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         "fail_agent": np.zeros(task.count, dtype=np.int32),
     }
     if failed.any():
-        names = _leaf_names(jax.tree_util.tree_map(lambda a: a[0], states0))
+        names = leaf_names(jax.tree_util.tree_map(lambda a: a[0], states0))
         for r in np.flatnonzero(failed):
             one_loop = task.loops[task.loop_of[r]]
             one_state = jax.tree_util.tree_map(lambda a, r=r: a[r], states0)
-            time, name, agent = _blow_up(
+            time, name, agent = blow_up(
                 one_loop, one_state, keys[r], t0, dt, int(bad_save[r]), steps_per_save,
                 method, names,
             )  # fmt: skip
