@@ -382,3 +382,16 @@ class TestMeasurementKinds:
         noisy = sensor.measure(0.0, x, jax.random.PRNGKey(0))
         assert 0.01 < float(np.abs(noisy["bearing"] - y["bearing"]).max()) < 3.0
         np.testing.assert_array_equal(sensor.measurers("bearing"), [0, 1, 2])
+
+
+def test_a_figure_the_run_cannot_draw_is_refused_before_anything_is_written(tmp_path):
+    from formationkit.runner import run_scenario
+
+    out = tmp_path / "out"
+    with pytest.raises(ScenarioError) as info:
+        run_scenario("ch3-virtual-leader", out, ['outputs.figures=["paths", "zeta"]'])
+    assert str(info.value) == (
+        "ch3-virtual-leader: outputs.figures[1]: figure 'zeta' needs 'zeta', which this run "
+        "does not record"
+    )
+    assert not out.exists()

@@ -6,6 +6,7 @@ that blows up leaves the output folder as it was.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -56,11 +57,41 @@ def run_scenario(
     result = RunResult(scenario, ds)
     if out_dir is not None:
         out = Path(out_dir)
+        drawn = _draw_figures(scenario, built.loop, ds, source)  # before anything is written
         result.files.append(save_dataset(ds, out / "result.nc"))
-        from formationkit.plotting import FIGURES, save_figure
+        from formationkit.plotting import save_figure
 
-        figures = scenario.outputs.figures
-        for name in built.loop.law.figures if figures is None else figures:
-            fig = FIGURES[name](ds)
+        for name, fig in drawn:
             result.files.append(save_figure(fig, out / f"{name}.png"))
     return result
+
+
+def _draw_figures(scenario, loop, ds, source: str) -> list:
+    """``(name, figure)`` of the scenario's figures (default: the law's own), all drawn.
+
+    A figure that needs a variable this run does not record is refused with a
+    ScenarioError on its ``outputs.figures`` entry (or on ``law.figures``), before any
+    file is written.
+    """
+    from formationkit.errors import ScenarioError
+    from formationkit.plotting import FIGURES, load_pyplot
+
+    asked = scenario.outputs.figures
+    names = loop.law.figures if asked is None else asked
+    drawn = []
+    for k, name in enumerate(names):
+        try:
+            drawn.append((name, FIGURES[name](ds)))
+        except KeyError as err:
+            for _, fig in drawn:
+                load_pyplot().close(fig)
+            field = "law.figures" if asked is None else f"outputs.figures[{k}]"
+            missing = str(err.args[0]) if err.args else "a variable"
+            named = re.search(r"named '([^']+)'", missing)  # xarray's "No variable named 'x'"
+            raise ScenarioError(
+                f"figure {name!r} needs {named.group(1) if named else missing!r}, which this run "
+                "does not record",
+                source=source,
+                field=field,
+            ) from None
+    return drawn

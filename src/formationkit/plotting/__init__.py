@@ -2,6 +2,7 @@
 
 from formationkit.plotting.figures import (
     FIGURES,
+    load_pyplot,
     plot_distance_error,
     plot_paths,
     plot_zeta,
@@ -13,4 +14,11 @@ from formationkit.plotting.stations import STATION_FIGURES
 FIGURES.update(STATION_FIGURES)
 FIGURES.update(CAPTURE_FIGURES)
 
-__all__ = ["FIGURES", "plot_distance_error", "plot_paths", "plot_zeta", "save_figure"]
+__all__ = [
+    "FIGURES",
+    "load_pyplot",
+    "plot_distance_error",
+    "plot_paths",
+    "plot_zeta",
+    "save_figure",
+]
