@@ -53,6 +53,8 @@ class Variable:
 
     def with_input_units(self, input_units: str) -> Variable:
         """This variable with ``{input}`` in its units replaced by ``input_units``."""
+        if "{input}" not in self.units:
+            return self
         units = self.units.replace("{input}", input_units)
         return Variable(self.dims, units, self.long_name, self.error)
 
