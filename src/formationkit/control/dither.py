@@ -60,12 +60,13 @@ class DitherMatrix(eqx.Module):
         shown = [float(v) for v in hs]
         if dim == 2 and hs.shape != (1,):
             raise FormationError(
-                f"law.h: a 2D scenario takes one scalar h (H = hJ, (5.37)), got {shown}"
+                f"a 2D scenario takes one scalar h (H = hJ, (5.37)), got {shown}",
+                field="law.h",
             )
         if dim == 3 and hs.shape != (2,):
             raise FormationError(
-                "law.h: a 3D scenario needs the pair [h1, h2] of the switching H(t) (5.38), "
-                f"got {shown}"
+                f"a 3D scenario needs the pair [h1, h2] of the switching H(t) (5.38), got {shown}",
+                field="law.h",
             )
         if dim not in (2, 3):
             raise FormationError(f"dim: must be 2 or 3, got {dim}")

@@ -128,10 +128,10 @@ class FormationProblem:
         }
 
     @classmethod
-    def from_scenario(cls, sc, law, source: str = "<scenario>") -> FormationProblem:
+    def from_scenario(cls, sc, law_cls, source: str = "<scenario>") -> FormationProblem:
         """The ``[formation]``, ``[reference]`` and ``[initial]`` tables of a validated scenario.
 
-        ``law`` is the law class: the ``[reference]`` table is required if it follows a
+        ``law_cls`` is the law class: the ``[reference]`` table is required if it follows a
         leader (its ``references`` are not empty), refused otherwise.
 
         Raises ScenarioError naming the file and field: unknown agents in an edge or a
@@ -141,10 +141,10 @@ class FormationProblem:
         from formationkit.errors import GraphError, ScenarioError
         from formationkit.references import Reference
 
-        tables = ("formation", "reference") if law.references else ("formation",)
-        _refuse_tables(sc, tables, law.name, source)
+        law = law_cls.name
+        tables = ("formation", "reference") if law_cls.references else ("formation",)
+        _refuse_tables(sc, tables, law, source)
         form = sc.formation
-        law = law.name
         dim = form.dim
         if form.shape is None:
             raise ScenarioError(
@@ -248,12 +248,12 @@ class WorldProblem:
         return {}
 
     @classmethod
-    def from_scenario(cls, sc, law, source: str = "<scenario>") -> WorldProblem:
-        """The ``[world]`` and ``[initial]`` tables of a validated scenario (``law``: its class)."""
+    def from_scenario(cls, sc, law_cls, source: str = "<scenario>") -> WorldProblem:
+        """The ``[world]`` and ``[initial]`` tables of a validated scenario for ``law_cls``."""
         from formationkit.errors import FormationError, ScenarioError
         from formationkit.world import Stations
 
-        law = law.name
+        law = law_cls.name
         _refuse_tables(sc, ("world",), law, source)
         world = sc.world
         dim = world.dim

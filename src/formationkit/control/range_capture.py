@@ -110,9 +110,10 @@ def theta_epsilon(gamma, eps_theta) -> float:
         g, e = check_capture_gains(gamma, eps_theta)
         found = ", ".join(f"{r:.6g}" for r in roots) or "none"
         raise FormationError(
-            f"law.gamma: with gamma = {g:g}, eps_theta = {e:g}, (6.10) sin(theta) = "
+            f"with gamma = {g:g}, eps_theta = {e:g}, (6.10) sin(theta) = "
             f"2 sigma(cos theta) has {len(roots)} roots in (0, pi/2) ({found}), not one; "
-            "a unique root needs gamma (1 - eps_theta) > ln 2 at least"
+            "a unique root needs gamma (1 - eps_theta) > ln 2 at least",
+            field="law.gamma",
         )
     return roots[0]
 

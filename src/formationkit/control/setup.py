@@ -123,7 +123,7 @@ class LeaderReference(eqx.Module):
 
 @contextmanager
 def fields_renamed(mapping: dict[str, str]):
-    """Re-raise a component's ``FormationError('name: detail')`` under the scenario's field name.
+    """Re-raise a component's ``FormationError(detail, field=name)`` under the scenario's name.
 
     A law's ``build`` wraps the components it builds from scenario values
     so that, e.g., ``beta_set.M2: ...`` reaches the user as ``law.M2: ...``.
@@ -131,15 +131,11 @@ def fields_renamed(mapping: dict[str, str]):
     try:
         yield
     except FormationError as err:
-        if err.field is not None:
-            name, detail = err.field, err.detail
-        else:
-            name, sep, detail = str(err).partition(": ")
-            if not sep:
-                raise
-        base, bracket, index = name.partition("[")  # "alpha[2]" -> "plant.alpha[2]"
+        if err.field is None:
+            raise
+        base, bracket, index = err.field.partition("[")  # "alpha[2]" -> "plant.alpha[2]"
         if base in mapping:
-            raise FormationError(detail, field=f"{mapping[base]}{bracket}{index}") from None
+            raise FormationError(err.detail, field=f"{mapping[base]}{bracket}{index}") from None
         raise
 
 

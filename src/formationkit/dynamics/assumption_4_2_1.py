@@ -107,7 +107,7 @@ def check_assumption_4_2_1(beta, bounds: BetaBounds | dict | None = None, diag_s
     if bounds is not None:
         m1 = _row_bounds(bounds.m1, m, "m1")
         if not (isinstance(bounds.eps_m, (int, float)) and bounds.eps_m > 0):
-            raise FormationError(f"bounds.eps_m: must be > 0, got {bounds.eps_m!r}")
+            raise FormationError(f"must be > 0, got {bounds.eps_m!r}", field="bounds.eps_m")
         if bounds.m2 is None:
             m2 = np.full(m, np.inf) if m == 1 else m1 / (m - 1) - bounds.eps_m
         else:

@@ -47,7 +47,7 @@ class ParameterEstimator(eqx.Module):
         theta, _ = estimator.init(theta_hat0)
         if theta.shape[0] != n_agents:
             raise FormationError(
-                f"estimator.theta_hat0: need one estimate per agent, got {theta.shape[0]}"
+                f"need one estimate per agent, got {theta.shape[0]}", field="estimator.theta_hat0"
             )
         self.theta_hat0 = theta
 

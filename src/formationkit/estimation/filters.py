@@ -50,11 +50,12 @@ class LowPassFilter(eqx.Module):
 
     def __init__(self, order: int, bandwidth):
         if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1:
-            raise FormationError(f"filter.order: must be an integer >= 1, got {order!r}")
+            raise FormationError(f"must be an integer >= 1, got {order!r}", field="filter.order")
         lam = np.asarray(bandwidth, dtype=float)
         if lam.shape != () or not np.isfinite(lam) or lam <= 0:
             raise FormationError(
-                f"filter.bandwidth: must be a finite scalar > 0, got {bandwidth!r}"
+                f"must be a finite scalar > 0, got {bandwidth!r}",
+                field="filter.bandwidth",
             )
         self.order = int(order)
         self.bandwidth = jnp.asarray(lam, dtype=jnp.float64)

@@ -154,7 +154,7 @@ class LeastSquares(eqx.Module):
         n = theta_hat.shape[-1]
         p0 = self.P0 * jnp.eye(n) if self.P0.ndim == 0 else self.P0
         if p0.shape != (n, n):
-            raise FormationError(f"estimator.P0: shape {p0.shape} does not fit m + 1 = {n}")
+            raise FormationError(f"shape {p0.shape} does not fit m + 1 = {n}", field="estimator.P0")
         return jnp.broadcast_to(p0, theta_hat.shape[:-2] + (n, n))
 
     def init(self, theta_hat0):
@@ -170,9 +170,11 @@ class LeastSquares(eqx.Module):
         vector = self.layout == "vector"
         if th.ndim < 2 or (not vector and th.shape[-1] != th.shape[-2] + 1):
             expected = "(..., channels, k)" if vector else "(..., m, m+1)"
-            raise FormationError(f"estimator.theta_hat0: shape must be {expected}, got {th.shape}")
+            raise FormationError(
+                f"shape must be {expected}, got {th.shape}", field="estimator.theta_hat0"
+            )
         if not np.all(np.isfinite(th)):
-            raise FormationError("estimator.theta_hat0: must be finite")
+            raise FormationError("must be finite", field="estimator.theta_hat0")
         beta = th[..., 1:]
         proj = self.projection
         if proj is not None:
@@ -180,7 +182,7 @@ class LeastSquares(eqx.Module):
             inside = np.asarray(proj.contains(target))
             if not np.all(inside):
                 where = describe_outside(proj, target, inside)
-                raise FormationError(f"estimator.theta_hat0: {where}")
+                raise FormationError(f"{where}", field="estimator.theta_hat0")
         if vector:
             theta = jnp.asarray(th)
             return theta, self.initial_covariance(theta)
@@ -190,8 +192,9 @@ class LeastSquares(eqx.Module):
         if np.any(singular):
             k = int(np.flatnonzero(np.ravel(singular))[0])
             raise FormationError(
-                f"estimator.theta_hat0: beta_hat(0) is singular (batch entry {k}, "
-                f"smallest singular value {np.ravel(smin)[k]:.3g})"
+                f"beta_hat(0) is singular (batch entry {k}, "
+                f"smallest singular value {np.ravel(smin)[k]:.3g})",
+                field="estimator.theta_hat0",
             )
         theta = jnp.asarray(th)
         return theta, self.initial_covariance(theta)

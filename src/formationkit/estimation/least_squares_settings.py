@@ -26,50 +26,61 @@ def check_settings(mu, P0, projection, reset_to, forgetting, rho_max, layout):
     """
     mu_a = np.asarray(mu, dtype=float)
     if mu_a.shape != () or not np.isfinite(mu_a) or mu_a <= 0:
-        raise FormationError(f"estimator.mu: must be a finite scalar > 0, got {mu!r}")
+        raise FormationError(f"must be a finite scalar > 0, got {mu!r}", field="estimator.mu")
     beta = np.asarray(forgetting, dtype=float)
     if beta.shape != () or not np.isfinite(beta) or beta < 0:
         raise FormationError(
-            f"estimator.forgetting: must be a finite scalar >= 0, got {forgetting!r}"
+            f"must be a finite scalar >= 0, got {forgetting!r}",
+            field="estimator.forgetting",
         )
     top = np.asarray(rho_max, dtype=float)
     if top.shape != () or np.isnan(top) or top <= mu_a:
-        raise FormationError(f"estimator.rho_max: must be > mu = {float(mu_a)}, got {rho_max!r}")
+        raise FormationError(
+            f"must be > mu = {float(mu_a)}, got {rho_max!r}", field="estimator.rho_max"
+        )
     if layout not in ("alpha_beta", "vector"):
-        raise FormationError(f"estimator.layout: must be 'alpha_beta' or 'vector', got {layout!r}")
+        raise FormationError(
+            f"must be 'alpha_beta' or 'vector', got {layout!r}", field="estimator.layout"
+        )
     p0 = np.asarray(P0, dtype=float)
     if not np.all(np.isfinite(p0)):
-        raise FormationError(f"estimator.P0: must be finite, got {P0!r}")
+        raise FormationError(f"must be finite, got {P0!r}", field="estimator.P0")
     if p0.ndim == 0:
         if p0 <= 0:
-            raise FormationError(f"estimator.P0: must be > 0, got {P0!r}")
+            raise FormationError(f"must be > 0, got {P0!r}", field="estimator.P0")
         lam_min = float(p0)
     elif p0.ndim == 2 and p0.shape[0] == p0.shape[1]:
         if not np.allclose(p0, p0.T, rtol=1e-12, atol=0.0):
-            raise FormationError("estimator.P0: must be symmetric")
+            raise FormationError("must be symmetric", field="estimator.P0")
         lam_min = float(np.linalg.eigvalsh(p0)[0])
         if lam_min <= 0:
             raise FormationError(
-                f"estimator.P0: must be positive definite, lambda_min = {lam_min:.3g}"
+                f"must be positive definite, lambda_min = {lam_min:.3g}",
+                field="estimator.P0",
             )
     else:
         raise FormationError(
-            f"estimator.P0: must be a scalar or a square matrix, got shape {p0.shape}"
+            f"must be a scalar or a square matrix, got shape {p0.shape}",
+            field="estimator.P0",
         )
     if reset_to not in RESET_TARGETS:
-        raise FormationError(f"estimator.reset_to: must be 'mu', 'P0' or 'none', got {reset_to!r}")
+        raise FormationError(
+            f"must be 'mu', 'P0' or 'none', got {reset_to!r}", field="estimator.reset_to"
+        )
     if reset_to == "P0" and lam_min < mu_a:
         raise FormationError(
-            f"estimator.P0: lambda_min(P0) = {lam_min:.3g} < mu = {float(mu_a)} with reset_to='P0'"
+            f"lambda_min(P0) = {lam_min:.3g} < mu = {float(mu_a)} with reset_to='P0'",
+            field="estimator.P0",
         )
     if projection is not None and not isinstance(projection, (BoxSet, BallSet, BetaRowSet)):
         raise FormationError(
-            "estimator.projection: must be None, BoxSet, BallSet or BetaRowSet, "
-            f"got {type(projection).__name__}"
+            f"must be None, BoxSet, BallSet or BetaRowSet, got {type(projection).__name__}",
+            field="estimator.projection",
         )
     lam_max = float(p0) if p0.ndim == 0 else float(np.linalg.eigvalsh(p0)[-1])
     if lam_max > top:
         raise FormationError(
-            f"estimator.P0: lambda_max(P0) = {lam_max:.6g} > rho_max = {float(top):.6g}"
+            f"lambda_max(P0) = {lam_max:.6g} > rho_max = {float(top):.6g}",
+            field="estimator.P0",
         )
     return mu_a, p0, beta, top

@@ -118,16 +118,18 @@ class RangeLocaliser(eqx.Module):
         eps_A = positive("eps_A", eps_A)
         if not rho_min < rho0 <= rho_max:
             raise FormationError(
-                f"law.rho0: must lie in (rho_min, rho_max] = ({rho_min:g}, {rho_max:g}], "
-                f"got {rho0:g}"
+                f"must lie in (rho_min, rho_max] = ({rho_min:g}, {rho_max:g}], got {rho0:g}",
+                field="law.rho0",
             )
         if parametrisation not in PARAMETRISATIONS:
             raise FormationError(
-                f"law.parametrisation: must be one of {PARAMETRISATIONS}, got {parametrisation!r}"
+                f"must be one of {PARAMETRISATIONS}, got {parametrisation!r}",
+                field="law.parametrisation",
             )
         if filter_start not in FILTER_STARTS:
             raise FormationError(
-                f"law.filter_start: must be one of {FILTER_STARTS}, got {filter_start!r}"
+                f"must be one of {FILTER_STARTS}, got {filter_start!r}",
+                field="law.filter_start",
             )
         if form not in FORMS:
             raise FormationError(f"must be one of {FORMS}, got {form!r}", field="law.form")

@@ -58,19 +58,21 @@ class BoxSet(eqx.Module):
         lo = np.asarray(lower, dtype=float)
         hi = np.asarray(upper, dtype=float)
         if np.any(np.isnan(lo)):
-            raise FormationError(f"box.lower: must not be NaN, got {lower!r}")
+            raise FormationError(f"must not be NaN, got {lower!r}", field="box.lower")
         if np.any(np.isnan(hi)):
-            raise FormationError(f"box.upper: must not be NaN, got {upper!r}")
+            raise FormationError(f"must not be NaN, got {upper!r}", field="box.upper")
         try:
             lo, hi = np.broadcast_arrays(lo, hi)
         except ValueError:
             raise FormationError(
-                f"box.upper: shape {hi.shape} does not match box.lower's {lo.shape}"
+                f"shape {hi.shape} does not match box.lower's {lo.shape}",
+                field="box.upper",
             ) from None
         if np.any(lo > hi):
             k = int(np.flatnonzero(lo > hi)[0])
             raise FormationError(
-                f"box.lower: must be <= box.upper, entry {k}: {lo.flat[k]} > {hi.flat[k]}"
+                f"must be <= box.upper, entry {k}: {lo.flat[k]} > {hi.flat[k]}",
+                field="box.lower",
             )
         self.lower = jnp.asarray(lo)
         self.upper = jnp.asarray(hi)
@@ -117,7 +119,7 @@ class BallSet(eqx.Module):
         c = _finite_array("ball.centre", centre, ndim_min=1)
         r = np.asarray(radius, dtype=float)
         if not np.all(np.isfinite(r)) or np.any(r <= 0):
-            raise FormationError(f"ball.radius: must be finite and > 0, got {radius!r}")
+            raise FormationError(f"must be finite and > 0, got {radius!r}", field="ball.radius")
         self.centre = jnp.asarray(c)
         self.radius = jnp.asarray(r)
 
@@ -190,28 +192,30 @@ class BetaRowSet(eqx.Module):
     def __init__(self, signs, M1, M2):
         s = _finite_array("beta_set.signs", signs, ndim_min=1)
         if not np.all(np.abs(s) == 1):
-            raise FormationError(f"beta_set.signs: entries must be +1 or -1, got {signs!r}")
+            raise FormationError(f"entries must be +1 or -1, got {signs!r}", field="beta_set.signs")
         m1 = _finite_array("beta_set.M1", M1)
         m2 = _finite_array("beta_set.M2", M2)
         if np.any(m1 <= 0):
-            raise FormationError(f"beta_set.M1: must be > 0, got {M1!r}")
+            raise FormationError(f"must be > 0, got {M1!r}", field="beta_set.M1")
         if np.any(m2 < 0):
-            raise FormationError(f"beta_set.M2: must be >= 0, got {M2!r}")
+            raise FormationError(f"must be >= 0, got {M2!r}", field="beta_set.M2")
         try:
             s, m1, m2 = np.broadcast_arrays(s, m1, m2)
         except ValueError:
             raise FormationError(
-                f"beta_set.M1: M1 of shape {np.shape(M1)} and M2 of shape {np.shape(M2)} "
-                f"must both fit the {s.shape[-1]} rows of beta"
+                f"M1 of shape {np.shape(M1)} and M2 of shape {np.shape(M2)} "
+                f"must both fit the {s.shape[-1]} rows of beta",
+                field="beta_set.M1",
             ) from None
         m = s.shape[-1]
         bad = (m - 1) * m2 >= m1
         if np.any(bad):
             k = int(np.flatnonzero(bad)[0])
             raise FormationError(
-                "beta_set.M2: projection bounds contradict each other: need "
+                "projection bounds contradict each other: need "
                 f"M2 < M1 / (m - 1) (Assumption 4.2.1(ii)), row {k % m + 1}: "
-                f"M2 = {m2.flat[k]}, M1 / (m - 1) = {m1.flat[k] / (m - 1)}"
+                f"M2 = {m2.flat[k]}, M1 / (m - 1) = {m1.flat[k] / (m - 1)}",
+                field="beta_set.M2",
             )
         self.signs = jnp.asarray(s)
         self.M1 = jnp.asarray(m1)

@@ -20,6 +20,7 @@ tangent circles.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -263,7 +264,7 @@ def realize_mpf(edges: Any, lengths: Any, guess: Any, dim: int = 2) -> np.ndarra
     ref = as_positions(guess, n=n, dim=dim)
 
     def length(i: int, j: int) -> float:
-        value = lengths.get((i, j), lengths.get((j, i))) if hasattr(lengths, "get") else None
+        value = lengths.get((i, j), lengths.get((j, i))) if isinstance(lengths, Mapping) else None
         if value is None:
             raise GraphError(f"lengths: no length for edge ({i}, {j})")
         if isinstance(value, bool) or not (np.isfinite(value) and value > 0):

@@ -66,7 +66,10 @@ def machine() -> dict[str, str]:
 def machine_line(packages: tuple[str, ...] = ()) -> str:
     """One line naming this machine and the versions of Python and ``packages`` (benchmarks)."""
     m = machine()
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else m["cores"]
+    try:
+        cores = len(os.sched_getaffinity(0))  # the cores this process may use (Linux)
+    except AttributeError:  # a platform without CPU affinity
+        cores = m["cores"]
     parts = [f"{m['processor']}, {cores} cores available, {m.get('memory', 'memory unknown')}"]
     parts += [m["system"], f"Python {platform.python_version()}"]
     for name in packages:
