@@ -56,7 +56,7 @@ def gaps(run, reference, times) -> tuple[float, float, float]:
 def main(argv: list[str]) -> None:
     from formationkit.scenarios import load_scenario, resolve
     from formationkit.scenarios.build import build
-    from formationkit.sim import simulate
+    from formationkit.sim import Adaptive, simulate
 
     duration = float(argv[0]) if argv else None
     names = argv[1:] or SCENARIOS
@@ -80,9 +80,7 @@ def main(argv: list[str]) -> None:
                 T,
                 1e-4,
                 save_dt=0.1,
-                method="adaptive",
-                rtol=rtol,
-                atol=rtol * 1e-2,
+                solver=Adaptive(rtol=rtol, atol=rtol * 1e-2),
             )
             refs[rtol].attrs["seconds"] = time.perf_counter() - start
         reference = refs[1e-10]

@@ -50,7 +50,7 @@ def fig36(duration: float):
     """The built-in fig3.6 shortened to ``duration`` seconds: (loop, state0, run arguments)."""
     source, text = resolve("fig3.6")
     built = build(load_scenario(text, source, [f"simulation.duration={duration}"]), source)
-    run = {k: built.run_kwargs[k] for k in ("t1", "dt", "save_dt", "method")}
+    run = {k: built.run_kwargs[k] for k in ("t1", "dt", "save_dt", "solver")}
     return built.loop, built.state0, run
 
 
@@ -188,7 +188,7 @@ def engine_check(gains, duration: float = 20.0, transient: float = 0.0) -> tuple
     fixed RK4 steps the tuner differentiates, so gains that only exploit the discretisation
     would show here.
     """
-    from formationkit.sim import simulate
+    from formationkit.sim import Adaptive, simulate
 
     loop, state0, run = fig36(duration)
     loop = eqx.tree_at(lambda c: c.law.gains, loop, jnp.asarray(gains, dtype=float))
@@ -197,10 +197,8 @@ def engine_check(gains, duration: float = 20.0, transient: float = 0.0) -> tuple
         state0,
         run["t1"],
         run["dt"],
-        method="adaptive",
+        solver=Adaptive(rtol=1e-10, atol=1e-12),
         save_dt=run["save_dt"],
-        rtol=1e-10,
-        atol=1e-12,
     )
     t = jnp.asarray(tr.time)
     zeta = jnp.where((t >= transient)[:, None, None], jnp.asarray(tr["zeta"]), 0.0)
@@ -250,7 +248,7 @@ def main(argv=None) -> list[dict]:
     for label, h in (("start", first), ("tuned", last)):
         cost, effort = engine_check(h["gains"], args.duration)
         console.print(
-            f"{label} gains re-run by simulate(method='adaptive'): cost {cost:.6f}, "
+            f"{label} gains re-run by simulate(solver=Adaptive()): cost {cost:.6f}, "
             f"effort {effort:.4f}"
         )
     return history

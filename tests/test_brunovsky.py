@@ -18,6 +18,7 @@ from formationkit.dynamics.plant import ANY_DERIVATIVE
 from formationkit.errors import FormationError
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, simulate
+from formationkit.sim.solvers import RK4
 from tests.laws import BareLaw
 
 BETA_FIG42 = [[0.8, 0.1, 0.3], [0.03, 2, 0.5], [0.08, 0.2, 1]]
@@ -60,7 +61,7 @@ class Damping(BareLaw):
 def _run(plant, law, x0, t1=2.0, dt=0.01, sensor=None):
     sensor = Sensor(plant.n_agents) if sensor is None else sensor
     loop = ClosedLoop(plant, sensor, law)
-    return simulate(loop, loop.initial_state(x0), t1, dt, method="rk4")
+    return simulate(loop, loop.initial_state(x0), t1, dt, solver=RK4())
 
 
 @pytest.mark.parametrize("order", [2, 3])

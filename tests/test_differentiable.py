@@ -23,7 +23,7 @@ from formationkit.control.regulation import (
 from formationkit.errors import FormationError, SimulationError
 from formationkit.scenarios import load_scenario, resolve
 from formationkit.scenarios.build import build
-from formationkit.sim import simulate, simulate_records
+from formationkit.sim import Adaptive, simulate, simulate_records
 from formationkit.sim.differentiable import is_finite
 
 DURATION = 10.0
@@ -49,7 +49,7 @@ def fig36_noisy():
 
 
 def _grid(b) -> dict:
-    return {k: b.run_kwargs[k] for k in ("t1", "dt", "method", "save_dt")}
+    return {k: b.run_kwargs[k] for k in ("t1", "dt", "solver", "save_dt")}
 
 
 def trapezoid(y, t):
@@ -226,8 +226,8 @@ def test_blow_up_propagates_non_finite_values(fig36):
 @pytest.mark.parametrize(
     "change, field",
     [
-        ({"method": "adaptive"}, "method"),
-        ({"method": "RK4"}, "method"),
+        ({"solver": Adaptive()}, "solver"),
+        ({"solver": "RK4"}, "solver"),
         ({"save_dt": 0.0123}, "save_dt"),
         ({"dt": -0.005}, "dt"),
         ({"t1": 10.01}, "t1"),

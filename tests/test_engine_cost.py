@@ -23,6 +23,7 @@ from formationkit.errors import FormationError, SimulationError
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, check_locality, fixed_step, simulate
 from formationkit.sim import scan as scan_module
+from formationkit.sim.solvers import RK4, Euler
 from formationkit.variables import Variable
 from tests.laws import BareLaw
 from tests.test_sim import equations
@@ -86,7 +87,7 @@ def test_noise_free_run_holds_no_random_generator(zero_noise):
     s0 = start(loop, np.arange(12.0).reshape(6, 2))
     assert not loop.sensor.noisy
     jaxpr = jax.make_jaxpr(
-        lambda s: scan_module.scan_fixed(loop, s, None, 0.0, 0.01, 5, 4, "rk4")[0][0]
+        lambda s: scan_module.scan_fixed(loop, s, None, 0.0, 0.01, 5, 4, RK4())[0][0]
     )(s0)
     found = [p for p in primitives(jaxpr.jaxpr) if p in RANDOM_PRIMITIVES]
     assert found == [], found
@@ -99,7 +100,7 @@ def test_noisy_run_draws_once_per_step_for_the_rows_read():
     key = jax.random.PRNGKey(0)
 
     def one_step(s):
-        return fixed_step(loop, "rk4", 0.0, s, key, 0.01)
+        return fixed_step(loop, RK4(), 0.0, s, key, 0.01)
 
     jaxpr = jax.make_jaxpr(one_step)(s0)
     hashes = [e for e in equations(jaxpr.jaxpr) if e.primitive.name == "threefry2x32"]
@@ -125,7 +126,7 @@ def test_partial_reads_see_the_same_noise_statistics():
     n, sigma, steps = 5, 0.3, 4000
     loop = chain_loop(n, noise={"relative_position": sigma})
     s0 = start(loop, np.zeros((n, 2)))
-    run = simulate(loop, s0, steps * 0.01, 0.01, method="euler", seed=3)
+    run = simulate(loop, s0, steps * 0.01, 0.01, solver=Euler(), seed=3)
     # positions stay at 0 up to the noise: u_i = -(r_i,i-1 + n) with r built from the state;
     # the command minus the noise-free command is minus the noise sample
     p = run["position"][:-1]
@@ -294,13 +295,13 @@ class Grows(BareLaw):
         return {"theta_hat": self.g[:, None] * z["theta_hat"]}
 
 
-def first_bad_step_by_hand(loop, s0, dt, method, max_steps):
+def first_bad_step_by_hand(loop, s0, dt, solver, max_steps):
     """Step ``fixed_step`` in Python, checking every leaf of every agent after every step."""
     state = s0
     key = jax.random.PRNGKey(0)
     names = ["plant.position", "law.theta_hat"]
     for k in range(max_steps):
-        state = fixed_step(loop, method, k * dt, state, key, dt)  # noise-free: key unused
+        state = fixed_step(loop, solver, k * dt, state, key, dt)  # noise-free: key unused
         leaves = [state[0]["position"], state[1]["theta_hat"]]
         for name, leaf in zip(names, leaves, strict=True):
             bad = ~np.all(np.isfinite(np.asarray(leaf)), axis=1)
@@ -310,21 +311,22 @@ def first_bad_step_by_hand(loop, s0, dt, method, max_steps):
 
 
 @pytest.mark.parametrize(
-    ("c", "g", "method"),
+    ("c", "g", "solver"),
     [
-        ([-1.0, -1.0, 80.0], [0.0, 0.0, 0.0], "rk4"),  # agent 3's position
-        ([-1.0, -1.0, -1.0], [0.0, 120.0, 0.0], "euler"),  # agent 2's law state
+        ([-1.0, -1.0, 80.0], [0.0, 0.0, 0.0], RK4()),  # agent 3's position
+        ([-1.0, -1.0, -1.0], [0.0, 120.0, 0.0], Euler()),  # agent 2's law state
     ],
+    ids=["rk4", "euler"],
 )
-def test_blow_up_named_at_the_step_a_per_step_check_finds(c, g, method):
+def test_blow_up_named_at_the_step_a_per_step_check_finds(c, g, solver):
     n, dt = 3, 0.01
     loop = ClosedLoop(SingleIntegrator(n), Sensor(n), Grows(n, c, g))
     s0 = start(loop, np.ones((n, 2)))
-    expected = first_bad_step_by_hand(loop, s0, dt, method, 2000)
+    expected = first_bad_step_by_hand(loop, s0, dt, solver, 2000)
     assert expected is not None
     with pytest.raises(SimulationError) as info:
         # records every 2 s: the blow-up falls far inside a record interval
-        simulate(loop, s0, 20.0, dt, save_dt=2.0, method=method)
+        simulate(loop, s0, 20.0, dt, save_dt=2.0, solver=solver)
     t_bad, name, agent = expected
     print("blow-up", expected, "->", info.value)
     assert info.value.time == pytest.approx(t_bad, abs=1e-9)

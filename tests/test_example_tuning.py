@@ -52,7 +52,7 @@ def test_tune_projects_an_infeasible_start_onto_the_bound(example):
 def test_main_prints_the_table_and_the_numbers_hold_under_the_adaptive_engine(example, capsys):
     history = example.main(["--steps", "2", "--duration", "5"])
     out = capsys.readouterr().out
-    assert "iter" in out and "k5" in out and "% lower" in out and "adaptive" in out
+    assert "iter" in out and "k5" in out and "% lower" in out and "Adaptive()" in out
     cost, effort = example.engine_check(history[-1]["gains"], duration=5.0)
     assert cost == pytest.approx(history[-1]["cost"], rel=1e-5)
     assert effort == pytest.approx(history[-1]["effort"], rel=1e-5)

@@ -31,7 +31,7 @@ from formationkit.errors import FormationError, GraphError
 from formationkit.graphs import closest_circle_intersection, henneberg_mpf
 from formationkit.references import Reference
 from formationkit.scenarios.build import compose
-from formationkit.sim import check_locality, simulate
+from formationkit.sim import Adaptive, check_locality, simulate
 from tests.reference import hierarchical_ode as ref
 
 EPS = 0.05
@@ -210,7 +210,7 @@ def test_waypoints_are_visited_in_order():
             loop.initial_state({"position": jnp.asarray(ref.SHAPE35)}),
             1.0,
             0.01,
-            method="adaptive",
+            solver=Adaptive(),
         )
 
 

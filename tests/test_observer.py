@@ -27,6 +27,7 @@ from formationkit.estimation.observer import (
 )
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, simulate
+from formationkit.sim.solvers import RK4
 from formationkit.variables import Variable
 from tests.laws import BareLaw
 
@@ -164,7 +165,7 @@ def _error_run(obs, t1, dt, alpha, alpha_hat, ref, p_shift, plus_sign=False):
     x0["position"] = x0["position"] + p_shift
     loop = ClosedLoop(plant, Sensor(2), law)
     state0 = loop.initial_state(plant.initial_state(x0.pop("position"), x0.pop("velocity"), **x0))
-    traj = simulate(loop, state0, t1, dt, method="rk4", save_dt=10 * dt)
+    traj = simulate(loop, state0, t1, dt, solver=RK4(), save_dt=10 * dt)
     t = traj.time
     E = np.stack(
         [traj[n] - np.asarray(jax.vmap(law.p_star, (0, None))(t, k)) for k, n in enumerate(names)],

@@ -21,6 +21,7 @@ PUBLIC = {
         "register_law",
         "register_measurement",
         "register_plant",
+        "register_solver",
     ],
     "formationkit.control": [
         "FormationProblem",
@@ -49,7 +50,12 @@ PUBLIC = {
         "derivative",
     ],
     "formationkit.sim": [
+        "RK4",
+        "Adaptive",
         "ClosedLoop",
+        "Euler",
+        "FixedStep",
+        "Solver",
         "Trajectory",
         "check_locality",
         "estimating_agents",

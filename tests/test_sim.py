@@ -6,6 +6,7 @@ numpy reimplementations of the measured quantities, or invariants of the laws wr
 
 from __future__ import annotations
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -34,6 +35,7 @@ from formationkit.sim import (
 )
 from formationkit.sim import adaptive as adaptive_module
 from formationkit.sim import scan as scan_module
+from formationkit.sim.solvers import RK4, Adaptive, Euler
 from formationkit.variables import Variable
 from tests.laws import BareLaw
 
@@ -164,19 +166,20 @@ P0 = np.array([[0.0, 0.0], [1.0, 0.2], [2.0, 1.5], [0.3, 2.0]])
 
 
 @pytest.mark.parametrize(
-    ("method", "dts", "lo", "hi"),
-    [("rk4", (0.05, 0.025, 0.0125), 14.0, 18.0), ("euler", (0.01, 0.005, 0.0025), 1.8, 2.2)],
+    ("solver", "dts", "lo", "hi"),
+    [(RK4(), (0.05, 0.025, 0.0125), 14.0, 18.0), (Euler(), (0.01, 0.005, 0.0025), 1.8, 2.2)],
+    ids=["rk4", "euler"],
 )
-def test_fixed_step_order(method, dts, lo, hi):
+def test_fixed_step_order(solver, dts, lo, hi):
     loop = linear_loop()
     s0 = start(loop, P0)
     errors = []
     for dt in dts:
-        tr = simulate(loop, s0, 2.0, dt, save_dt=0.1, method=method)
+        tr = simulate(loop, s0, 2.0, dt, save_dt=0.1, solver=solver)
         exact = exact_linear(loop, P0, tr.time)
         errors.append(np.abs(tr["position"] - exact).max())
     ratios = [errors[0] / errors[1], errors[1] / errors[2]]
-    print(method, "errors", errors, "ratios", ratios)
+    print(solver.name, "errors", errors, "ratios", ratios)
     assert all(lo <= r <= hi for r in ratios), (errors, ratios)
 
 
@@ -184,9 +187,9 @@ def test_fixed_step_order(method, dts, lo, hi):
 def test_adaptive_matches_closed_form_and_rk4(solver):
     loop = linear_loop()
     s0 = start(loop, P0)
-    tr = simulate(
-        loop, s0, 2.0, 0.01, save_dt=0.1, method="adaptive", rtol=1e-10, atol=1e-12, solver=solver
-    )
+    diffrax_solver = {"tsit5": diffrax.Tsit5(), "kvaerno5": diffrax.Kvaerno5()}[solver]
+    adaptive = Adaptive(rtol=1e-10, atol=1e-12, solver=diffrax_solver)
+    tr = simulate(loop, s0, 2.0, 0.01, save_dt=0.1, solver=adaptive)
     exact = exact_linear(loop, P0, tr.time)
     err = np.abs(tr["position"] - exact).max()
     scale = np.abs(exact).max()
@@ -203,13 +206,29 @@ def test_adaptive_matches_closed_form_and_rk4(solver):
 def test_adaptive_refuses_noise():
     loop = linear_loop(noise={"own_position": 0.1})
     with pytest.raises(FormationError, match="noise-free"):
-        simulate(loop, start(loop, P0), 1.0, 0.1, method="adaptive")
+        simulate(loop, start(loop, P0), 1.0, 0.1, solver=Adaptive())
 
 
-def test_adaptive_unknown_solver():
+@pytest.mark.parametrize(
+    ("make", "field"),
+    [
+        (lambda: Adaptive(solver="dopri9"), "solver"),
+        (lambda: Adaptive(solver=diffrax.Euler()), "solver"),  # not adaptive
+        (lambda: Adaptive(rtol=0.0), "rtol"),
+        (lambda: Adaptive(atol=float("nan")), "atol"),
+    ],
+)
+def test_adaptive_refuses_bad_settings(make, field):
+    with pytest.raises(FormationError, match=rf"^{field}:") as info:
+        make()
+    assert info.value.field == field and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("solver", ["rk4", "RK4", None])
+def test_simulate_refuses_a_solver_that_is_not_an_object(solver):
     loop = linear_loop()
-    with pytest.raises(FormationError, match="solver"):
-        simulate(loop, start(loop, P0), 1.0, 0.1, method="adaptive", solver="dopri9")
+    with pytest.raises(FormationError, match=r"^solver: must be a solver object such as RK4\(\)"):
+        simulate(loop, start(loop, P0), 1.0, 0.1, solver=solver)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -304,8 +323,8 @@ def test_batch_over_gains_equals_single_runs():
 
 def test_batch_rejects_adaptive():
     loop = linear_loop()
-    with pytest.raises(FormationError, match="method"):
-        simulate_batch(loop, ({"position": jnp.zeros((2, 4, 2))}, {}), 1.0, 0.1, method="adaptive")
+    with pytest.raises(FormationError, match=r"^solver:.*fixed steps only"):
+        simulate_batch(loop, ({"position": jnp.zeros((2, 4, 2))}, {}), 1.0, 0.1, solver=Adaptive())
 
 
 def test_batch_blow_up_names_run():
@@ -316,7 +335,7 @@ def test_batch_blow_up_names_run():
         states = ({"position": jnp.asarray(p0s)}, {"theta_hat": jnp.ones((3, 2, 1))})
         simulate_batch(loop, states, 20.0, 0.01, save_dt=1.0)
     assert info.value.variable == "plant.position"
-    lo, hi = blow_up_window("rk4", 60.0, 0.01)
+    lo, hi = blow_up_window(RK4(), 60.0, 0.01)
     assert lo - 1e-9 <= info.value.time <= hi + 1e-9
 
 
@@ -328,7 +347,7 @@ GROWTH = 50.0
 FMAX = np.finfo(float).max
 
 
-def blow_up_window(method: str, g: float, dt: float) -> tuple[float, float]:
+def blow_up_window(solver, g: float, dt: float) -> tuple[float, float]:
     """When p' = g p (p0 = 1) first turns non-finite under a fixed-step method.
 
     One step multiplies p by the method's amplification factor R = R(g dt). p itself overflows
@@ -336,7 +355,7 @@ def blow_up_window(method: str, g: float, dt: float) -> tuple[float, float]:
     weighted stage sum) may overflow up to log(10 g) / log(R) steps earlier.
     """
     z = g * dt
-    amp = 1 + z if method == "euler" else 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+    amp = 1 + z if isinstance(solver, Euler) else 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
     last = np.ceil(np.log(FMAX) / np.log(amp)) + 1
     first = np.floor(np.log(FMAX / (10 * g)) / np.log(amp))
     return dt * first, dt * last
@@ -346,29 +365,29 @@ def unstable_loop():
     return ClosedLoop(SingleIntegrator(3), Sensor(3), ScaleOwn(3, [-1.0, GROWTH, -1.0]))
 
 
-@pytest.mark.parametrize("method", ["rk4", "euler", "adaptive"])
-def test_blow_up_raises_and_writes_nothing(method, tmp_path):
+@pytest.mark.parametrize("solver", [RK4(), Euler(), Adaptive()], ids=["rk4", "euler", "adaptive"])
+def test_blow_up_raises_and_writes_nothing(solver, tmp_path):
     loop = unstable_loop()
     s0 = start(loop, np.ones((3, 2)))
     target = tmp_path / "results" / "run.nc"
     with pytest.raises(SimulationError) as info:
         save_dataset(
-            simulate(loop, s0, 20.0, 0.01, save_dt=0.1, method=method).to_dataset(), target
+            simulate(loop, s0, 20.0, 0.01, save_dt=0.1, solver=solver).to_dataset(), target
         )
     err = info.value
     msg = str(err)
-    print(method, msg)
+    print(solver.name, msg)
     assert "\n" not in msg
     assert "agent 2" in msg and "plant.position" in msg and f"t = {err.time:.6g}" in msg
     assert err.variable == "plant.position"
-    if method == "adaptive":
+    if isinstance(solver, Adaptive):
         # the event locates where |p| = e^(GROWTH t) passes the divergence bound, by bisection
         # on the solver's dense output (its error, not the bracket's 1e-12, sets the gap)
         t_div = np.log(adaptive_module._DIVERGED) / GROWTH
         assert err.time == pytest.approx(t_div, rel=1e-8), (err.time, t_div)
     else:
-        lo, hi = blow_up_window(method, GROWTH, 0.01)
-        print(method, "blow-up window", lo, hi)
+        lo, hi = blow_up_window(solver, GROWTH, 0.01)
+        print(solver.name, "blow-up window", lo, hi)
         assert lo - 1e-9 <= err.time <= hi + 1e-9, (err.time, lo, hi)
     assert list(tmp_path.iterdir()) == []
 
@@ -416,11 +435,11 @@ def test_one_trace_and_compile_per_shape():
     rng = np.random.default_rng(3)
     loop_a, loop_b = loop_for(5, 1.0), loop_for(5, 2.5)
     s_a, s_b = start(loop_a, rng.normal(size=(5, 2))), start(loop_b, rng.normal(size=(5, 2)))
-    ra = simulate(loop_a, s_a, 1.0, 0.01, save_dt=0.1, method="euler")
+    ra = simulate(loop_a, s_a, 1.0, 0.01, save_dt=0.1, solver=Euler())
     first = traces[0]
     assert first > 0
     compiles = len(_COMPILES)
-    rb = simulate(loop_b, s_b, 1.0, 0.01, save_dt=0.1, method="euler")
+    rb = simulate(loop_b, s_b, 1.0, 0.01, save_dt=0.1, solver=Euler())
     assert traces[0] == first, "a new gain or initial state re-traced the run"
     assert len(_COMPILES) == compiles, "a new gain or initial state recompiled the run"
     assert np.abs(ra["position"] - rb["position"]).max() > 1e-2  # really a different run
@@ -433,7 +452,7 @@ def test_one_trace_and_compile_per_shape():
         > 0.1
     )
     loop_c = loop_for(6, 1.0)
-    simulate(loop_c, start(loop_c, rng.normal(size=(6, 2))), 1.0, 0.01, save_dt=0.1, method="euler")
+    simulate(loop_c, start(loop_c, rng.normal(size=(6, 2))), 1.0, 0.01, save_dt=0.1, solver=Euler())
     assert traces[0] > first, "a different N must trace again"
 
 
@@ -464,11 +483,11 @@ def test_step_jaxpr_does_not_grow_with_agents():
     for n in (5, 50):
         loop = linear_loop(n, noise=NOISE)
         s0 = start(loop, np.zeros((n, 2)))
-        for method in ("euler", "rk4"):
+        for solver in (Euler(), RK4()):
             jaxpr = jax.make_jaxpr(
-                lambda s, k, lp=loop, m=method: fixed_step(lp, m, 0.0, s, k, 0.01)
+                lambda s, k, lp=loop, m=solver: fixed_step(lp, m, 0.0, s, k, 0.01)
             )(s0, jax.random.PRNGKey(0))
-            sizes[n, method] = count_eqns(jaxpr.jaxpr)
+            sizes[n, solver.name] = count_eqns(jaxpr.jaxpr)
     print("fixed_step equations", sizes)
     assert sizes[5, "rk4"] == sizes[50, "rk4"]
     assert sizes[5, "euler"] == sizes[50, "euler"]
@@ -482,7 +501,7 @@ def test_run_jaxpr_scans_over_steps():
         s0 = start(loop, np.zeros((n, 2)))
         jaxpr = jax.make_jaxpr(
             lambda s, k, lp=loop, a=n_save, b=per_save: scan_module.scan_fixed(
-                lp, s, k, 0.0, 0.01, a, b, "rk4"
+                lp, s, k, 0.0, 0.01, a, b, RK4()
             )[0][0]  # the packed records (the layout beside them is static)
         )(s0, jax.random.PRNGKey(0))
         sizes[n, n_save, per_save] = count_eqns(jaxpr.jaxpr)
@@ -501,8 +520,8 @@ def own_noise_loop(n, c, sigma):
     return ClosedLoop(SingleIntegrator(n), sensor, ScaleOwn(n, c))
 
 
-@pytest.mark.parametrize("method", ["rk4", "euler"])
-def test_noise_held_within_a_step(method):
+@pytest.mark.parametrize("solver", [RK4(), Euler()], ids=["rk4", "euler"])
+def test_noise_held_within_a_step(solver):
     """u = y = p + n, n held over a step: RK4 gives p+ = p + (p + n)(h + h^2/2 + h^3/6 + h^4/24).
 
     The recorded control at t_k is p_k + n_k, so the recursion checks that the record and all
@@ -510,9 +529,9 @@ def test_noise_held_within_a_step(method):
     """
     dt = 0.01
     loop = own_noise_loop(50, 1.0, 0.3)
-    tr = simulate(loop, start(loop, np.ones((50, 2))), 1.0, dt, save_dt=dt, method=method, seed=7)
+    tr = simulate(loop, start(loop, np.ones((50, 2))), 1.0, dt, save_dt=dt, solver=solver, seed=7)
     p, u = tr["position"], tr["control"]
-    gain = dt + dt**2 / 2 + dt**3 / 6 + dt**4 / 24 if method == "rk4" else dt
+    gain = dt + dt**2 / 2 + dt**3 / 6 + dt**4 / 24 if isinstance(solver, RK4) else dt
     np.testing.assert_allclose(p[1:], p[:-1] + gain * u[:-1], rtol=0, atol=1e-14)
     noise = u - p
     assert noise.std() > 0.2  # the noise is there
@@ -570,7 +589,7 @@ def test_law_step_equals_euler_step():
     loop = ClosedLoop(SingleIntegrator(n), sensor, FilteredLaw(sensor))
     key = jax.random.PRNGKey(42)
     s0 = start(loop, P0)
-    tr = simulate(loop, s0, steps * dt, dt, method="euler", key=key)
+    tr = simulate(loop, s0, steps * dt, dt, solver=Euler(), key=key)
     x, z = s0
     for k in range(steps):
         t = k * dt
@@ -588,7 +607,7 @@ def test_fixed_step_applies_reset():
     sensor = Sensor(4, ring_edges(4))
     loop = ClosedLoop(SingleIntegrator(4), sensor, FilteredLaw(sensor))
     x, z = start(loop, P0 * 10)
-    _, z1 = fixed_step(loop, "rk4", 0.0, (x, z), jax.random.PRNGKey(0), 0.01)
+    _, z1 = fixed_step(loop, RK4(), 0.0, (x, z), jax.random.PRNGKey(0), 0.01)
     assert float(jnp.abs(z1["zf"]).max()) == 0.8
 
 
@@ -867,7 +886,7 @@ def test_save_is_atomic(double_run, tmp_path, monkeypatch, exc, existing):
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [
-        ({"method": "midpoint"}, "method"),
+        ({"solver": "midpoint"}, "solver"),
         ({"dt": 0.0}, "dt"),
         ({"dt": -0.1}, "dt"),
         ({"dt": float("nan")}, "dt"),
@@ -903,8 +922,8 @@ def test_adaptive_refuses_a_law_with_resets():
     sensor = Sensor(3, ring_edges(3))
     loop = ClosedLoop(SingleIntegrator(3), sensor, FilteredLaw(sensor))
     state0 = loop.initial_state({"position": jnp.ones((3, 2))})
-    with pytest.raises(FormationError, match="adaptive.*resets"):
-        simulate(loop, state0, 1.0, 0.1, method="adaptive")
+    with pytest.raises(FormationError, match="^method: .*jumps after each step.*adaptive solver"):
+        simulate(loop, state0, 1.0, 0.1, solver=Adaptive())
 
 
 def test_unicycle_result_labels_inputs_and_heading():

@@ -18,6 +18,7 @@ from formationkit.references import Reference
 from formationkit.scenarios.build import compose
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, check_locality, simulate
+from formationkit.sim.solvers import RK4, Euler
 from tests.reference import sliding_mode_ode as ref
 
 EDGES = [(2, 1), (3, 1), (3, 2), (4, 2), (4, 3), (5, 3), (5, 4)]
@@ -37,9 +38,9 @@ def build(spec, p0, reference=THESIS_REF, **params):
     return compose(sm.SlidingModeLaw, problem, sm.SlidingModeLaw.Params(**params))
 
 
-def run(spec, p0, t1, reference=THESIS_REF, dt=0.005, save_dt=0.025, method="euler", **params):
+def run(spec, p0, t1, reference=THESIS_REF, dt=0.005, save_dt=0.025, solver=Euler(), **params):
     loop, state0 = build(spec, p0, reference, **params)
-    return loop, state0, simulate(loop, state0, t1, dt, method=method, save_dt=save_dt).to_dataset()
+    return loop, state0, simulate(loop, state0, t1, dt, solver=solver, save_dt=save_dt).to_dataset()
 
 
 def chattering_bands(edges, v_leader, alpha, beta, dt):
@@ -188,12 +189,12 @@ def test_literal_thesis_sign_of_3_10_diverges_ours_converges():
     mine, s0 = build(spec, p0)
     lit = ClosedLoop(mine.plant, mine.sensor, literal_sgn)
     e_ours = (
-        simulate(mine, s0, 1.5, 0.005, method="euler", save_dt=0.5)
+        simulate(mine, s0, 1.5, 0.005, solver=Euler(), save_dt=0.5)
         .to_dataset()["sliding_error"]
         .values
     )
     e_lit = (
-        simulate(lit, s0, 1.5, 0.005, method="euler", save_dt=0.5)
+        simulate(lit, s0, 1.5, 0.005, solver=Euler(), save_dt=0.5)
         .to_dataset()["sliding_error"]
         .values
     )
@@ -214,7 +215,7 @@ def test_boundary_layer_agrees_with_solve_ivp_and_the_linear_steady_state():
         spec,
         p0,
         20.0,
-        method="rk4",
+        solver=RK4(),
         dt=0.001,
         save_dt=0.025,
         alpha=alpha,
@@ -283,7 +284,7 @@ def test_boundary_layer_on_a_random_henneberg_mpf_agrees_with_solve_ivp():
         FormationSpec(mpf.edges, shape),
         p0,
         4.0,
-        method="rk4",
+        solver=RK4(),
         dt=0.001,
         save_dt=0.05,
         boundary_layer=0.3,

@@ -18,6 +18,7 @@ from formationkit.estimation.least_squares import LeastSquares
 from formationkit.scenarios import load_scenario, resolve
 from formationkit.scenarios.build import build
 from formationkit.sim import check_locality, simulate
+from formationkit.sim.solvers import RK4, Adaptive
 
 
 def built(name: str, *overrides: str):
@@ -383,7 +384,7 @@ def test_range_noise_and_dropouts_are_drawn_as_stated():
 
 def test_a_run_with_dropouts_holds_the_last_range_and_still_converges():
     b, tr = run(
-        "fig5.4", "simulation.duration=40", "sensing.dropout.station_range=0.3", method="rk4"
+        "fig5.4", "simulation.duration=40", "sensing.dropout.station_range=0.3", solver=RK4()
     )
     received = tr["range_received"]
     assert 0.6 < received.mean() < 0.8  # about 30 % of the recorded samples were lost
@@ -414,9 +415,7 @@ def test_located_resets_agree_with_the_fixed_step():
     """rho_min = 0.5 makes P reset (5.16). The adaptive method locates each reset as an event
     and jumps; RK4 (information form) resets at step ends. Both keep lambda_min(P) >= rho_min."""
     b = built("fig5.4", "law.rho_min=0.5", "law.form=covariance", "simulation.duration=10")
-    ad = simulate(
-        b.loop, b.state0, 10.0, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-9, atol=1e-11
-    )
+    ad = simulate(b.loop, b.state0, 10.0, 1e-4, save_dt=0.1, solver=Adaptive(rtol=1e-9, atol=1e-11))
     resets = ad["resets"][-1, 0]
     assert resets > 0
     # every located jump is a reset or a switch of the bound's mode (5.15), which switched

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formationkit.sim import simulate
+from formationkit.sim import Adaptive, simulate
 from tests.test_station_keeping import built
 
 T = 50.0
@@ -23,9 +23,7 @@ T = 50.0
 @pytest.fixture(scope="module")
 def reference():
     b = built("fig5.4", "law.form=covariance", f"simulation.duration={T}")
-    return simulate(
-        b.loop, b.state0, T, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-10, atol=1e-12
-    )
+    return simulate(b.loop, b.state0, T, 1e-4, save_dt=0.1, solver=Adaptive(rtol=1e-10, atol=1e-12))
 
 
 @pytest.mark.slow
@@ -79,10 +77,10 @@ def test_the_shipped_3d_setting_is_the_located_solution():
     b = built("ch5-3d", f"simulation.duration={T}")
     kwargs = {**b.run_kwargs, "t1": T}
     kwargs.pop("seed")
-    assert kwargs["method"] == "adaptive" and kwargs["rtol"] == 1e-8
+    assert kwargs["solver"] == Adaptive(rtol=1e-8, atol=1e-10)
     shipped = simulate(b.loop, b.state0, **kwargs)
     tight = simulate(
-        b.loop, b.state0, T, 1e-4, save_dt=0.1, method="adaptive", rtol=1e-10, atol=1e-12
+        b.loop, b.state0, T, 1e-4, save_dt=0.1, solver=Adaptive(rtol=1e-10, atol=1e-12)
     )
     assert tight.attrs["located_jumps"] > 1000  # the sliding of the bound (5.15)
     for name in ("position", "tracking_error", "p_hat_A", "e_hat", "p_hat_N"):

@@ -21,6 +21,7 @@ from formationkit.registry import (  # noqa: E402
     register_law,
     register_measurement,
     register_plant,
+    register_solver,
 )
 
 __version__ = "0.1.0"
@@ -35,4 +36,5 @@ __all__ = [
     "register_law",
     "register_measurement",
     "register_plant",
+    "register_solver",
 ]

@@ -1,15 +1,16 @@
-"""Registries of laws, plants and measurement kinds: how a name in a file becomes a part.
+"""Registries of laws, plants, measurement kinds and solvers: how a name in a file becomes a part.
 
 A scenario or sweep file only *names* registered parts (``[law] name``, ``[plant]
-model``, the kinds a law measures): reading a file never imports or runs code. Parts are
-registered
+model``, the kinds a law measures, ``[simulation] method``): reading a file never imports
+or runs code. Parts are registered
 
-* in Python, with :func:`register_law`, :func:`register_plant` and
-  :func:`register_measurement` (each usable as a class decorator);
+* in Python, with :func:`register_law`, :func:`register_plant`,
+  :func:`register_measurement` and :func:`register_solver` (each usable as a class
+  decorator);
 * by an installed package, through the entry-point groups ``formationkit.laws``,
-  ``formationkit.plants`` and ``formationkit.measurements`` (each entry point names a
-  class, ``"package.module:ClassName"``; it is imported when its name is first looked
-  up). formationkit registers its own
+  ``formationkit.plants``, ``formationkit.measurements`` and ``formationkit.solvers``
+  (each entry point names a class, ``"package.module:ClassName"``; it is imported when
+  its name is first looked up). formationkit registers its own
   parts this way (its ``pyproject.toml``), so a built-in part travels exactly the path
   a user's does;
 * from a file, with :func:`load_plugin` (``--plugin FILE.py`` on every command): the
@@ -157,6 +158,7 @@ PLANTS = Registry("plant", "formationkit.plants", "formationkit.dynamics.plant:P
 MEASUREMENTS = Registry(
     "measurement", "formationkit.measurements", "formationkit.measurements:Measurement"
 )
+SOLVERS = Registry("solver", "formationkit.solvers", "formationkit.sim.solvers:Solver")
 
 
 def register_law(cls: type) -> type:
@@ -167,6 +169,15 @@ def register_law(cls: type) -> type:
 def register_plant(cls: type) -> type:
     """Register a final :class:`formationkit.dynamics.Plant` subclass under its ``name``."""
     return PLANTS.register(cls)
+
+
+def register_solver(cls: type) -> type:
+    """Register a final :class:`formationkit.sim.solvers.Solver` subclass under its ``name``.
+
+    A scenario's ``simulation.method`` names it; :meth:`~formationkit.sim.solvers.Solver.
+    from_simulation` makes it from the ``[simulation]`` table.
+    """
+    return SOLVERS.register(cls)
 
 
 def register_measurement(cls: type) -> type:

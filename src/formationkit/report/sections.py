@@ -102,12 +102,16 @@ def write_section(folder: str | Path, section: Section) -> Path:
 
 def scenario_section(scenario, claims: list[Claim], seconds: float | None) -> Section:
     """The section of a validated built-in scenario: its metadata, gains and integrator."""
+    from formationkit.registry import SOLVERS
+
     sim = scenario.simulation
-    integrator = {"method": sim.method, "duration [s]": f"{sim.duration:g}"}
-    if sim.method == "adaptive":
-        integrator |= {"rtol": f"{sim.rtol:g}", "atol": f"{sim.atol:g}"}
-    else:
-        integrator["dt [s]"] = f"{sim.dt:g}"
+    solver = SOLVERS.get(sim.method).from_simulation(sim)
+    integrator = {"method": solver.name, "duration [s]": f"{sim.duration:g}"}
+    for setting in dataclasses.fields(solver):  # the solver's own settings (rtol, ...)
+        value = getattr(solver, setting.name)
+        plain = isinstance(value, int | float | str | list | tuple)
+        integrator[setting.name] = _text(value) if plain else type(value).__name__.lower()
+    integrator["dt [s]" if solver.batches else "first step [s]"] = f"{sim.dt:g}"
     if sim.save_dt is not None:
         integrator["save_dt [s]"] = f"{sim.save_dt:g}"
     integrator["seed"] = str(scenario.seed)

@@ -143,18 +143,10 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
         ) from None
     except FormationError as err:
         raise _as_scenario_error(err, source, "law") from None
-    _check_method(sc, loop, law_cls, params, source)
+    solver = _solver(sc, loop, source)
     _check_figures(sc, loop, source)
     sim = sc.simulation
-    run_kwargs = dict(
-        t1=sim.duration,
-        dt=sim.dt,
-        method=sim.method,
-        save_dt=sim.save_dt,
-        seed=sc.seed,
-        rtol=sim.rtol,
-        atol=sim.atol,
-    )
+    run_kwargs = dict(t1=sim.duration, dt=sim.dt, solver=solver, save_dt=sim.save_dt, seed=sc.seed)
     return Built(loop, state0, run_kwargs)
 
 
@@ -293,23 +285,17 @@ def _with_prefix(err: FormationError, table: str, source: str) -> ScenarioError:
     return ScenarioError(str(err), source=source, field=table)
 
 
-def _check_method(sc: Scenario, loop, law_cls, params, source: str) -> None:
-    if sc.simulation.method != "adaptive":
-        return
-    if loop.sensor.noisy:
-        raise ScenarioError(
-            "the adaptive solver needs a noise-free sensor: use 'rk4' with noise",
-            source=source,
-            field="simulation.method",
-        )
-    if loop.law.has_reset and not loop.law.locates_resets:
-        hint = " or set law.resetting = 'none'" if "resetting" in type(params).model_fields else ""
-        raise ScenarioError(
-            f"law {law_cls.name!r} jumps after each step, which the adaptive solver "
-            f"cannot apply: use 'rk4'{hint}",
-            source=source,
-            field="simulation.method",
-        )
+def _solver(sc: Scenario, loop, source: str):
+    """The registered solver ``simulation.method`` names, made from ``[simulation]``; checked
+    against the loop (a noisy sensor, resets it cannot locate) naming ``simulation.method``."""
+    from formationkit.registry import SOLVERS
+
+    try:
+        solver = SOLVERS.get(sc.simulation.method).from_simulation(sc.simulation)
+        solver.check(loop)
+    except FormationError as err:
+        raise ScenarioError(err.detail, source=source, field="simulation.method") from None
+    return solver
 
 
 def _check_figures(sc: Scenario, loop, source: str) -> None:

@@ -127,7 +127,8 @@ class Simulation(_Strict):
     duration: Positive
     dt: Positive
     save_dt: Positive | None = None
-    method: Literal["euler", "rk4", "adaptive"] = "rk4"
+    method: Annotated[str, Field(min_length=1)] = "rk4"
+    """The name of a registered solver (formationkit's: ``euler``, ``rk4``, ``adaptive``)."""
     rtol: Positive = 1e-8
     atol: Positive = 1e-10
 

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from formationkit.errors import FormationError, SimulationError
+from formationkit.errors import SimulationError
 from formationkit.sim.scan import first_bad, leaf_names
 
 MAX_JUMPS = 100_000
@@ -43,22 +43,16 @@ def _largest(state):
 
 
 def run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
-    """Records at ``n_save + 1`` even times, and the number of jumps located (0 without)."""
-    if loop.law.has_reset and not loop.law.locates_resets:
-        raise FormationError(
-            "method: 'adaptive' cannot apply the law's resets after each step; use 'rk4' "
-            "(an adaptive law runs without them with law.resetting = 'none')"
-        )
-    if loop.sensor.noisy:
-        raise FormationError("method: 'adaptive' needs a noise-free sensor; use 'rk4' with noise")
-    solvers = {"tsit5": diffrax.Tsit5, "kvaerno5": diffrax.Kvaerno5}
-    if solver not in solvers:
-        raise FormationError(f"solver: must be one of {tuple(solvers)}, got {solver!r}")
+    """Records at ``n_save + 1`` even times, and the number of jumps located (0 without).
+
+    ``solver`` is a diffrax adaptive solver; the loop is one that
+    :meth:`formationkit.sim.solvers.Adaptive.check` accepts.
+    """
     ts = jnp.linspace(t0, t1, n_save + 1)
     # A step size collapsing below dtmin ends the solve (instead of grinding to max_steps).
     dtmin = 1e-12 * (t1 - t0)
     recs, ok, event, message, t_end, bad, biggest, jumps = _adaptive_core(
-        loop, state0, key, ts, dt0, rtol, atol, dtmin, solvers[solver]()
+        loop, state0, key, ts, dt0, rtol, atol, dtmin, solver
     )
     jumps = int(jumps)
     if jumps < 0:
@@ -78,7 +72,8 @@ def run_adaptive(loop, state0, key, t0, t1, dt0, n_save, rtol, atol, solver):
     if kind == 2 and not float(biggest) > _DIVERGED / 2:
         raise SimulationError(
             f"adaptive solver stopped at t = {t_end:.6g} with a bounded state ({why}); "
-            "the loop may be stiff or discontinuous: try solver='kvaerno5' or method='rk4'",
+            "the loop may be stiff or discontinuous: try "
+            "Adaptive(solver=diffrax.Kvaerno5()) or RK4()",
             time=t_end,
         )
     what = ("it is not finite", "its rate is not finite", f"|value| = {float(biggest):.3g}")[kind]

@@ -55,18 +55,17 @@ import numpy as np
 
 from formationkit.errors import FormationError
 from formationkit.sim import scan
+from formationkit.sim.solvers import RK4, FixedStep, as_solver
 from formationkit.sim.system import ClosedLoop
-
-METHODS = ("euler", "rk4")
 
 
 @eqx.filter_jit
 def _scan_records(
-    loop, state0, key, t0, dt, n_save: int, steps_per_save: int, method: str, checkpoint, draws
+    loop, state0, key, t0, dt, n_save: int, steps_per_save: int, solver, checkpoint, draws
 ):
     """The packed rows ``(n_save + 1, P)`` and layout of the engine's scan (``scan_fixed``)."""
     packed, _, _ = scan.scan_fixed(
-        loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint, draws
+        loop, state0, key, t0, dt, n_save, steps_per_save, solver, checkpoint, draws
     )
     return packed
 
@@ -89,7 +88,7 @@ def simulate_records(
     t1: float,
     dt: float,
     *,
-    method: str = "rk4",
+    solver: FixedStep = RK4(),
     save_dt: float | None = None,
     key=None,
     seed: int = 0,
@@ -98,8 +97,8 @@ def simulate_records(
 ) -> dict[str, jax.Array]:
     """The records of a fixed-step run of ``loop`` as JAX arrays, traceable by jit, vmap and grad.
 
-    The same run as :func:`formationkit.sim.simulate` with ``method="euler"`` or
-    ``"rk4"``: steps of ``dt`` with the measurement noise drawn once per step from
+    The same run as :func:`formationkit.sim.simulate` with ``solver=RK4()`` or
+    ``Euler()``: steps of ``dt`` with the measurement noise drawn once per step from
     ``key`` (step k's sample depends on the key and k alone) and held through the
     stages, the law's ``reset`` after each step, a record every ``save_dt``. For
     the regulation law the records hold ``zeta`` of (3.12)-(3.17) whose closed
@@ -115,8 +114,8 @@ def simulate_records(
         Initial state ``(x0, z0)``, e.g. :meth:`ClosedLoop.initial_state`; may be traced.
     t1, dt:
         End time and step, concrete numbers (they fix the number of steps).
-    method:
-        ``"euler"`` or ``"rk4"``.
+    solver:
+        A fixed-step solver, ``RK4()`` (default) or ``Euler()``.
     save_dt:
         Recording interval, a whole multiple of ``dt`` (default ``dt``).
     key, seed:
@@ -140,16 +139,15 @@ def simulate_records(
     Raises
     ------
     FormationError
-        Eagerly, naming the field: an unknown ``method``, a time grid that is not
-        whole (:func:`formationkit.sim.scan.time_grid`), a traced ``t1`` or ``dt``.
+        Eagerly, naming the field: a ``solver`` that is not a fixed-step solver, a time
+        grid that is not whole (:func:`formationkit.sim.scan.time_grid`), a traced ``t1`` or ``dt``.
 
     Notes
     -----
     Nothing is raised on a blow-up inside a trace: non-finite states propagate into
     the records, the cost and its gradient. Test the records with :func:`is_finite`.
     """
-    if method not in METHODS:
-        raise FormationError(f"method: must be one of {METHODS} (fixed steps), got {method!r}")
+    solver = as_solver(solver, batches=True)
     if not isinstance(checkpoint, bool):
         raise FormationError(f"checkpoint: must be True or False, got {checkpoint!r}")
     t0, t1, dt = _concrete("t0", t0), _concrete("t1", t1), _concrete("dt", dt)
@@ -160,7 +158,7 @@ def simulate_records(
         key = jax.random.PRNGKey(int(seed))
     draws = scan.noise_draws(loop, n_save, steps_per_save, whole_run=True)
     rows, layout = _scan_records(
-        loop, state0, key, t0, dt, n_save, steps_per_save, method, checkpoint, draws
+        loop, state0, key, t0, dt, n_save, steps_per_save, solver, checkpoint, draws
     )
     records = scan.unpack_rows(rows, layout)
     records["time"] = jnp.asarray(t0 + dt * steps_per_save * np.arange(n_save + 1))

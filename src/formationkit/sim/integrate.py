@@ -1,5 +1,5 @@
-"""Integration of a closed loop: fixed-step Euler/RK4 (:mod:`formationkit.sim.scan`) or diffrax
-(:mod:`formationkit.sim.adaptive`), single runs and vmapped batches.
+"""Integration of a closed loop by a solver object (:mod:`formationkit.sim.solvers`): single
+runs and vmapped batches.
 
 A run whose state stops being finite raises
 :class:`~formationkit.errors.SimulationError` naming the time, the variable and
@@ -13,24 +13,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from formationkit.errors import FormationError, SimulationError
-from formationkit.sim.adaptive import run_adaptive
-from formationkit.sim.scan import (
-    blow_up,
-    fixed_step,
-    leaf_names,
-    noise_draws,
-    run_fixed,
-    scan_fixed,
-    time_grid,
-    unpack,
-)
+from formationkit.errors import SimulationError
+from formationkit.sim.scan import blow_up, leaf_names, noise_draws, scan_fixed, time_grid, unpack
+from formationkit.sim.solvers import RK4, Solver, as_solver
 from formationkit.sim.system import ClosedLoop
 from formationkit.sim.trajectory import Trajectory
 
-METHODS = ("euler", "rk4", "adaptive")
-
-__all__ = ["METHODS", "fixed_step", "simulate", "simulate_batch", "time_grid"]
+__all__ = ["simulate", "simulate_batch"]
 
 
 def simulate(
@@ -39,24 +28,22 @@ def simulate(
     t1: float,
     dt: float,
     *,
-    method: str = "rk4",
+    solver: Solver = RK4(),
     save_dt: float | None = None,
     key=None,
     seed: int = 0,
     t0: float = 0.0,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
-    solver: str = "tsit5",
     attrs: dict | None = None,
 ) -> Trajectory:
     """Simulate ``loop`` from ``state0 = (x0, z0)`` over ``[t0, t1]``.
 
     Parameters
     ----------
-    method:
-        ``"euler"``, ``"rk4"`` (fixed step ``dt``) or ``"adaptive"`` (diffrax with
-        ``solver`` ``"tsit5"`` or the implicit ``"kvaerno5"``, tolerances ``rtol``,
-        ``atol``, initial step ``dt``; noise-free loops and laws without resets only).
+    solver:
+        A :class:`~formationkit.sim.solvers.Solver`: ``RK4()`` (default) or ``Euler()``,
+        fixed steps of ``dt``; or ``Adaptive(rtol=..., atol=..., solver=diffrax.Tsit5())``,
+        error-controlled with first step ``dt`` (noise-free loops, laws whose jumps it
+        can locate).
     save_dt:
         Recording interval, a whole multiple of ``dt`` (default ``dt``).
     key, seed:
@@ -66,41 +53,21 @@ def simulate(
 
     Raises
     ------
+    FormationError
+        Naming the field: a ``solver`` that is not a solver object or cannot run this
+        loop, a time grid that is not whole.
     SimulationError
         If the state becomes non-finite; the message names time, variable and agent.
     """
-    if method not in METHODS:
-        raise FormationError(f"method: must be one of {METHODS}, got {method!r}")
+    solver = as_solver(solver)
     n_save, steps_per_save = time_grid(float(t0), float(t1), float(dt), save_dt)
+    solver.check(loop)
     if key is None and loop.sensor.noisy:  # a noise-free run needs no key
         key = jax.random.PRNGKey(int(seed))
-    names = leaf_names(state0)
-    if method == "adaptive":
-        recs, jumps = run_adaptive(
-            loop, state0, key, float(t0), float(t1), float(dt), n_save, rtol, atol, solver
-        )
-        times = float(t0) + (float(t1) - float(t0)) * np.arange(n_save + 1) / n_save
-    else:
-        draws = noise_draws(loop, n_save, steps_per_save, whole_run=True)
-        packed, _, bad_save = run_fixed(
-            loop, state0, key, float(t0), float(dt), n_save, steps_per_save, method, False, draws
-        )
-        if int(bad_save) >= 0:
-            time, name, agent = blow_up(
-                loop, state0, key, t0, dt, int(bad_save), steps_per_save, method, names
-            )
-            raise SimulationError(
-                f"simulation blew up at t = {time:.6g}: {name} of agent {agent} is not finite "
-                "(try a smaller dt or smaller gains)",
-                time=time,
-                variable=name,
-            )
-        recs = unpack(packed)
-        times = float(t0) + float(dt) * steps_per_save * np.arange(n_save + 1)
-    meta = {"integrator": method, "dt": float(dt), "seed": int(seed)}
-    if method == "adaptive":
-        meta.update(rtol=rtol, atol=atol, solver=solver, located_jumps=jumps)
-    meta.update(attrs or {})
+    times, recs, meta = solver.run(
+        loop, state0, key, float(t0), float(t1), float(dt), n_save, steps_per_save
+    )
+    meta = {**meta, "dt": float(dt), "seed": int(seed), **(attrs or {})}
     return Trajectory.from_records(loop, times, recs, meta)
 
 
@@ -111,12 +78,14 @@ def simulate_batch(
     dt: float,
     *,
     keys=None,
-    method: str = "rk4",
+    solver: Solver = RK4(),
     save_dt: float | None = None,
     t0: float = 0.0,
     loop_axes=None,
 ):
     """Many fixed-step runs at once by ``jax.vmap``: over initial states, keys and optionally gains.
+
+    ``solver`` is a fixed-step solver (``RK4()`` or ``Euler()``).
 
     ``states0`` is a state pytree with a leading run axis of size B; ``keys``
     is ``(B, 2)`` (default ``PRNGKey(0..B-1)``). ``loop_axes`` is an
@@ -129,14 +98,13 @@ def simulate_batch(
         Record name -> array ``(B, T, ...)``, plus ``"time"``; non-finite runs
         raise :class:`SimulationError` naming the first bad run.
     """
-    if method not in ("euler", "rk4"):
-        raise FormationError(f"method: batches use 'euler' or 'rk4', got {method!r}")
+    solver = as_solver(solver, batches=True)
     n_save, steps_per_save = time_grid(float(t0), float(t1), float(dt), save_dt)
     batch = jax.tree_util.tree_leaves(states0)[0].shape[0]
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(batch)) if keys is None else keys
 
     packed, _, bad_save = run_batch(
-        loop, states0, keys, float(t0), float(dt), n_save, steps_per_save, method, loop_axes
+        loop, states0, keys, float(t0), float(dt), n_save, steps_per_save, solver, loop_axes
     )
     bad_save = np.asarray(bad_save)
     if np.any(bad_save >= 0):
@@ -145,7 +113,7 @@ def simulate_batch(
         one_loop = _select_run(loop, loop_axes, run)
         names = leaf_names(jax.tree_util.tree_map(lambda a: a[0], states0))
         t_bad, name, agent = blow_up(
-            one_loop, one, keys[run], t0, dt, int(bad_save[run]), steps_per_save, method, names
+            one_loop, one, keys[run], t0, dt, int(bad_save[run]), steps_per_save, solver, names
         )
         raise SimulationError(
             f"run {run} blew up at t = {t_bad:.6g}: {name} of agent {agent} is not finite",
@@ -158,12 +126,12 @@ def simulate_batch(
 
 
 @eqx.filter_jit
-def run_batch(loop, states0, keys, t0, dt, n_save: int, steps_per_save: int, method, loop_axes):
+def run_batch(loop, states0, keys, t0, dt, n_save: int, steps_per_save: int, solver, loop_axes):
     """:func:`scan_fixed` vmapped over runs, compiled once per shape and ``loop_axes``."""
 
     def one(lp, s0, k):
         draws = noise_draws(lp, n_save, steps_per_save, whole_run=False)
-        return scan_fixed(lp, s0, k, t0, dt, n_save, steps_per_save, method, False, draws)
+        return scan_fixed(lp, s0, k, t0, dt, n_save, steps_per_save, solver, False, draws)
 
     return eqx.filter_vmap(one, in_axes=(loop_axes, 0, 0))(loop, states0, keys)
 

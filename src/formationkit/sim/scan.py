@@ -1,4 +1,4 @@
-"""The fixed-step engine: Euler/RK4 steps of a closed loop under nested ``lax.scan``.
+"""The fixed-step engine: steps of a fixed-step solver (Euler, RK4) under nested ``lax.scan``.
 
 Fixed steps draw the measurement noise once per step (step k's sample is a
 function of the run's key and k alone, :meth:`ClosedLoop.noise_of_steps`, drawn
@@ -20,32 +20,18 @@ from formationkit.errors import FormationError
 from formationkit.sim.system import ClosedLoop
 
 
-def _axpy(a, x, y):
-    """``y + a * x`` leaf by leaf."""
-    return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
-
-
-def fixed_step(loop: ClosedLoop, method: str, t, state, key, dt):
-    """One Euler or classical RK4 step of ``loop`` from ``(t, state)``, then the law's reset.
+def fixed_step(loop: ClosedLoop, solver, t, state, key, dt):
+    """One step of a fixed-step ``solver`` (:class:`formationkit.sim.solvers.FixedStep`) of
+    ``loop`` from ``(t, state)``, then the law's reset.
 
     The measurement noise is drawn once from ``key`` and held through the stages.
     """
-    return _step_with(loop, method, t, state, loop.draw_noise(key), dt)
+    return _step_with(loop, solver, t, state, loop.draw_noise(key), dt)
 
 
-def _step_with(loop: ClosedLoop, method: str, t, state, noise: dict, dt):
+def _step_with(loop: ClosedLoop, solver, t, state, noise: dict, dt):
     """:func:`fixed_step` under a given noise sample of :meth:`ClosedLoop.draw_noise`."""
-    k1 = loop.rate_with(t, state, noise)
-    if method == "euler":
-        new = _axpy(dt, k1, state)
-    else:
-        k2 = loop.rate_with(t + dt / 2, _axpy(dt / 2, k1, state), noise)
-        k3 = loop.rate_with(t + dt / 2, _axpy(dt / 2, k2, state), noise)
-        k4 = loop.rate_with(t + dt, _axpy(dt, k3, state), noise)
-        incr = jax.tree_util.tree_map(
-            lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, k1, k2, k3, k4
-        )
-        new = _axpy(dt, incr, state)
+    new = solver.step(lambda t_stage, s: loop.rate_with(t_stage, s, noise), t, state, dt)
     return loop.reset_with(t + dt, new, noise)
 
 
@@ -130,7 +116,7 @@ def scan_fixed(
     dt,
     n_save: int,
     steps_per_save: int,
-    method: str,
+    solver,
     checkpoint: bool = False,
     draws: tuple[str, int] = ("step", 1),
 ):
@@ -159,7 +145,7 @@ def scan_fixed(
             noise = loop.scale_noise(z)
         else:
             k, noise = xs, _step_noise(loop, key, xs)
-        return _step_with(loop, method, t0 + k * dt, state, noise, dt), None
+        return _step_with(loop, solver, t0 + k * dt, state, noise, dt), None
 
     def one_save(carry, s):
         state, bad_save, block = carry
@@ -232,7 +218,7 @@ run_fixed = eqx.filter_jit(scan_fixed)
 
 
 @eqx.filter_jit
-def _locate_blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save: int, method: str):
+def _locate_blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save: int, solver):
     """Replay a run up to record interval ``bad_save``, then check its steps one by one.
 
     The run checks finiteness at record times only; this names the first
@@ -242,7 +228,7 @@ def _locate_blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save: int, me
     """
 
     def advance(k, state):
-        return _step_with(loop, method, t0 + k * dt, state, _step_noise(loop, key, k), dt)
+        return _step_with(loop, solver, t0 + k * dt, state, _step_noise(loop, key, k), dt)
 
     k0 = bad_save * steps_per_save
     start = jax.lax.fori_loop(0, k0, advance, state0)
@@ -287,12 +273,12 @@ def time_grid(t0: float, t1: float, dt: float, save_dt: float | None) -> tuple[i
     return n_save, steps_per_save
 
 
-def blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save, method, names):
+def blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save, solver, names):
     """(time, variable, 1-based agent) of the first non-finite step in interval ``bad_save``."""
     leaf, agent, step = (
         int(v)
         for v in _locate_blow_up(
-            loop, state0, key, float(t0), float(dt), bad_save, steps_per_save, method
+            loop, state0, key, float(t0), float(dt), bad_save, steps_per_save, solver
         )
     )
     if leaf < 0:  # not reproduced step by step: name the end of the interval

@@ -139,7 +139,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     from formationkit.sim.scan import blow_up, leaf_names, time_grid
 
     kw = task.run_kwargs
-    t0, dt, method = 0.0, float(kw["dt"]), kw["method"]
+    t0, dt, solver = 0.0, float(kw["dt"]), kw["solver"]
     n_save, steps_per_save = time_grid(t0, float(kw["t1"]), dt, kw["save_dt"])
     if task.batched_loop:
         loop = _stack([task.loops[k] for k in task.loop_of])
@@ -152,7 +152,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         states0 = _stack([task.states0[k] for k in task.loop_of])
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(task.seeds))
     packed, _, bad_save = run_batch(
-        loop, states0, keys, t0, dt, n_save, steps_per_save, method, loop_axes
+        loop, states0, keys, t0, dt, n_save, steps_per_save, solver, loop_axes
     )
     rows, layout = packed
     times = t0 + dt * steps_per_save * np.arange(n_save + 1)
@@ -182,7 +182,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
             one_state = jax.tree_util.tree_map(lambda a, r=r: a[r], states0)
             time, name, agent = blow_up(
                 one_loop, one_state, keys[r], t0, dt, int(bad_save[r]), steps_per_save,
-                method, names,
+                solver, names,
             )  # fmt: skip
             failures["fail_time"][r] = time
             failures["fail_variable"][r] = name

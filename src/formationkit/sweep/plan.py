@@ -247,10 +247,10 @@ def make_plan(sweep: SweepFile, source: str, folder: Path | None = None) -> Plan
             except ScenarioError as err:
                 values = ", ".join(f"{k}={json.dumps(_plain(point[k]))}" for k in loop_keys)
                 raise ScenarioError(f"values {values}: {err}", source=source) from None
-            if built.run_kwargs["method"] not in ("euler", "rk4"):
+            if not built.run_kwargs["solver"].batches:
                 raise ScenarioError(
                     "sweeps run fixed steps in batches: use 'rk4' or 'euler', got "
-                    f"{built.run_kwargs['method']!r}",
+                    f"{built.run_kwargs['solver'].name!r}",
                     source=source,
                     field="simulation.method",
                 )
@@ -321,7 +321,7 @@ def _signature(built) -> tuple:
     state_leaves, state_def = jax.tree_util.tree_flatten(built.state0)
     shapes = tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves)
     state_shapes = tuple(np.shape(x) for x in state_leaves)
-    grid = tuple(built.run_kwargs[k] for k in ("t1", "dt", "save_dt", "method"))
+    grid = tuple(built.run_kwargs[k] for k in ("t1", "dt", "save_dt", "solver"))
     return (treedef, shapes, state_def, state_shapes, grid)
 
 

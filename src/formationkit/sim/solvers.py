@@ -1,0 +1,216 @@
+"""How a closed loop is integrated: solver objects, as diffrax's are.
+
+:func:`formationkit.sim.simulate` takes one: ``simulate(loop, state0, 20.0, 0.01,
+solver=RK4())``, ``solver=Euler()`` or ``solver=Adaptive(rtol=1e-9)``. A scenario file
+names one by its ``name`` (``[simulation] method = "rk4"``); the name is looked up in
+:data:`formationkit.registry.SOLVERS`, where formationkit's own solvers are registered
+through their entry points as a user's would be.
+
+* :class:`FixedStep` solvers step ``dt`` at a time under ``lax.scan``
+  (:mod:`formationkit.sim.scan`): the measurement noise is drawn once a step and held
+  through the stages, the law's ``reset`` is applied after every step. They run single
+  runs, vmapped batches (:func:`formationkit.sim.simulate_batch`) and differentiable
+  traces (:func:`formationkit.sim.simulate_records`).
+* :class:`Adaptive` solves with diffrax under error control
+  (:mod:`formationkit.sim.adaptive`), locating the law's jumps as events; noise-free loops
+  only.
+"""
+
+import abc
+from typing import Any, ClassVar
+
+import diffrax
+import equinox as eqx
+import jax
+import numpy as np
+from equinox import AbstractClassVar
+
+from formationkit.errors import FormationError, SimulationError
+from formationkit.sim.adaptive import run_adaptive
+from formationkit.sim.scan import blow_up, leaf_names, noise_draws, run_fixed, unpack
+
+__all__ = ["RK4", "Adaptive", "Euler", "FixedStep", "Solver", "as_solver"]
+
+
+def _axpy(a, x, y):
+    """``y + a * x`` leaf by leaf."""
+    return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
+
+
+class Solver(eqx.Module):
+    """How :func:`formationkit.sim.simulate` integrates a loop (abstract).
+
+    A solver declares its ``name`` (what a scenario's ``simulation.method`` says) and
+    gives :meth:`from_simulation` (itself from a scenario's ``[simulation]`` table),
+    :meth:`check` (refusing a loop it cannot run) and :meth:`run`.
+    """
+
+    name: AbstractClassVar[str]
+    """The name a scenario file gives in ``simulation.method``."""
+    batches: AbstractClassVar[bool]
+    """True if the solver steps a fixed grid that batches (``simulate_batch``, sweeps) and
+    traces (``simulate_records``) can vmap and differentiate: a :class:`FixedStep`."""
+
+    @classmethod
+    @abc.abstractmethod
+    def from_simulation(cls, simulation) -> "Solver":
+        """The solver a scenario's validated ``[simulation]`` table asks for."""
+
+    @abc.abstractmethod
+    def check(self, loop) -> None:
+        """Raise FormationError (field ``method``) if this solver cannot run ``loop``."""
+
+    @abc.abstractmethod
+    def run(self, loop, state0, key, t0: float, t1: float, dt: float, n_save: int, steps: int):
+        """``(times, records, attrs)`` of a run recorded at ``n_save + 1`` even times.
+
+        ``steps`` is the number of ``dt`` steps between records; ``attrs`` describe the
+        integration for the result (``integrator`` is the solver's name).
+        """
+
+
+class FixedStep(Solver):
+    """A solver of fixed steps ``dt`` (abstract): gives :meth:`step`."""
+
+    batches: ClassVar[bool] = True
+
+    @abc.abstractmethod
+    def step(self, rate, t, state, dt):
+        """The state one step of ``dt`` after ``(t, state)`` of ``state' = rate(t, state)``."""
+
+    @classmethod
+    def from_simulation(cls, simulation) -> "FixedStep":
+        """A fixed-step solver has no settings: the step is ``simulation.dt``."""
+        return cls()
+
+    def check(self, loop) -> None:
+        """Any loop runs under fixed steps (noise and resets after each step included)."""
+
+    def run(self, loop, state0, key, t0: float, t1: float, dt: float, n_save: int, steps: int):
+        """The fixed-step scan; a run that blew up raises SimulationError naming the step."""
+        draws = noise_draws(loop, n_save, steps, whole_run=True)
+        packed, _, bad_save = run_fixed(
+            loop, state0, key, t0, dt, n_save, steps, self, False, draws
+        )
+        if int(bad_save) >= 0:
+            names = leaf_names(state0)
+            time, name, agent = blow_up(
+                loop, state0, key, t0, dt, int(bad_save), steps, self, names
+            )
+            raise SimulationError(
+                f"simulation blew up at t = {time:.6g}: {name} of agent {agent} is not finite "
+                "(try a smaller dt or smaller gains)",
+                time=time,
+                variable=name,
+            )
+        times = t0 + dt * steps * np.arange(n_save + 1)
+        return times, unpack(packed), {"integrator": self.name}
+
+
+class Euler(FixedStep):
+    """The explicit Euler step x + dt f(t, x)."""
+
+    name: ClassVar[str] = "euler"
+
+    def step(self, rate, t, state, dt):
+        """``state + dt * rate(t, state)``."""
+        return _axpy(dt, rate(t, state), state)
+
+
+class RK4(FixedStep):
+    """The classical fourth-order Runge-Kutta step."""
+
+    name: ClassVar[str] = "rk4"
+
+    def step(self, rate, t, state, dt):
+        """The classical RK4 combination ``(k1 + 2 k2 + 2 k3 + k4) / 6`` of four stages."""
+        k1 = rate(t, state)
+        k2 = rate(t + dt / 2, _axpy(dt / 2, k1, state))
+        k3 = rate(t + dt / 2, _axpy(dt / 2, k2, state))
+        k4 = rate(t + dt, _axpy(dt, k3, state))
+        incr = jax.tree_util.tree_map(
+            lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, k1, k2, k3, k4
+        )
+        return _axpy(dt, incr, state)
+
+
+class Adaptive(Solver):
+    """diffrax under a PID step-size controller; the law's jumps located as events.
+
+    Parameters
+    ----------
+    rtol, atol:
+        The controller's tolerances (positive).
+    solver:
+        A diffrax adaptive solver (default ``diffrax.Tsit5()``; ``diffrax.Kvaerno5()`` for
+        a stiff loop). The run's first step is the ``dt`` given to ``simulate``.
+    """
+
+    name: ClassVar[str] = "adaptive"
+    batches: ClassVar[bool] = False
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    solver: Any = eqx.field(default_factory=diffrax.Tsit5)
+
+    def __check_init__(self):
+        for field in ("rtol", "atol"):
+            value = getattr(self, field)
+            if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
+                raise FormationError(f"must be a finite number > 0, got {value!r}", field=field)
+        if not isinstance(self.solver, diffrax.AbstractAdaptiveSolver):
+            raise FormationError(
+                f"must be a diffrax adaptive solver such as diffrax.Tsit5(), got {self.solver!r}",
+                field="solver",
+            )
+
+    @classmethod
+    def from_simulation(cls, simulation) -> "Adaptive":
+        """Tsit5 at the table's ``rtol`` and ``atol``."""
+        return cls(rtol=float(simulation.rtol), atol=float(simulation.atol))
+
+    def check(self, loop) -> None:
+        """Refuse a noisy loop, and a law with jumps after each step that it cannot locate."""
+        if loop.sensor.noisy:
+            raise FormationError(
+                "the adaptive solver needs a noise-free sensor: use 'rk4' with noise",
+                field="method",
+            )
+        if loop.law.has_reset and not loop.law.locates_resets:
+            can_turn_off = "resetting" in loop.law.Params.model_fields
+            hint = " or set law.resetting = 'none'" if can_turn_off else ""
+            raise FormationError(
+                f"law {loop.law.name!r} jumps after each step, which the adaptive solver "
+                f"cannot apply: use 'rk4'{hint}",
+                field="method",
+            )
+
+    def run(self, loop, state0, key, t0: float, t1: float, dt: float, n_save: int, steps: int):
+        """diffrax's solve between located jumps; SimulationError naming what diverged."""
+        records, jumps = run_adaptive(
+            loop, state0, key, t0, t1, dt, n_save, self.rtol, self.atol, self.solver
+        )
+        times = t0 + (t1 - t0) * np.arange(n_save + 1) / n_save
+        attrs = {
+            "integrator": self.name,
+            "rtol": self.rtol,
+            "atol": self.atol,
+            "solver": type(self.solver).__name__.lower(),
+            "located_jumps": jumps,
+        }
+        return times, records, attrs
+
+
+def as_solver(solver, *, batches: bool = False) -> Solver:
+    """``solver`` checked to be a :class:`Solver` (one whose ``batches`` is True if asked).
+
+    Raises FormationError naming the field ``solver`` otherwise (a string such as
+    ``"rk4"`` is refused with the object to pass instead).
+    """
+    if isinstance(solver, Solver) and (solver.batches or not batches):
+        return solver
+    hint = " (fixed steps only)" if batches else ""
+    raise FormationError(
+        f"must be a solver object such as RK4(), Euler()"
+        f"{'' if batches else ' or Adaptive()'}{hint}, got {solver!r}",
+        field="solver",
+    )
