@@ -33,6 +33,11 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
+# docs/_ext/registered_parts.py: the laws', plants' and solvers' tables of
+# scenario-format.md, made from their declarations (<!-- registered: laws --> markers)
+hooks:
+  - docs/_ext/registered_parts.py
+
 plugins:
   - search
   - mkdocstrings:

@@ -167,6 +167,9 @@ def test_list_names_fig36(monkeypatch, capsys):
     code, stdout, _ = cli(monkeypatch, capsys, "list")
     assert code == 0
     assert "fig3.6" in stdout and "Fig. 3.6" in stdout and "Fig. 3.7" in stdout
+    solvers = stdout[stdout.index("solvers") :]
+    for name in ("euler", "rk4", "adaptive"):
+        assert name in solvers
 
 
 def test_graph_report_of_fig35(monkeypatch, capsys):

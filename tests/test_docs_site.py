@@ -77,3 +77,24 @@ def test_equinox_modules_show_their_fields_as_parameters(site):
 def test_referenced_images_are_in_the_site(site):
     for image in ["performance-scaling.png", "ch5-monte-carlo.png", "compare-n5.png"]:
         assert (site / image).is_file(), image
+
+
+@pytest.mark.slow
+def test_the_parameter_tables_are_made_from_the_registered_parts(site):
+    """scenario-format.md's markers become every law's, plant's and solver's tables."""
+    from formationkit.registry import LAWS, PLANTS, SOLVERS
+
+    html = (site / "scenario-format" / "index.html").read_text()
+    assert "<!-- registered:" not in html
+    text = re.sub(r"<[^>]+>", "", html)
+    for law in LAWS.classes():
+        assert f'id="{law.name}"' in html, law.name
+        start = text.index(f"default plant {law.default_plant}", text.index(law.name))
+        for name in law.Params.model_fields:
+            assert name in text[start:], (law.name, name)
+    for plant in PLANTS.classes():
+        assert f'id="{plant.name}"' in html, plant.name
+    for solver in SOLVERS.classes():
+        assert solver.name in text
+    # a field's description reaches the page: regulation's gains (3.24)
+    assert "k_1..k_N (1/s) of K in u = K zeta (3.24)" in text

@@ -35,13 +35,19 @@ def _load_plugins(paths: list[Path]) -> None:
 @app.command("list")
 def list_scenarios(
     plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
+    law: str | None = typer.Option(None, "--law", help="Show one law's [law] fields."),
+    plant: str | None = typer.Option(None, "--plant", help="Show one plant's [plant] fields."),
 ) -> None:
-    """List the built-in scenarios, and the registered laws and plants (with --plugin's)."""
+    """List the built-in scenarios and the registered laws, plants and solvers (--plugin adds)."""
     _load_plugins(plugin)
     from rich.console import Console
     from rich.table import Table
 
-    from formationkit.registry import LAWS, PLANTS
+    if law is not None or plant is not None:
+        _print_parameters(law, plant)
+        return
+
+    from formationkit.registry import LAWS, PLANTS, SOLVERS
     from formationkit.scenarios import builtin_names, load_scenario, resolve
 
     table = Table("scenario", "thesis figures", "description", title="built-in scenarios")
@@ -66,6 +72,41 @@ def list_scenarios(
         adapters = ", ".join(f"{a.name} {a.Params().model_dump()}" for a in example.adapters())
         plants.add_row(plant.name, example.input.describe(), adapters)
     console.print(plants)
+    solvers = Table("solver (simulation.method)", "batches and gradients", "what it is",
+                    title="solvers")  # fmt: skip
+    for solver in SOLVERS.classes():
+        summary = (solver.__doc__ or "").strip().splitlines()[0]
+        solvers.add_row(solver.name, "yes" if solver.batches else "no", summary)
+    console.print(solvers)
+
+
+def _print_parameters(law: str | None, plant: str | None) -> None:
+    """The field tables of one law's or plant's parameter model (and the plant's adapters)."""
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    from formationkit.parameters import parameter_rows
+    from formationkit.registry import LAWS, PLANTS
+
+    models = []
+    if law is not None:
+        cls = LAWS.get(law)
+        models.append((f"law {cls.name!r}: [law] fields", cls.Params))
+    if plant is not None:
+        cls = PLANTS.get(plant)
+        models.append((f"plant {cls.name!r}: [plant] fields", cls.Params))
+        for adapter in cls.build(cls.Params(), 1, 2).adapters():
+            models.append((f"adapter {adapter.name!r}: [plant.adapter] fields", adapter.Params))
+    console = Console()
+    for title, model in models:
+        if not model.model_fields:
+            console.print(escape(f"{title}: none besides model"))
+            continue
+        table = Table("field", "type", "default", "meaning", title=escape(title))
+        for row in parameter_rows(model):
+            table.add_row(row.name, row.type, row.default, row.meaning)
+        console.print(table)
 
 
 @app.command()

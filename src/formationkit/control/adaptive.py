@@ -59,40 +59,70 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class EstimatorParams(BaseModel):
-    """Design values of the per-agent estimator (4.8)-(4.11), shared by both adaptive laws.
-
-    ``filter_bandwidth`` is lambda_filt of (4.8); ``mu``, ``P0`` the resetting level and
-    initial covariance of (4.9), ``resetting`` the reset target (``"mu"`` the thesis's
-    rule, ``"P0"``, or ``"none"``: a smooth loop the adaptive solver can run);
-    ``alpha_hat0``, ``beta_hat0`` the initial estimates; ``M1``, ``M2`` the projection
-    bounds of (4.10) (diagonal signs from ``beta_hat0``). The thesis gives none but
-    the estimates.
-    """
+    """Per-agent estimator of both adaptive laws: least squares (4.8)-(4.11), projection (4.10)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    filter_bandwidth: Positive = 5.0
-    mu: Positive = 3.0
-    P0: Positive = 10.0
-    resetting: Literal["mu", "P0", "none"] = "mu"
-    alpha_hat0: list[Finite]
-    beta_hat0: list[list[Finite]]
-    M1: list[Positive]
-    M2: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]]
+    filter_bandwidth: Positive = Field(
+        5.0,
+        description="lambda_filt (1/s) of the filters F = lambda^r / (s + lambda)^r of the "
+        "parametric model (4.8). The thesis gives none: formationkit's choice.",
+    )
+    mu: Positive = Field(
+        3.0,
+        description="Resetting level mu of (4.9): P is reset wherever lambda_min(P) < mu. "
+        "The thesis gives no value: formationkit's choice.",
+    )
+    P0: Positive = Field(
+        10.0,
+        description="Initial covariance P(0) = P0 I of (4.9), also the reset value with "
+        "resetting = 'P0'. The thesis gives none: formationkit's choice.",
+    )
+    resetting: Literal["mu", "P0", "none"] = Field(
+        "mu",
+        description="'mu': P = mu I whenever lambda_min(P) < mu, the thesis's rule of (4.9); "
+        "'P0': reset to P0 I; 'none': no resetting, a smooth loop that "
+        "simulation.method = 'adaptive' can run.",
+    )
+    alpha_hat0: list[Finite] = Field(
+        description="Initial estimate alpha_hat(0), m numbers (one per input channel), the "
+        "same for every agent; the thesis gives it for its simulations (section 4.5).",
+    )
+    beta_hat0: list[list[Finite]] = Field(
+        description="Initial estimate beta_hat(0), an m x m matrix, the same for every agent: "
+        "inside the set S of (4.10) and nonsingular; the signs of its diagonal are the known "
+        "signs of beta_i's (Assumption 4.2.1). The thesis gives it (section 4.5).",
+    )
+    M1: list[Positive] = Field(
+        description="Bounds M_j1 > 0 of the projection set S (4.10), one per channel j: "
+        "sgn(beta_jj) beta_hat_jj >= M_j1. Needs (m - 1) M_j2 < M_j1, so every beta_hat in "
+        "S is nonsingular. The thesis gives none: formationkit's choice per scenario.",
+    )
+    M2: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] = Field(
+        description="Bounds M_j2 >= 0 of the projection set S (4.10), one per channel j: "
+        "abs(beta_hat_jk) <= M_j2 for k != j. The thesis gives none: formationkit's choice.",
+    )
 
 
 class AdaptiveVirtualLeaderParams(EstimatorParams):
-    """Design values of the adaptive virtual-leader law (section 4.4.1); the thesis gives c only.
+    """Adaptive virtual-leader law, section 4.4.1: (4.6), (4.8)-(4.11), (4.15), (4.19)."""
 
-    ``c``: [c_0, ..., c_{r-1}] of (4.15) (section 4.5: c0 = 25, c1 = 15); the observer
-    (4.19) gets the controller's poles times ``observer_speedup``; ``offsets`` the r_iv*
-    of (3.2) (default: shape minus the leader's place); the estimator's fields are
-    those of :class:`EstimatorParams`.
-    """
-
-    c: list[Positive] = Field(min_length=1)
-    observer_speedup: Annotated[float, Field(gt=1, allow_inf_nan=False)] = 5.0
-    offsets: list[list[Finite]] | None = None
+    c: list[Positive] = Field(
+        min_length=1,
+        description="Controller coefficients [c_0, ..., c_{r-1}] of (4.15), one per derivative "
+        "(r the plant's order), with s^r + c_{r-1} s^{r-1} + ... + c_0 Hurwitz; section 4.5 "
+        "has c_0 = 25, c_1 = 15.",
+    )
+    observer_speedup: Annotated[float, Field(gt=1, allow_inf_nan=False)] = Field(
+        5.0,
+        description="Factor > 1: the observer (4.19) gets the controller's poles times this "
+        "factor. The thesis gives none: formationkit's choice.",
+    )
+    offsets: list[list[Finite]] | None = Field(
+        None,
+        description="The offsets r_iv* of (3.2), one vector per agent: p_i*(t) = p_v*(t) + "
+        "r_iv*, p_v* the leader's reference. None: the shape minus the leader's place in it.",
+    )
 
 
 def true_input_gain(plant) -> np.ndarray:

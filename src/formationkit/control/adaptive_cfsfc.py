@@ -40,17 +40,23 @@ _Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 class AdaptiveCFSFCParams(EstimatorParams):
-    """Design values of adaptive CFSFC (section 4.4.2); the thesis gives none beyond (3.5).
+    """Adaptive CFSFC, section 4.4.2: the CFSFC nu_i (4.23) in the input (4.6), (4.8)-(4.11)."""
 
-    ``flocking_gain``, ``shape_gain``, ``flocking_edges`` as for CFSFC (3.4)-(3.5)
-    (:class:`~formationkit.control.cfsfc.CFSFCParams`); the estimator's fields are those
-    of :class:`~formationkit.control.adaptive.EstimatorParams` (``alpha_hat0``,
-    ``beta_hat0``: every follower's initial estimates).
-    """
-
-    flocking_gain: _Positive = 1.0
-    shape_gain: _Positive = 4.0
-    flocking_edges: list[tuple[int, int]] | None = None
+    flocking_gain: _Positive = Field(
+        1.0,
+        description="k_f, weight of the alignment sum of the CFSFC nu_i (4.23), as in (3.4); "
+        "(3.5) has 1, and the thesis gives no other value for chapter 4.",
+    )
+    shape_gain: _Positive = Field(
+        4.0,
+        description="c in the shape potential V = (c/4) sum (d_ij^2 - d_ij*^2)^2 of (3.4), "
+        "used in (4.23); (3.5) has c = 4.",
+    )
+    flocking_edges: list[tuple[int, int]] | None = Field(
+        None,
+        description="Links of G_f: one touching the leader is one-way towards it, one between "
+        "followers two-way. Default: the constraint edges of the formation.",
+    )
 
 
 class AdaptiveCFSFCLaw(AdaptiveLaw):

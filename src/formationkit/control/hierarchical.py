@@ -59,13 +59,13 @@ class HierarchicalParams(BaseModel):
 
     speeds: list[Positive] | Positive = Field(
         1.0,
-        description="vbar_i, one per agent or one for all (default 1; the thesis gives "
+        description="vbar_i (m/s), one per agent or one for all (default 1; the thesis gives "
         "none). A follower slower than the desired point it chases lags behind: with "
         "vbar_i > vbar_1 its lag in a straight cruise settles at eps_f (1 + vbar_1 / vbar_i) "
         "< 2 eps_f.",
     )
     eps_f: Positive = Field(
-        0.05, description="eps_f of (3.7), a length (default 0.05; the thesis says 'small')."
+        0.05, description="eps_f (m) of (3.7) (default 0.05; the thesis says 'small')."
     )
     first_follower_feedforward: bool = Field(
         False,
@@ -78,7 +78,7 @@ class HierarchicalParams(BaseModel):
     )
     goal_time: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
         None,
-        description="Time t_f at which p_1*(t_f) is the final point when the scenario "
+        description="Time t_f (s) at which p_1*(t_f) is the final point when the scenario "
         "gives no final_point.",
     )
 

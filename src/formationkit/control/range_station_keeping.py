@@ -51,17 +51,24 @@ def range_error(d, d_star, norm: str = "2"):
 
 
 class RangeStationKeepingParams(CaptureGains):
-    """The ``[law]`` table of ``range_station_keeping`` (defaults: the thesis's (6.22)).
+    """The ``range_station_keeping`` law (6.18)-(6.21); defaults: the thesis's (6.22)."""
 
-    The target of each vehicle is given as ``target_points`` (converted to distances
-    ``d_i*`` when the scenario is built: the law receives only the distances) or
-    directly as ``target_distances``.
-    """
-
-    target_points: list[_Fin] | list[list[_Fin]] | None = None
-    target_distances: list[list[_Fin]] | None = None
-    norm: Literal["2", "inf"] = "2"
-    """``2`` (6.18) or ``inf`` (Remark 6.4.1); TOML's ``2`` and ``inf`` are accepted as written."""
+    target_points: list[_Fin] | list[list[_Fin]] | None = Field(
+        None,
+        description="The target p_A*: one 2D point shared by every vehicle, or one per vehicle; "
+        "turned into the distances d_i* = norm(p_A* - p_i) when the scenario is built (the "
+        "law receives only d_i*). Give exactly one of this and target_distances.",
+    )
+    target_distances: list[list[_Fin]] | None = Field(
+        None,
+        description="The distances d_i* (m) directly, one list of M floats >= 0 per vehicle; "
+        "distances no point has are refused. Give exactly one of this and target_points.",
+    )
+    norm: Literal["2", "inf"] = Field(
+        "2",
+        description="'2': e_A = norm(D - D*) / sqrt(M), (6.18); 'inf': norm(D - D*, inf), "
+        "Remark 6.4.1. TOML's 2 and inf are accepted as written.",
+    )
 
     @field_validator("norm", mode="before")
     @classmethod

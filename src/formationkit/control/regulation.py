@@ -152,12 +152,20 @@ def _positive_gains(gains) -> np.ndarray:
 
 
 class RegulationParams(BaseModel):
-    """Gains of the regulation law: k_1..k_N > 0 (3.26), and the corrected (3.14) feed-forward."""
+    """The regulation law u = K zeta (3.24)-(3.26), with the corrected (3.14) feed-forward."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    gains: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(min_length=1)
-    leader_feedforward: bool = False
+    gains: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(
+        min_length=1,
+        description="k_1..k_N (1/s) of K in u = K zeta (3.24), one per agent, each > 0 (3.26); "
+        "section 3.5.2 has [10, 6, 8, 10, 12] for its five agents.",
+    )
+    leader_feedforward: bool = Field(
+        False,
+        description="Add p_1*'(t) to the leader's command, the corrected (3.14); the thesis's "
+        "simulation runs the pure law (3.24), without it.",
+    )
 
 
 class RegulationLaw(Law):

@@ -52,22 +52,22 @@ class SpeedProfileParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     vbar_1: Positive = Field(
-        1.0, description="The leader's top speed vbar_1 (default 1; the thesis gives none)."
+        1.0, description="The leader's top speed vbar_1 (m/s) (default 1; the thesis gives none)."
     )
     alpha_2: Positive = Field(
         0.1,
-        description="alpha_2 of (3.39), 'small' (default 0.1); the follower's top speed is "
+        description="alpha_2 (m/s) of (3.39), 'small' (default 0.1); the follower's top speed is "
         "vbar_1 + alpha_2.",
     )
     sigma: Positive = Field(
-        1.0, description="sigma of (3.35), a length (default 1; the thesis gives none)."
+        1.0, description="sigma (m) of (3.35) (default 1; the thesis gives none)."
     )
     eps_f: Positive = Field(
-        0.05, description="eps_f of the switching function (3.7) (default 0.05)."
+        0.05, description="eps_f (m) of the switching function (3.7) (default 0.05)."
     )
     goal_time: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
         None,
-        description="Time t_f at which p_1*(t_f) is the final point when the scenario "
+        description="Time t_f (s) at which p_1*(t_f) is the final point when the scenario "
         "gives no final_point.",
     )
 

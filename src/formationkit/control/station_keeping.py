@@ -20,57 +20,23 @@ Vehicles do not sense each other: each has its own estimator and targets, and
 
 from __future__ import annotations
 
-from typing import Annotated, ClassVar, Literal
+from typing import ClassVar
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
-from formationkit.control.dither import DEFAULT_GAIN, DitherGain, DitherMatrix
+from formationkit.control.dither import DitherGain, DitherMatrix
 from formationkit.control.law import Law, Tracking
 from formationkit.control.problems import WorldProblem
+from formationkit.control.station_keeping_params import StationKeepingParams
 from formationkit.dynamics.plant import VELOCITY
 from formationkit.errors import FormationError
 from formationkit.estimation.localisation import RangeLocaliser
 from formationkit.linalg import symmetric_eigvalsh
 from formationkit.measurements import Measurements
 from formationkit.variables import Variable
-
-_Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-_Fin = Annotated[float, Field(allow_inf_nan=False)]
-
-
-class StationKeepingParams(BaseModel):
-    """The ``[law]`` table of ``station_keeping`` (values of the thesis's section 5.5 by default).
-
-    Each vehicle's target as ``target_points`` (turned into the distances ``d_i*`` the law
-    receives when the scenario is built) or directly as ``target_distances``.
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    target_points: list[_Fin] | list[list[_Fin]] | None = None
-    target_distances: list[list[_Fin]] | None = None
-    station_guess: list[list[_Fin]] | list[list[list[_Fin]]]
-    kappa: _Pos = 10.0
-    h: _Fin | list[_Fin] = 1.0
-    rho: _Pos = 0.1
-    sigma_a0: list[_Fin] | list[list[_Fin]] = [2.0, 0.0]
-    dither: str = DEFAULT_GAIN
-    alpha: _Pos = 1.0
-    beta: _Pos = 0.9
-    rho0: _Pos = 10.0
-    rho_min: _Pos = 0.001
-    rho_max: _Pos = 100.0
-    R: _Pos = 5000.0
-    eps_A: _Pos = 0.01
-    parametrisation: Literal["relative", "absolute"] = "relative"
-    filter_start: Literal["zero", "rest"] = "zero"
-    form: Literal["information", "covariance"] = "information"
-    p_hat_A0: list[_Fin] | list[list[_Fin]] | None = None
-    resetting: bool = True
 
 
 class StationTargets(eqx.Module):

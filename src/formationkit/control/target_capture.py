@@ -54,11 +54,31 @@ class CaptureGains(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    vbar: _Pos = 2.0
-    eps_d: _Pos = 0.2
-    eps_theta: float = 0.1
-    gamma: float = 3.0
-    alpha: _Pos = 20.0
+    vbar: _Pos = Field(
+        2.0,
+        description="vbar (m/s): the forward speed v of (6.6) while outside the capture disc "
+        "(range_station_keeping: the top speed of (6.20)); thesis (6.22): 2.",
+    )
+    eps_d: _Pos = Field(
+        0.2,
+        description="eps_d (m): radius of the capture disc B_eps_d of (6.6), inside which "
+        "v = omega = 0 (on d_AT, or on e_A for range_station_keeping); thesis (6.22): 0.2.",
+    )
+    eps_theta: float = Field(
+        0.1,
+        description="eps_theta of the penalty sigma (6.8), in (0, 1): no turning while "
+        "cos(theta_T) >= 1 - eps_theta, the heading close to the target; thesis (6.22): 0.1.",
+    )
+    gamma: float = Field(
+        3.0,
+        description="gamma > 0 of the penalty sigma(x) = 1 - exp(gamma (x + eps_theta - 1)) "
+        "(6.8), how fast the turn rate grows away from the target; thesis (6.22): 3.",
+    )
+    alpha: _Pos = Field(
+        20.0,
+        description="alpha (1/s): pole of the range filter (6.15), zeta' = -alpha zeta + "
+        "alpha d_AT, whose output z stands for the range rate; thesis (6.22): 20.",
+    )
 
     def law_gains(self) -> dict:
         """The gains as the laws hold them (arrays), refused unless ``gamma > 0`` and
@@ -69,11 +89,20 @@ class CaptureGains(BaseModel):
 
 
 class TargetCaptureParams(CaptureGains):
-    """The ``[law]`` table of ``target_capture`` (defaults: the thesis's (6.22))."""
+    """The ``target_capture`` law (6.5)-(6.8), (6.15)-(6.16); defaults: the thesis's (6.22)."""
 
-    range_rate: Literal["filtered", "measured"] = "filtered"
-    sample_period: _Pos | None = None
-    """Seconds between range samples, held in between (None: a continuous range)."""
+    range_rate: Literal["filtered", "measured"] = Field(
+        "filtered",
+        description="'filtered': (6.15)-(6.16), the range alone (the thesis's section 6.3); "
+        "'measured': (6.7) with d_AT' read as v times station_range_slope, the range's slope "
+        "along the heading.",
+    )
+    sample_period: _Pos | None = Field(
+        None,
+        description="Seconds between range samples, each held until the next (a zero-order "
+        "hold, taken at the end of the step that reaches each period; RK4 only). None: a "
+        "continuous range. formationkit's addition: the thesis's range is continuous.",
+    )
 
 
 _AGENT = ("agent",)

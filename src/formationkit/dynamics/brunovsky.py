@@ -155,18 +155,28 @@ class Brunovsky(Plant):
             self._check_alpha_bounds(alpha_bounds, t_grid, per_agent)
 
     class Params(BaseModel):
-        """The ``[plant]`` table of a Brunovsky chain (4.22): order r, alpha_i(t), beta_i.
-
-        ``alpha``: m entries (numbers or expressions of ``t``) shared by every agent, or
-        one such list per agent (default zero). ``beta``: one ``(m, m)`` matrix for every
-        agent, or one per agent (default the identity).
-        """
+        """The ``[plant]`` table of a Brunovsky chain (4.22): order r, alpha_i(t), beta_i."""
 
         model_config = ConfigDict(extra="forbid", frozen=True)
 
-        order: int = Field(default=2, ge=2, le=6)
-        alpha: list[str | float] | list[list[str | float]] | None = None
-        beta: list[list[float]] | list[list[list[float]]] | None = None
+        order: int = Field(
+            default=2,
+            ge=2,
+            le=6,
+            description="Relative degree r of (4.22), p_i^(r) = alpha_i(t) + beta_i u_i: the "
+            "input drives the r-th derivative of the position (2 to 6).",
+        )
+        alpha: list[str | float] | list[list[str | float]] | None = Field(
+            None,
+            description="The unknown drift alpha_i(t) (m/s^r) of (4.22): dim numbers or "
+            "expressions of t shared by every agent, or one such list per agent. None: zero.",
+        )
+        beta: list[list[float]] | list[list[list[float]]] | None = Field(
+            None,
+            description="The unknown input matrix beta_i of (4.22): one dim x dim matrix for "
+            "every agent, or one per agent, checked against Assumption 4.2.1 (i). None: the "
+            "identity.",
+        )
 
     @classmethod
     def build(cls, params, n_agents, dim):
