@@ -1,14 +1,21 @@
 """formationkit: formation graphs, distributed formation laws and a JAX closed-loop simulator.
 
 Importing the package turns on 64-bit floats in JAX: the thesis's claims are
-checked to tolerances that 32-bit arithmetic cannot meet.
+checked to tolerances that 32-bit arithmetic cannot meet. It does so without importing
+JAX (which takes about a second), so that commands that do not compute start at once:
+if JAX is imported already its flag is set, otherwise ``JAX_ENABLE_X64`` is set for the
+import to come (and for the processes this one starts).
 """
 
 from __future__ import annotations
 
-import jax
+import os
+import sys
 
-jax.config.update("jax_enable_x64", True)
+if "jax" in sys.modules:
+    sys.modules["jax"].config.update("jax_enable_x64", True)
+else:
+    os.environ["JAX_ENABLE_X64"] = "True"
 
 from formationkit.errors import (  # noqa: E402
     FormationError,

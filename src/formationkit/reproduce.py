@@ -92,19 +92,24 @@ def reproduce_scenario(
 ) -> Section:
     """Run one built-in scenario into ``out/name/`` with its figures, animation and section.
 
+    The folder is replaced whole (an earlier run's files never stay beside the new ones).
     The section's time is the run's and its claims'; the animation's is not counted.
     """
-    folder = Path(out) / name
     start = time.perf_counter()
-    result = run_scenario(name, folder, overrides)
-    claims = check_claims(name, result.dataset, result.scenario.outputs.transient)
-    seconds = time.perf_counter() - start
-    write_text(folder / "scenario.toml", result.dataset.attrs["scenario"])
-    section = scenario_section(result.scenario, claims, seconds)
-    if animation:
-        section.animation_seconds = _animate(result.dataset, folder)
-    write_section(folder, section)
-    return section
+    sections: list[Section] = []
+
+    def finish(result, folder: Path) -> None:
+        claims = check_claims(name, result.dataset, result.scenario.outputs.transient)
+        seconds = time.perf_counter() - start
+        write_text(folder / "scenario.toml", result.dataset.attrs["scenario"])
+        section = scenario_section(result.scenario, claims, seconds)
+        if animation:
+            section.animation_seconds = _animate(result.dataset, folder)
+        write_section(folder, section)
+        sections.append(section)
+
+    run_scenario(name, Path(out) / name, overrides, force=True, finish=finish)
+    return sections[0]
 
 
 def reproduce_experiment(experiment: Experiment, out: str | Path) -> Section:
@@ -131,19 +136,24 @@ def reproduce_all(
     names: list[str] | None = None,
     *,
     overrides: dict[str, list[str]] | None = None,
-    animation: bool = True,
+    animation: bool | list[str] = True,
     progress: bool = False,
 ) -> Path:
     """Run the built-in scenarios (all, or ``names``) into ``out``; write the report; its page.
 
     With ``names`` left out, the :data:`EXPERIMENTS` run too. ``overrides`` maps a
-    scenario's name to its ``--set`` overrides. With ``progress``, a rich progress
-    bar on stderr shows the scenario running and the claims so far.
+    scenario's name to its ``--set`` overrides. ``animation`` is True (every scenario's),
+    False (none) or the names of the scenarios to animate. With ``progress``, a rich
+    progress bar on stderr shows the scenario running and the claims so far.
     """
     out = Path(out)
     start = time.perf_counter()
+
+    def animate(name: str) -> bool:
+        return animation if isinstance(animation, bool) else name in animation
+
     jobs = [
-        (n, lambda n=n: reproduce_scenario(n, out, (overrides or {}).get(n), animation))
+        (n, lambda n=n: reproduce_scenario(n, out, (overrides or {}).get(n), animate(n)))
         for n in names or thesis_ordered(builtin_names())
     ]
     if names is None:

@@ -1,7 +1,8 @@
 """Run a scenario end to end: resolve, validate, build, simulate, save the result and its figures.
 
-Nothing is written until the run has succeeded: a malformed scenario or a run
-that blows up leaves the output folder as it was.
+Nothing is written until the run has succeeded: a malformed scenario, an output place that
+cannot take the run, or a run that blows up leaves the output folder as it was, and the
+folder appears whole or not at all.
 """
 
 from __future__ import annotations
@@ -44,26 +45,49 @@ def with_derived(ds, loop):
 
 
 def run_scenario(
-    name_or_file: str, out_dir: str | Path | None = None, overrides: list[str] | None = None
+    name_or_file: str,
+    out_dir: str | Path | None = None,
+    overrides: list[str] | None = None,
+    *,
+    force: bool = False,
+    finish=None,
 ) -> RunResult:
-    """Run a built-in scenario or a TOML file; write ``result.nc`` and figures to ``out_dir``."""
+    """Run a built-in scenario or a TOML file; write ``result.nc`` and figures to ``out_dir``.
+
+    The folder is written whole (:func:`formationkit.outputs.output_folder`): it is checked
+    before the run (FormationError on ``--out`` for a place that cannot take it; an
+    existing folder holding files is refused unless ``force``), the files go to a staging
+    folder, and the staging folder takes ``out_dir``'s place only when every file is
+    written. ``finish(result, folder)``, if given, writes more files into the staging
+    folder first (the report's section, an animation). ``result.files`` name the files
+    at their final place.
+    """
     source, text = resolve(name_or_file)
     overrides = list(overrides or [])
     scenario = load_scenario(text, source, overrides)
     built = build(scenario, source)
-    attrs = {"scenario": text, "scenario_name": scenario.name, "overrides": "; ".join(overrides)}
-    trajectory = simulate(built.loop, built.state0, **built.run_kwargs, attrs=attrs)
-    ds = with_derived(trajectory.to_dataset(), built.loop)
-    result = RunResult(scenario, ds)
-    if out_dir is not None:
-        out = Path(out_dir)
-        drawn = _draw_figures(scenario, built.loop, ds, source)  # before anything is written
-        result.files.append(save_dataset(ds, out / "result.nc"))
+    if out_dir is None:
+        return RunResult(scenario, _simulate(scenario, built, text, overrides))
+    from formationkit.outputs import output_folder
+
+    with output_folder(out_dir, force=force) as stage:
+        result = RunResult(scenario, _simulate(scenario, built, text, overrides))
+        drawn = _draw_figures(scenario, built.loop, result.dataset, source)
+        written = [save_dataset(result.dataset, stage / "result.nc")]
         from formationkit.plotting import save_figure
 
-        for name, fig in drawn:
-            result.files.append(save_figure(fig, out / f"{name}.png"))
+        written += [save_figure(fig, stage / f"{name}.png") for name, fig in drawn]
+        if finish is not None:
+            finish(result, stage)
+    result.files = [Path(out_dir) / path.name for path in written]
     return result
+
+
+def _simulate(scenario, built, text: str, overrides: list[str]):
+    """The run's dataset with what it derives (:func:`with_derived`) and its scenario text."""
+    attrs = {"scenario": text, "scenario_name": scenario.name, "overrides": "; ".join(overrides)}
+    trajectory = simulate(built.loop, built.state0, **built.run_kwargs, attrs=attrs)
+    return with_derived(trajectory.to_dataset(), built.loop)
 
 
 def _draw_figures(scenario, loop, ds, source: str) -> list:

@@ -1,0 +1,47 @@
+"""The ``formationkit`` command: list, run, graph, compare, sweep, reproduce, report, show, animate.
+
+A user's mistake (a malformed scenario, an unknown ``--set`` key, a graph a law
+cannot use, an output place that cannot be written) prints one line on stderr and exits
+with status 2; a run that blows up exits with status 1. Neither prints a traceback or
+leaves a file. The commands live in :mod:`formationkit.cli.inspect` (list, graph, show),
+:mod:`formationkit.cli.runs` (run, sweep, reproduce, report, animate) and
+:mod:`formationkit.cli.compare`; each imports what it computes with only when it runs,
+so ``--help`` answers at once.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from formationkit.cli import compare, inspect, runs  # noqa: F401  (each registers its commands)
+from formationkit.cli.app import app
+from formationkit.errors import FormationError, SimulationError
+
+__all__ = ["app", "main"]
+
+
+def main() -> None:
+    """Entry point: user mistakes become one line on stderr, never a traceback."""
+    try:
+        app(standalone_mode=False)
+    except SimulationError as err:
+        print(f"formationkit: {err}", file=sys.stderr)
+        sys.exit(1)
+    except FormationError as err:
+        print(f"formationkit: {err}", file=sys.stderr)
+        sys.exit(2)
+    except typer.Exit as err:
+        sys.exit(err.exit_code)
+    except typer.Abort:
+        sys.exit(1)
+    except Exception as err:
+        # Usage errors (unknown option, missing argument) are click's ClickException,
+        # which newer typer releases vendor: recognised by its interface, not its module.
+        if callable(getattr(err, "show", None)) and isinstance(
+            getattr(err, "exit_code", None), int
+        ):
+            err.show()
+            sys.exit(err.exit_code)
+        raise
