@@ -138,6 +138,75 @@ MALFORMED = [
         ["save_dt", "multiple"],
     ),
     ("missing-file", None, [], ["no such scenario file"]),
+    (
+        "misspelled-field",
+        edit(SHORT, "gains = [", "gain = ["),
+        [],
+        ["law.gain", "unknown field", "did you mean 'gains'", "missing: law.gains"],
+    ),
+    (
+        "misspelled-set-key",
+        SHORT,
+        ["--set", "simulation.durration=3"],
+        ["simulation.durration", "did you mean 'simulation.duration'"],
+    ),
+    (
+        "bool-for-a-number",
+        edit(SHORT, "gains = [10, 6,", "gains = [true, 6,"),
+        [],
+        ["law.gains[0]", "must be a number", "True"],
+    ),
+    (
+        "string-for-a-number",
+        edit(SHORT, "duration = 1.0", 'duration = "1.0"'),
+        [],
+        ["simulation.duration", "must be a number", "'1.0'"],
+    ),
+    ("float-for-an-int", edit(SHORT, "seed = 0", "seed = 1.5"), [], ["seed", "an integer", "1.5"]),
+    ("date-for-a-number", edit(SHORT, "seed = 0", "seed = 1979-05-27"), [], ["seed", "1979"]),
+    (
+        "short-shape",
+        edit(SHORT, "[-2, 1], [-2, 0]]", "]"),
+        [],
+        ["formation.shape", "has 3 agents", "agent 4"],
+    ),
+    (
+        "deeply-nested-toml",
+        edit(SHORT, "gains = [10, 6, 8, 10, 12]", "gains = " + "[" * 3000 + "]" * 3000),
+        [],
+        ["nested too deeply"],
+    ),
+    (
+        "deeply-nested-set",
+        SHORT,
+        ["--set", "law.gains=" + "[" * 3000 + "]" * 3000],
+        ["law.gains", "nested too deeply"],
+    ),
+    ("tiny-step", SHORT, ["--set", "simulation.dt=1e-300"], ["simulation.dt", "steps", "larger"]),
+    (
+        "records-past-memory",
+        SHORT,
+        ["--set", "simulation.duration=1e9"],
+        ["simulation.save_dt", "GiB", "record less often"],
+    ),
+    (
+        "reference-infinite-at-start",
+        edit(SHORT, '"2 + 0.1*t"', '"1/t"'),
+        [],
+        ["reference.leader[0]", "'1/t'", "inf at t = 0"],
+    ),
+    (
+        "reference-rate-infinite-at-start",
+        edit(SHORT, '"2*cos(t)"', '"sqrt(t)"'),
+        [],
+        ["reference.leader[1]", "rate is inf"],
+    ),
+    (
+        "headings-on-single-integrators",
+        SHORT,
+        ["--set", "initial.headings=[0, 0, 0, 0, 0]"],
+        ["initial.headings", "no heading"],
+    ),
 ]
 
 

@@ -172,10 +172,18 @@ def _not_a_result(path):
     xr.Dataset({"speed": (("time",), np.arange(3.0))}).to_netcdf(path, engine="h5netcdf")
 
 
+def _empty_time(path):
+    xr.Dataset(
+        {"position": (("time", "agent", "axis"), np.zeros((0, 3, 2)))},
+        coords={"time": np.zeros(0), "agent": [1, 2, 3], "axis": ["x", "y"]},
+    ).to_netcdf(path, engine="h5netcdf")
+
+
 @pytest.mark.parametrize(
     "name,make,words",
     [
         ("missing.nc", None, ["missing.nc", "no such result file"]),
+        ("empty.nc", _empty_time, ["empty.nc", "its time axis is empty"]),
         ("notes.nc", lambda p: p.write_text("not a netcdf\n"), ["notes.nc", "not a NetCDF"]),
         ("other.nc", _not_a_result, ["other.nc", "not a formationkit result", "position"]),
         ("folder", lambda p: p.mkdir(), ["folder", "without result.nc"]),
@@ -193,3 +201,11 @@ def test_bad_input_is_refused_with_one_line(monkeypatch, capsys, tmp_path, name,
     assert lines[0].startswith("formationkit: ")
     for word in words:
         assert word in lines[0], (word, lines[0])
+
+
+def test_report_of_a_folder_with_an_empty_result_is_one_line(monkeypatch, capsys, tmp_path):
+    (tmp_path / "run").mkdir()
+    _empty_time(tmp_path / "run" / "result.nc")
+    code, stdout, stderr = cli(monkeypatch, capsys, "report", tmp_path)
+    assert code == 2 and stderr.count("\n") == 1 and "its time axis is empty" in stderr
+    assert not (tmp_path / "index.html").exists()

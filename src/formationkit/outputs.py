@@ -156,13 +156,16 @@ def output_folder(
 
 
 def check_output_place(path: str | os.PathLike, option: str = "--out") -> Path:
-    """``path`` as a folder that may exist and can be written into (a sweep, a results folder).
+    """``path`` as a folder that may exist and that a command will write into (a sweep's
+    store, a results folder); nothing is created.
 
     Raises FormationError (field ``option``) for an empty path, a file, a path under a
-    file, or a place that cannot be written; creates the folder.
+    file, or a place whose nearest existing folder cannot be written.
     """
     path = _place(path, option)
     if path.exists() and not path.is_dir():
         raise FormationError(f"{path} is a file, not a folder", field=option)
     _under_a_file(path, option)
-    return writable_folder(path, option)
+    existing = next(p for p in (path.absolute(), *path.absolute().parents) if p.exists())
+    writable_folder(existing, option)
+    return path

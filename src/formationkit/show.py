@@ -30,7 +30,7 @@ def load_result(path: str | os.PathLike):
     ------
     ScenarioError
         Naming the path: no such file, not a NetCDF file, or a NetCDF without the
-        result contract's ``position(time, agent, axis)``.
+        result contract's ``position(time, agent, axis)`` or with one of its axes empty.
     """
     import xarray as xr
 
@@ -52,6 +52,11 @@ def load_result(path: str | os.PathLike):
         raise ScenarioError(
             "not a formationkit result: no position(time, agent, axis) variable",
             source=str(path),
+        )
+    empty = [dim for dim in position.dims if ds.sizes[dim] == 0]
+    if empty:
+        raise ScenarioError(
+            f"not a formationkit result: its {empty[0]} axis is empty", source=str(path)
         )
     return ds
 

@@ -32,6 +32,9 @@ def main() -> None:
     except FormationError as err:
         print(f"formationkit: {err}", file=sys.stderr)
         sys.exit(2)
+    except RecursionError:  # a last guard: the file readers refuse deep nesting themselves
+        print("formationkit: the input is nested too deeply to read", file=sys.stderr)
+        sys.exit(2)
     except typer.Exit as err:
         sys.exit(err.exit_code)
     except typer.Abort:

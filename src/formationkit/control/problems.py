@@ -187,6 +187,7 @@ class FormationProblem:
             reference = Reference.from_strings(ref.leader, field="reference.leader")
         except ScenarioError as err:
             raise ScenarioError(err.detail, source=source, field=err.field) from None
+        _finite_at_start(reference, ref.leader, source)
         final = None
         if ref.final_point is not None:
             final = _vector(ref.final_point, dim, "reference.final_point", source)
@@ -206,6 +207,20 @@ class FormationProblem:
                 leader = 1
             p0 = np.asarray(reference(0.0))[None, :] + shape - shape[leader - 1]  # Assumption 3.2.1
         return cls(spec, motion, _initial(sc, n, dim, p0, source))
+
+
+def _finite_at_start(reference, texts, source: str) -> None:
+    """ScenarioError naming the first component of p_1*(t) or p_1*'(t) not finite at t = 0."""
+    from formationkit.errors import ScenarioError
+
+    for what, values in (("", reference(0.0)), ("its rate ", reference.velocity(0.0))):
+        for k, value in enumerate(np.asarray(values, dtype=float).reshape(-1)):
+            if not np.isfinite(value):
+                raise ScenarioError(
+                    f"{texts[k]!r}: {what}is {value} at t = 0, where the run starts",
+                    source=source,
+                    field=f"reference.leader[{k}]",
+                )
 
 
 def reference_kind(reference, duration: float) -> str:

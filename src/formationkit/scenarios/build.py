@@ -22,10 +22,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pydantic import ValidationError
-
 from formationkit.errors import FormationError, GraphError, ScenarioError
-from formationkit.scenarios.schema import Scenario, error_message, field_path
+from formationkit.scenarios.schema import Scenario
+from formationkit.scenarios.validation import strict_validate
 
 
 @dataclass(frozen=True)
@@ -38,13 +37,11 @@ class Built:
 
 
 def _validated(model, data: dict, table: str, source: str):
+    """A part's ``Params`` from its table, with strict types (:func:`strict_validate`)."""
     try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise ScenarioError(
-            error_message(err), source=source, field=field_path((table, *err["loc"]))
-        ) from None
+        return strict_validate(model, data, (table,))
+    except FormationError as err:
+        raise ScenarioError(err.detail, source=source, field=err.field) from None
 
 
 TABLES = (
@@ -144,6 +141,7 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
     except FormationError as err:
         raise _as_scenario_error(err, source, "law") from None
     solver = _solver(sc, loop, source)
+    _check_time_grid(sc, source, loop, state0)
     _check_figures(sc, loop, source)
     sim = sc.simulation
     run_kwargs = dict(t1=sim.duration, dt=sim.dt, solver=solver, save_dt=sim.save_dt, seed=sc.seed)
@@ -198,13 +196,7 @@ def compose(
             field="problem",
         )
     if isinstance(params, dict):
-        try:
-            params = law_cls.Params.model_validate(params)
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            raise FormationError(
-                error_message(err), field=field_path(("law", *err["loc"]))
-            ) from None
+        params = strict_validate(law_cls.Params, params, ("law",))
     if plant is None:
         plant_cls = PLANTS.get(law_cls.default_plant)
         plant = plant_cls.build(plant_cls.Params(), problem.n_agents, problem.dim)
@@ -310,16 +302,22 @@ def _check_figures(sc: Scenario, loop, source: str) -> None:
             )
 
 
-def _check_time_grid(sc: Scenario, source: str) -> None:
-    from formationkit.sim.integrate import time_grid
+_GRID_FIELDS = {"t1": "simulation.duration", "dt": "simulation.dt", "save_dt": "simulation.save_dt"}
+
+
+def _check_time_grid(sc: Scenario, source: str, loop=None, state0=None) -> None:
+    """The time grid whole and not too long (and, given the loop, its records fitting in
+    memory), ScenarioError on the ``simulation`` field at fault."""
+    from formationkit.sim.scan import check_records_fit, time_grid
 
     sim = sc.simulation
     try:
-        time_grid(0.0, sim.duration, sim.dt, sim.save_dt)
+        n_save, _ = time_grid(0.0, sim.duration, sim.dt, sim.save_dt)
+        if loop is not None:
+            check_records_fit(loop, state0, n_save)
     except FormationError as err:
-        name, _, detail = str(err).partition(": ")
-        field = {"t1": "simulation.duration"}.get(name, f"simulation.{name}")
-        raise ScenarioError(detail, source=source, field=field) from None
+        field = _GRID_FIELDS.get(err.field or "", "simulation")
+        raise ScenarioError(err.detail, source=source, field=field) from None
 
 
 def _scenario_noise(sc: Scenario, law_cls, source: str) -> dict:

@@ -7,6 +7,7 @@ the file and the field, e.g. ``fig.toml: law.gains[2]: must be > 0, got -1``.
 
 from __future__ import annotations
 
+import difflib
 import re
 import tomllib
 from pathlib import Path
@@ -17,11 +18,15 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    ValidationError,
     field_validator,
 )
 
-from formationkit.errors import ScenarioError
+from formationkit.errors import FormationError, ScenarioError
+from formationkit.scenarios.validation import (  # noqa: F401  (error_message, field_path: the format's wording)
+    error_message,
+    field_path,
+    strict_validate,
+)
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -225,50 +230,13 @@ class Scenario(_Strict):
         return value
 
 
-def field_path(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out
-
-
-def error_message(err: dict) -> str:
-    kind = err.get("type", "")
-    got = err.get("input")
-    if kind == "extra_forbidden":
-        return "unknown field"
-    if kind == "missing":
-        return "required field is missing"
-    if kind == "greater_than":
-        return f"must be > {err['ctx']['gt']:g}, got {got}"
-    if kind == "less_than":
-        return f"must be < {err['ctx']['lt']:g}, got {got}"
-    if kind == "greater_than_equal":
-        return f"must be >= {err['ctx']['ge']:g}, got {got}"
-    if kind == "finite_number":
-        return f"must be a finite number, got {got}"
-    if kind == "literal_error":
-        return f"must be one of {err['ctx']['expected']}, got {got!r}"
-    if kind == "value_error":
-        return str(err["ctx"]["error"])  # a validator's own message, naming the value
-    return f"{err.get('msg', 'invalid').rstrip('.')}, got {got!r}"
-
-
 def validate(data: dict, source: str = "<scenario>") -> Scenario:
-    """Validate a parsed TOML dict; ScenarioError names the first offending field."""
+    """Validate a parsed TOML dict with strict types; ScenarioError names the offending field
+    (an unknown field first, with the field it was probably meant to be)."""
     try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        # Pydantic reports a union's alternatives as extra path parts: drop their tags.
-        loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and ("[" in p or p in _TAGS)))
-        raise ScenarioError(error_message(err), source=source, field=field_path(loc)) from None
-
-
-_TAGS = {"str", "float", "int", "constrained-str", "tuple"}
+        return strict_validate(Scenario, data)
+    except FormationError as err:
+        raise ScenarioError(err.detail, source=source, field=err.field) from None
 
 
 def parse_toml(text: str, source: str = "<scenario>") -> dict:
@@ -277,6 +245,10 @@ def parse_toml(text: str, source: str = "<scenario>") -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"invalid TOML: {exc}", source=source) from None
+    except RecursionError:
+        raise ScenarioError(
+            "invalid TOML: arrays or tables nested too deeply", source=source
+        ) from None
 
 
 def read_text(path: str | Path) -> str:
@@ -304,6 +276,10 @@ def apply_overrides(data: dict, overrides: list[str], source: str = "<scenario>"
             value = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw.strip()
+        except RecursionError:
+            raise ScenarioError(
+                f"--set {key}: the value is nested too deeply", source=source, field=key
+            ) from None
         _set_in_place(out, key, value, source, "--set ")
     return out
 
@@ -344,8 +320,12 @@ def _check_key(path: list[str], key: str, source: str, label: str = "--set ") ->
             return  # the law's own Params check its keys when the scenario is built
         fields = getattr(model, "model_fields", None)
         if fields is None or part not in fields:
+            close = difflib.get_close_matches(part, list(fields or ()), n=1, cutoff=0.6)
+            hint = f" (did you mean {'.'.join([*path[:depth], close[0]])!r}?)" if close else ""
             raise ScenarioError(
-                f"{label}{key}: unknown key", source=source, field=".".join(path[: depth + 1])
+                f"{label}{key}: unknown key{hint}",
+                source=source,
+                field=".".join(path[: depth + 1]),
             )
         model = _sub_model(fields[part].annotation)
 

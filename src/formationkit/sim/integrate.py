@@ -14,7 +14,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from formationkit.errors import SimulationError
-from formationkit.sim.scan import blow_up, leaf_names, noise_draws, scan_fixed, time_grid, unpack
+from formationkit.sim.scan import (
+    blow_up,
+    check_records_fit,
+    leaf_names,
+    noise_draws,
+    scan_fixed,
+    time_grid,
+    unpack,
+)
 from formationkit.sim.solvers import RK4, Solver, as_solver
 from formationkit.sim.system import ClosedLoop
 from formationkit.sim.trajectory import Trajectory
@@ -62,6 +70,7 @@ def simulate(
     solver = as_solver(solver)
     n_save, steps_per_save = time_grid(float(t0), float(t1), float(dt), save_dt)
     solver.check(loop)
+    check_records_fit(loop, state0, n_save)
     if key is None and loop.sensor.noisy:  # a noise-free run needs no key
         key = jax.random.PRNGKey(int(seed))
     times, recs, meta = solver.run(
@@ -101,6 +110,8 @@ def simulate_batch(
     solver = as_solver(solver, batches=True)
     n_save, steps_per_save = time_grid(float(t0), float(t1), float(dt), save_dt)
     batch = jax.tree_util.tree_leaves(states0)[0].shape[0]
+    one = jax.tree_util.tree_map(lambda a: a[0], states0)
+    check_records_fit(_select_run(loop, loop_axes, 0), one, n_save, runs=batch)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(batch)) if keys is None else keys
 
     packed, _, bad_save = run_batch(

@@ -11,6 +11,8 @@ run it; :func:`formationkit.sim.simulate_records` traces it.
 
 from __future__ import annotations
 
+import os
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -250,27 +252,91 @@ def _locate_blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save: int, so
     return leaf, agent, step
 
 
+MAX_STEPS = 10**12
+"""Most fixed steps a run may take (a million steps take about a second here)."""
+
+
 def time_grid(t0: float, t1: float, dt: float, save_dt: float | None) -> tuple[int, int]:
-    """``(n_save, steps_per_save)`` of a run; FormationError naming the field unless whole."""
+    """``(n_save, steps_per_save)`` of a run; FormationError naming the field unless whole.
+
+    Refused too: a run of more than :data:`MAX_STEPS` steps (``dt`` far too small for the
+    duration).
+    """
     for name, value in (("t0", t0), ("t1", t1), ("dt", dt)):
         if not np.isfinite(value):
             raise FormationError(f"must be finite, got {value}", field=name)
     if dt <= 0:
-        raise FormationError(f"dt: must be > 0, got {dt}")
+        raise FormationError(f"must be > 0, got {dt}", field="dt")
     if t1 <= t0:
-        raise FormationError(f"t1: must be > t0 = {t0}, got {t1}")
+        raise FormationError(f"must be > t0 = {t0}, got {t1}", field="t1")
+    if (t1 - t0) / dt > MAX_STEPS:
+        raise FormationError(
+            f"{(t1 - t0) / dt:.3g} steps of {dt:g} over {t1 - t0:g} s is more than "
+            f"{MAX_STEPS:.0e}; take a larger step",
+            field="dt",
+        )
     save_dt = dt if save_dt is None else float(save_dt)
     if not (np.isfinite(save_dt) and save_dt > 0):
-        raise FormationError(f"save_dt: must be a finite number > 0, got {save_dt}")
+        raise FormationError(f"must be a finite number > 0, got {save_dt}", field="save_dt")
     steps_per_save = round(save_dt / dt)
     if steps_per_save < 1 or abs(steps_per_save * dt - save_dt) > 1e-9 * save_dt:
-        raise FormationError(f"save_dt: must be a whole multiple of dt = {dt}, got {save_dt}")
+        raise FormationError(
+            f"must be a whole multiple of dt = {dt}, got {save_dt}", field="save_dt"
+        )
     n_save = round((t1 - t0) / save_dt)
     if abs(n_save * save_dt - (t1 - t0)) > 1e-9 * (t1 - t0):
         raise FormationError(
-            f"t1: t1 - t0 must be a whole multiple of save_dt = {save_dt}, got {t1}"
+            f"t1 - t0 must be a whole multiple of save_dt = {save_dt}, got {t1}", field="t1"
         )
     return n_save, steps_per_save
+
+
+def available_memory() -> int:
+    """Bytes of memory free for a run's records (the machine's available pages)."""
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not POSIX: no limit known
+        return 1 << 62
+
+
+_WIDTHS: dict = {}
+"""Record widths by loop and state structure: a new gain or start does not trace again."""
+
+
+def _signature(tree) -> tuple:
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
+
+
+def record_width(loop, state0) -> int:
+    """Numbers in one packed record of ``loop`` from states shaped like ``state0``."""
+    key = (_signature(loop), _signature(state0))
+    if key not in _WIDTHS:
+        noise_key = jax.random.PRNGKey(0)
+
+        def packed(s):
+            return _pack(loop.record_with(0.0, s, _step_noise(loop, noise_key, 0)))
+
+        if len(_WIDTHS) > 256:
+            _WIDTHS.clear()
+        _WIDTHS[key] = int(jax.eval_shape(packed, state0).shape[-1])
+    return _WIDTHS[key]
+
+
+def check_records_fit(loop, state0, n_save: int, runs: int = 1) -> int:
+    """Bytes of the records of ``runs`` runs of ``n_save + 1`` records; FormationError on
+    ``save_dt`` naming the sizes when they are more than half the memory free."""
+    row = record_width(loop, state0)
+    need = (n_save + 1) * row * 8 * runs
+    free = available_memory()
+    if need > free // 2:
+        raise FormationError(
+            f"the records need {need / 2**30:.3g} GiB ({n_save + 1} records of {row} numbers), "
+            f"more than half the {free / 2**30:.3g} GiB free; record less often "
+            "(a larger save_dt) or run for less time",
+            field="save_dt",
+        )
+    return need
 
 
 def blow_up(loop, state0, key, t0, dt, bad_save, steps_per_save, solver, names):
