@@ -90,34 +90,90 @@ def _print_parameters(law: str | None, plant: str | None) -> None:
 @app.command()
 def graph(
     file: str = typer.Argument(..., help="Scenario or formation TOML file, or a built-in name."),
+    plot: str | None = typer.Option(
+        None, "--plot", help="Draw the graph with its roles (and its flexes) to FILE.png."
+    ),
     plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
-    """Report on a formation: roles, DOF, rigidity, persistence, acyclic MPF."""
+    """Report on a formation: roles, DOF, rigidity, persistence, acyclic MPF, flexes."""
     load_plugins(plugin)
     from rich.console import Console
+    from rich.table import Table
 
+    from formationkit.errors import GraphError
     from formationkit.graphs.report import formation_report
     from formationkit.scenarios import parse_toml, resolve
 
+    if plot is not None:
+        from formationkit.outputs import check_output_file
+
+        plot = check_output_file(plot, "--plot")
     source, text = resolve(file)
-    data = parse_toml(text, source)
-    formation = data.get("formation")
+    formation = parse_toml(text, source).get("formation")
     if not isinstance(formation, dict) or "edges" not in formation:
         raise ScenarioError(
             "needs a [formation] table with edges", source=source, field="formation.edges"
         )
-    from rich.table import Table
-
-    from formationkit.errors import GraphError
-
+    dim = formation.get("dim", 2)
     try:
-        rows = formation_report(formation["edges"], dim=formation.get("dim", 2), source=source)
+        rows = formation_report(formation["edges"], dim=dim, source=source)
     except GraphError as err:
         raise ScenarioError(str(err), source=source, field="formation.edges") from None
+    shape, flexes = _flexes(formation, dim, source)
+    if shape is None:
+        rows.append(("infinitesimal motions", "give formation.shape to see them"))
+    else:
+        count = f"no: {len(flexes)} flex{'es' if len(flexes) > 1 else ''}" if len(flexes) else "yes"
+        rows.append(("infinitesimally rigid at formation.shape", count))
     table = Table("property", "value", title="formation report")
     for name, value in rows:
         table.add_row(name, value)
-    Console().print(table)
+    console = Console()
+    console.print(table)
+    if len(flexes):
+        motions = Table("flex", *(f"agent {a + 1}" for a in range(flexes.shape[1])),
+                        title="flexes: agent velocities that keep every constraint length, to "
+                        "first order (an orthonormal basis, trivial motions left out)")  # fmt: skip
+        for k, flex in enumerate(flexes):
+            motions.add_row(f"flex {k + 1}", *("(" + ", ".join(f"{v:+.3f}" for v in row) + ")"
+                                               for row in flex))  # fmt: skip
+        console.print(motions)
+    if plot is not None:
+        _plot_graph(formation["edges"], dim, shape, flexes, plot)
+        typer.echo(str(plot))
+
+
+def _flexes(formation: dict, dim: int, source: str):
+    """``(shape or None, flexes (k, N, d))`` of the file's formation.shape."""
+    import numpy as np
+
+    from formationkit.errors import GraphError
+    from formationkit.graphs import as_edge_list, nontrivial_flexes, num_agents
+    from formationkit.graphs.formation import as_positions
+
+    n = num_agents(as_edge_list(formation["edges"]), formation.get("n_agents"))
+    if formation.get("shape") is None:
+        return None, np.zeros((0, n, dim))
+    try:
+        shape = as_positions(formation["shape"], n=n, dim=dim)
+        return shape, nontrivial_flexes(formation["edges"], shape)
+    except (GraphError, ValueError, TypeError) as err:
+        raise ScenarioError(str(err), source=source, field="formation.shape") from None
+
+
+def _plot_graph(edges, dim: int, shape, flexes, path) -> None:
+    from formationkit.errors import GraphError
+    from formationkit.graphs import as_edge_list, mpf_roles, num_agents
+    from formationkit.plotting import save_figure
+    from formationkit.plotting.graph import plot_formation_graph
+
+    pairs = as_edge_list(edges)
+    try:
+        roles = mpf_roles(pairs, dim=dim)
+    except GraphError:
+        roles = None
+    fig = plot_formation_graph(pairs, num_agents(pairs), shape, roles, flexes)
+    save_figure(fig, path)
 
 
 @app.command()

@@ -4,6 +4,8 @@
   ``1..N``, degrees, DOF, cycles, sensing graph; input helpers.
 * :mod:`~formationkit.graphs.rigidity`: rigidity matrix, infinitesimal,
   generic (pebble game / exact random rank) and minimal rigidity.
+* :mod:`~formationkit.graphs.motions`: trivial motions and a basis of the flexes of a
+  realisation that is not infinitesimally rigid.
 * :mod:`~formationkit.graphs.pebble_game`: the (2,3) pebble game (generic
   rigidity in 2D).
 * :mod:`~formationkit.graphs.persistence`: constraint consistence,
@@ -22,6 +24,7 @@ from formationkit.graphs.geometry import (
     sphere_intersections,
 )
 from formationkit.graphs.henneberg import HennebergMPF, edge_split, henneberg_mpf, vertex_addition
+from formationkit.graphs.motions import nontrivial_flexes, trivial_motions
 from formationkit.graphs.pebble_game import pebble_game_rank
 from formationkit.graphs.persistence import (
     MPFRoles,
@@ -58,11 +61,13 @@ __all__ = [
     "is_persistent",
     "is_rigid",
     "mpf_roles",
+    "nontrivial_flexes",
     "num_agents",
     "pebble_game_rank",
     "realize_mpf",
     "rigidity_matrix",
     "rigidity_rank_target",
     "sphere_intersections",
+    "trivial_motions",
     "vertex_addition",
 ]

@@ -7,6 +7,7 @@ without an error (:func:`formationkit.atomic.atomic_target`).
 
 from __future__ import annotations
 
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -75,7 +76,11 @@ def mp4_sink(out: Path, fps: float):
                 pix_fmt_out="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
                 output_params=["-f", "mp4"],
             )  # fmt: skip
-            state["writer"].send(None)
+            with warnings.catch_warnings():
+                # starting ffmpeg forks and at once execs: JAX's warning that a fork of a
+                # threaded process may deadlock is about a child that goes on running Python
+                warnings.filterwarnings("ignore", message="os.fork", category=RuntimeWarning)
+                state["writer"].send(None)
         state["writer"].send(np.ascontiguousarray(rgb))
 
     with atomic_target(out) as tmp:

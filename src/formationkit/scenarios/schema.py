@@ -222,6 +222,14 @@ class Scenario(_Strict):
     simulation: Simulation
     outputs: Outputs = Outputs()
 
+    def to_toml(self) -> str:
+        """The scenario as the text of a scenario file: :func:`load_scenario` reads it back
+        equal. A scenario built in Python (``Scenario.model_validate(dict)`` or by
+        ``model_copy(update=...)``) is so written without building TOML strings by hand."""
+        import tomli_w
+
+        return tomli_w.dumps(self.model_dump(exclude_none=True))
+
     @field_validator("name")
     @classmethod
     def _name_is_plain(cls, value: str) -> str:

@@ -73,7 +73,12 @@ def error_message(err: dict) -> str:
 
 def _plain(loc: tuple) -> tuple:
     """``loc`` without the parts pydantic adds for unions and validators."""
-    return tuple(p for p in loc if not (isinstance(p, str) and ("[" in p or p in _TAGS)))
+    def tag(part) -> bool:
+        return isinstance(part, str) and (
+            "[" in part or part in _TAGS or part.startswith("constrained-")
+        )
+
+    return tuple(p for p in loc if not tag(p))
 
 
 def _sub_model(annotation):
@@ -111,7 +116,10 @@ def validation_error(
     errors = [dict(e, loc=_plain(e["loc"])) for e in exc.errors()]
     unknown = [e for e in errors if e["type"] == "extra_forbidden"]
     if not unknown:
-        first = errors[0]
+        # a union (a number or a list) fails once per alternative at one place: say what is
+        # wrong with the value for the alternative of its own type, not that it is another type
+        same = [e for e in errors if e["loc"] == errors[0]["loc"]]
+        first = min(same, key=lambda e: e["type"].endswith("_type"))
         return FormationError(error_message(first), field=field_path((*prefix, *first["loc"])))
     loc = unknown[0]["loc"]
     message = "unknown field"
