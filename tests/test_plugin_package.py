@@ -76,7 +76,9 @@ def test_plugin_file_through_run_sweep_show_animate_report_compare(tmp_path):
     _ok(_cli(py, "report", "runs", "--plugin", law, cwd=tmp_path))
     assert "hexagon" in (tmp_path / "runs" / "index.html").read_text()
     compare = ["compare", "--plugin", law, "--law", "distance_gradient", "--law", "regulation"]
-    out = _ok(_cli(py, *compare, "--duration", "10", "--out", "cmp", cwd=tmp_path))
+    out = _ok(
+        _cli(py, *compare, "--duration", "10", "--transient", "5", "--out", "cmp", cwd=tmp_path)
+    )
     assert "| distance_gradient | single_integrator |" in out and "| regulation |" in out
 
 
@@ -126,6 +128,8 @@ def test_installed_plugin_package_is_found_by_its_entry_point(tmp_path):
             "distance_gradient",
             "--duration",
             "10",
+            "--transient",
+            "5",
             "--out",
             "cmp",
             cwd=tmp_path,

@@ -12,7 +12,6 @@ import tomllib
 import numpy as np
 
 from formationkit.analysis.claims_base import Claim
-from formationkit.control.range_capture import claim_6_11, theta_epsilon
 
 THESIS_CAPTURE_TIME = 22.0
 """Section 6.5: "it enters the disc in a finite time (22 seconds)"."""
@@ -29,6 +28,9 @@ def capture_time(t, d, eps_d) -> float:
 
 
 def _capture(name, ds) -> list[Claim]:
+    # the law's closed forms, imported here: reading a result's claims needs no JAX
+    from formationkit.control.range_capture import claim_6_11, theta_epsilon
+
     law = _law(ds)
     eps_d, gamma, eps_theta = law["eps_d"], law["gamma"], law["eps_theta"]
     vbar = law["vbar"]

@@ -10,6 +10,11 @@ or the speed terms s_1, s_2 and f_12 of the speed-profile laws (3.35)-(3.39);
 ``plot_prediction_error`` theta_tilde^T phi of the adaptive laws (Fig. 4.4);
 ``plot_formation_totals`` the total distance error and speed difference (Fig. 4.6);
 ``plot_parameter_error`` max abs(theta_hat - theta*) per agent (Lemma 4.3.1 (iv)).
+
+Every figure stays readable from 1 to 1000 agents (:mod:`formationkit.plotting.scale`): up
+to a dozen curves are labelled lines (coinciding ones drawn once, "(equal)"); more error
+curves are percentile bands (median, 10-90 %, min-max), more paths, components or speeds a
+colour scale by agent number with a colorbar labelled "agent".
 """
 
 from __future__ import annotations
@@ -20,87 +25,52 @@ from pathlib import Path
 import numpy as np
 
 from formationkit.atomic import atomic_target
+from formationkit.plotting.paths import plot_paths
+from formationkit.plotting.scale import (
+    MAX_LABELLED,
+    add_legend,
+    agent_colorbar,
+    agent_label,
+    draw_curves,
+    load_pyplot,
+    log_floor,
+    positive,
+    time_lines,
+)
 from formationkit.sim.trajectory import estimating_agents
 
 
-def load_pyplot():
-    """``matplotlib.pyplot`` on the Agg backend, imported only when a figure is drawn."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _edges(ds) -> list[tuple[int, int]]:
-    if "edge" not in ds.coords:
-        return []
-    return [tuple(int(a) for a in str(label).split("-")) for label in ds["edge"].values]
-
-
-def plot_paths(ds, snapshots: int = 4, title: str | None = None):
-    """Agents' paths in the plane, with the constraint graph drawn at ``snapshots`` instants.
-
-    Each snapshot draws every constraint edge (i, j) as an arrow from follower i
-    to its leader j, so the shape can be seen moving along the paths (Fig. 3.6).
-    """
-    plt = load_pyplot()
-    fig, ax = plt.subplots(figsize=(9, 4.8))
-    pos = ds["position"].values  # (T, N, dim)
-    agents = [int(a) for a in ds["agent"].values]
-    colors = plt.get_cmap("tab10")
-    for k, agent in enumerate(agents):
-        ax.plot(
-            pos[:, k, 0],
-            pos[:, k, 1],
-            color=colors(k % 10),
-            lw=0.9,
-            alpha=0.75,
-            label=f"$A_{agent}$",
-        )
-        ax.plot(pos[0, k, 0], pos[0, k, 1], "o", color=colors(k % 10), ms=5)
-        ax.plot(pos[-1, k, 0], pos[-1, k, 1], "s", color=colors(k % 10), ms=5)
-    index = {a: k for k, a in enumerate(agents)}
-    for s in np.linspace(0, pos.shape[0] - 1, snapshots).astype(int):
-        for i, j in _edges(ds):
-            a, b = pos[s, index[i]], pos[s, index[j]]
-            ax.annotate(
-                "",
-                xy=b[:2],
-                xytext=a[:2],
-                arrowprops=dict(arrowstyle="-|>", color="black", lw=1.1, shrinkA=3, shrinkB=3),
-            )
-        ax.plot(pos[s, :, 0], pos[s, :, 1], "o", color="black", ms=3)
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8, ncol=min(len(agents), 5))
-    ax.set_title(
-        title or "Agents' paths (circle: start, square: end; black: constraint graph at 4 instants)"
-    )
-    fig.tight_layout()
-    return fig
-
-
 def _component_panels(ds, name: str, symbol: str, title: str, legend_loc: str):
-    """One panel per axis with the component of ``ds[name]`` ``(T, N, dim)`` of every agent."""
+    """One panel per axis with the component of ``ds[name]`` ``(T, N, dim)`` of every agent.
+
+    Past a dozen agents the lines are coloured by agent number (one colorbar, "agent").
+    """
     plt = load_pyplot()
     values = ds[name].values
     t = ds["time"].values
     names = [str(a) for a in ds["axis"].values]
-    fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.6 * len(names)), sharex=True)
+    agents = [int(a) for a in ds["agent"].values]
+    labelled = len(agents) <= MAX_LABELLED
+    fig, axes = plt.subplots(
+        len(names), 1, figsize=(9, 2.6 * len(names)), sharex=True,
+        layout=None if labelled else "constrained",  # a colorbar beside every panel
+    )  # fmt: skip
     axes = np.atleast_1d(axes)
     for d, ax in enumerate(axes):
-        for k, agent in enumerate(ds["agent"].values):
-            ax.plot(t, values[:, k, d], lw=1.0, label=rf"${symbol}_{{{int(agent)},{names[d]}}}$")
+        if labelled:
+            labels = [rf"${symbol}_{{{agent},{names[d]}}}$" for agent in agents]
+            draw_curves(ax, t, values[:, :, d], labels, lw=1.0)
+            add_legend(ax, loc=legend_loc, ncol=5)
+        else:
+            lines = time_lines(ax, t, values[:, :, d], agents)
         ax.set_ylabel(rf"${symbol}_{{i,{names[d]}}}$")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc=legend_loc, fontsize=8, ncol=5)
     axes[-1].set_xlabel("t [s]")
     axes[0].set_title(title)
-    fig.tight_layout()
+    if labelled:
+        fig.tight_layout()
+    else:
+        agent_colorbar(fig, lines, list(axes))
     return fig
 
 
@@ -111,15 +81,16 @@ def plot_zeta(ds, title: str | None = None):
 
 
 def plot_distance_error(ds, title: str | None = None):
-    """d_ij - d_ij* of every constraint edge over time."""
+    """d_ij - d_ij* of every constraint edge over time (bands past a dozen edges)."""
     plt = load_pyplot()
     fig, ax = plt.subplots(figsize=(9, 3.2))
-    for e, label in enumerate(ds["edge"].values):
-        ax.plot(ds["time"].values, ds["distance_error"].values[:, e], lw=1.0, label=f"({label})")
+    labels = [f"({label})" for label in ds["edge"].values]
+    err = ds["distance_error"].values
+    draw_curves(ax, ds["time"].values, err, labels, noun="edges", ranges=False, lw=1.0)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$d_{ij} - d_{ij}^*$")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    add_legend(ax, loc="upper right", ncol=4)
     ax.set_title(title or "Distance errors on the constraint edges")
     fig.tight_layout()
     return fig
@@ -130,11 +101,13 @@ def formation_totals(ds) -> tuple[np.ndarray, np.ndarray]:
 
     The thesis's caption writes |sum_{i != j} (v_i - v_j)|, which is 0 for any
     velocities (the terms cancel in pairs); the sum of the norms is used instead.
+    The pairs are summed one agent at a time (memory O(T N), not O(T N^2)).
     """
     distance = np.abs(ds["distance_error"].values).sum(axis=1)
-    v = ds["velocity"].values  # (T, N, dim)
-    i, j = np.triu_indices(v.shape[1], k=1)
-    speed = np.linalg.norm(v[:, i, :] - v[:, j, :], axis=-1).sum(axis=1)
+    v = np.asarray(ds["velocity"].values, dtype=float)  # (T, N, dim)
+    speed = np.zeros(v.shape[0])
+    for i in range(v.shape[1] - 1):
+        speed += np.linalg.norm(v[:, i + 1 :, :] - v[:, i : i + 1, :], axis=-1).sum(axis=1)
     return distance, speed
 
 
@@ -149,8 +122,8 @@ def plot_formation_totals(ds, title: str | None = None):
         r"$\sum_{i<j} \|v_i - v_j\|$",
     ]
     for ax, values, label in zip(axes, (distance, speed), labels, strict=True):
-        ax.semilogy(t, _positive(values), lw=1.0)
-        _log_floor(ax, values)
+        ax.semilogy(t, positive(values), lw=1.0)
+        log_floor(ax, values)
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_title(title or "Total distance error and total speed difference (log scale)")
@@ -159,29 +132,13 @@ def plot_formation_totals(ds, title: str | None = None):
     return fig
 
 
-def _positive(x, floor: float = 1e-16):
-    """``x`` floored for a log axis (exact zeros would vanish from the plot)."""
-    return np.maximum(np.asarray(x, dtype=float), floor)
-
-
-def _log_floor(ax, values) -> None:
-    """Start a log axis near the 1st percentile of ``values`` > 0, not at an initial exact zero.
-
-    A run that starts on its reference has error 0 (floored to 1e-16) at t = 0
-    only; letting that single point set the axis would squash the rest.
-    """
-    v = np.asarray(values, dtype=float).ravel()
-    v = v[np.isfinite(v) & (v > 1e-15)]
-    if v.size:
-        ax.set_ylim(bottom=10.0 ** np.floor(np.log10(np.percentile(v, 1.0))))
-
-
 def plot_tracking_error(ds, title: str | None = None):
     """||p_i - p_i*|| of every tracked agent over time, on a log axis.
 
     When the law records ``sliding_error`` (the sliding-mode law (3.8)-(3.11)), a
     second panel shows max_axis |e_i| of each follower's sliding variable: the
     followers track their sliding surfaces e_i = 0 rather than trajectories.
+    Past a dozen agents each panel shows bands over the agents.
     """
     plt = load_pyplot()
     sliding = "sliding_error" in ds
@@ -191,42 +148,45 @@ def plot_tracking_error(ds, title: str | None = None):
     axes = np.atleast_1d(axes)
     t = ds["time"].values
     err = ds["tracking_error"].values
-    for k, agent in enumerate(ds["tracked_agent"].values):
-        axes[0].semilogy(t, _positive(err[:, k]), lw=1.0, label=rf"$A_{{{int(agent)}}}$")
-    _log_floor(axes[0], err)
+    labels = [agent_label(a) for a in ds["tracked_agent"].values]
+    draw_curves(axes[0], t, err, labels, log=True, lw=1.0)
+    log_floor(axes[0], err)
     axes[0].set_ylabel(r"$\|p_i - p_i^*\|$")
     axes[0].set_title(title or "Tracking errors of the tracked agents (log scale)")
     if sliding:
         e = np.abs(ds["sliding_error"].values).max(axis=-1)  # (T, N)
         moving = [k for k in range(e.shape[1]) if np.any(e[:, k] > 0)]
-        for k in moving:
-            agent = int(ds["agent"].values[k])
-            axes[1].semilogy(t, _positive(e[:, k]), lw=0.8, label=rf"$e_{{{agent}}}$")
+        labels = [agent_label(ds["agent"].values[k], "e") for k in moving]
+        draw_curves(axes[1], t, e[:, moving], labels, noun="followers", log=True, lw=0.8)
         axes[1].set_ylabel(r"$\max_{axis} |e_i|$")
         axes[1].set_title("Followers' sliding variables e_i of (3.9), (3.11) (log scale)")
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8, ncol=5)
+        add_legend(ax, loc="upper right", ncol=5)
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
 
 
 def plot_velocity_error(ds, title: str | None = None, level: float = 1e-3):
-    """||v_i - v_1|| of every follower over time (log axis), with the level ``level`` dotted."""
+    """||v_i - v_1|| of every follower over time (log axis), with a dotted level line.
+
+    The line is at ``level`` (1e-3 by default); past eleven followers, bands over them.
+    """
     plt = load_pyplot()
     fig, ax = plt.subplots(figsize=(9, 3.4))
     t = ds["time"].values
     err = ds["velocity_error"].values  # (T, N); zero for the flocking leader
-    for k, agent in enumerate(ds["agent"].values):
-        if np.all(err[:, k] == 0):
-            continue
-        ax.semilogy(t, _positive(err[:, k]), lw=1.0, label=rf"$A_{{{int(agent)}}}$")
+    moving = [k for k in range(err.shape[1]) if not np.all(err[:, k] == 0)]
+    labels = [agent_label(ds["agent"].values[k]) for k in moving]
+    kw = dict(noun="followers", log=True, max_lines=MAX_LABELLED - 1, lw=1.0)
+    draw_curves(ax, t, err[:, moving], labels, **kw)
+    ax.set_yscale("log")
     ax.axhline(level, color="black", ls=":", lw=0.8, label=f"{level:g}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\|v_i - v_1\|$")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    add_legend(ax, loc="upper right", ncol=4)
     ax.set_title(title or "Followers' velocity errors to the leader's velocity (log scale)")
     fig.tight_layout()
     return fig
@@ -241,9 +201,10 @@ def plot_speeds(ds, title: str | None = None):
     """Speeds over time: ||v_i|| per agent, or s_1, s_2 and f_12 of the speed-profile laws.
 
     ||v_i|| is the norm of ``velocity`` for double integrators, of ``control``
-    (v_i = u_i) for single integrators. A run of the speed-profile laws
-    (variables ``s_1``, ``s_2``, ``f_12``) shows the speed terms of (3.37),
-    (3.39) in one panel and the backward function f_12 (3.35) in another.
+    (v_i = u_i) for single integrators; past a dozen agents the lines are coloured
+    by agent number. A run of the speed-profile laws (variables ``s_1``, ``s_2``,
+    ``f_12``) shows the speed terms of (3.37), (3.39) in one panel and the
+    backward function f_12 (3.35) in another.
     """
     plt = load_pyplot()
     t = ds["time"].values
@@ -258,39 +219,65 @@ def plot_speeds(ds, title: str | None = None):
         axes[1].set_ylim(-0.05, 1.05)
         for ax in axes:
             ax.grid(True, alpha=0.3)
-            ax.legend(loc="lower right", fontsize=8)
+            add_legend(ax, loc="lower right", ncol=1)
         axes[-1].set_xlabel("t [s]")
         fig.tight_layout()
         return fig
     v = ds["velocity"].values if "velocity" in ds else ds["control"].values
     speed = np.linalg.norm(v, axis=-1)  # (T, N)
+    agents = [int(a) for a in ds["agent"].values]
     fig, ax = plt.subplots(figsize=(9, 3.4))
-    for k, agent in enumerate(ds["agent"].values):
-        ax.plot(t, speed[:, k], lw=1.0, label=rf"$A_{{{int(agent)}}}$")
+    lines = None
+    if len(agents) <= MAX_LABELLED:
+        draw_curves(ax, t, speed, [agent_label(a) for a in agents], lw=1.0)
+        add_legend(ax, loc="upper right", ncol=5)
+    else:
+        lines = time_lines(ax, t, speed, agents)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\|v_i\|$")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=5)
     ax.set_title(title or "Agents' speeds")
+    if lines is not None:
+        agent_colorbar(fig, lines, ax)
     fig.tight_layout()
     return fig
 
 
+MAX_AGENT_PANELS = 6
+"""Most agents given a panel each in :func:`plot_prediction_error`; more: a panel per channel."""
+
+
 def plot_prediction_error(ds, title: str | None = None):
-    """|theta_tilde^T phi| per channel over time, one panel per agent (thesis Fig. 4.4)."""
+    """|theta_tilde^T phi| per channel over time, one panel per agent (thesis Fig. 4.4).
+
+    Past six agents: one panel per channel, with a line per agent (bands past a dozen).
+    """
     plt = load_pyplot()
     ds = estimating_agents(ds)  # leave out agents whose input ignores the estimates
     err = np.abs(ds["prediction_error"].values)  # (T, N, m)
+    t = ds["time"].values
     agents = [int(a) for a in ds["agent"].values]
-    fig, axes = plt.subplots(len(agents), 1, figsize=(9, 2.2 * len(agents)), sharex=True)
+    channels = [str(c) for c in ds["axis"].values]
+    per_agent = len(agents) <= MAX_AGENT_PANELS
+    rows = len(agents) if per_agent else len(channels)
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + (0 if per_agent else 0.6)),
+                             sharex=True)  # fmt: skip
     axes = np.atleast_1d(axes)
+    symbol = r"$|\tilde\theta^\top\phi|$"
     for k, ax in enumerate(axes):
-        for j, name in enumerate(ds["axis"].values):
-            ax.semilogy(ds["time"].values, _positive(err[:, k, j]), lw=1.0, label=f"channel {name}")
-        _log_floor(ax, err[:, k])
-        ax.set_ylabel(rf"$|\tilde\theta^\top\phi|$, $A_{agents[k]}$")
+        if per_agent:
+            labels = [f"channel {name}" for name in channels]
+            draw_curves(ax, t, err[:, k, :], labels, noun="channels", log=True, lw=1.0)
+            log_floor(ax, err[:, k])
+            ax.set_ylabel(f"{symbol}, {agent_label(agents[k])}")
+            add_legend(ax, loc="upper right", ncol=3)
+        else:
+            labels = [agent_label(a) for a in agents]
+            draw_curves(ax, t, err[:, :, k], labels, log=True, lw=1.0)
+            log_floor(ax, err[:, :, k])
+            ax.set_ylabel(f"{symbol}, channel {channels[k]}")
+            add_legend(ax, loc="upper right", ncol=6)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right", ncol=3)
     axes[-1].set_xlabel("t [s]")
     axes[0].set_title(
         title
@@ -306,13 +293,13 @@ def plot_parameter_error(ds, title: str | None = None):
     ds = estimating_agents(ds)
     err = ds["parameter_error"].values  # (T, N)
     fig, ax = plt.subplots(figsize=(9, 3.4))
-    for k, agent in enumerate(ds["agent"].values):
-        ax.semilogy(ds["time"].values, _positive(err[:, k]), lw=1.0, label=rf"$A_{{{int(agent)}}}$")
-    _log_floor(ax, err)
+    labels = [agent_label(a) for a in ds["agent"].values]
+    draw_curves(ax, ds["time"].values, err, labels, log=True, lw=1.0)
+    log_floor(ax, err)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$\max |\hat\theta - \theta^*|$")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=5)
+    add_legend(ax, loc="upper right", ncol=5)
     ax.set_title(title or "Parameter estimation errors (log scale)")
     fig.tight_layout()
     return fig

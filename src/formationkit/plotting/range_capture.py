@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.plotting.figures import load_pyplot
+from formationkit.plotting.scale import (
+    add_legend,
+    band_key,
+    draw_bands,
+    draw_curves,
+    load_pyplot,
+)
 
 
 def plot_phase_portrait(gamma, eps_theta, v_over_d=(0.05, 0.2, 1.0)):
@@ -49,64 +55,95 @@ def plot_phase_portrait(gamma, eps_theta, v_over_d=(0.05, 0.2, 1.0)):
     return fig
 
 
-def _over_time(t, panels, title: str, figsize=(7.5, 5.5)):
-    """Stacked panels over time: ``panels`` is ``[(ylabel, [(y, style, label), ...]), ...]``."""
+LINES_PER_PANEL = 6
+"""Most curves in one of the small panels below drawn as labelled lines; more: bands."""
+
+
+def _over_time(ds, panels, title: str, figsize=(7.5, 5.5)):
+    """Stacked panels over time, one curve per vehicle and series.
+
+    ``panels`` is ``[(ylabel, [(values (T, N), style, label), ...]), ...]``. A ``label``
+    with ``{vehicle}`` is filled with the vehicle's number; another one, with several
+    vehicles, gets ", vehicle k" appended; ``""`` leaves the series out of the legend. A
+    panel of more than :data:`LINES_PER_PANEL` curves shows each series as bands over the
+    vehicles (median, 10-90 %, min-max).
+    """
     plt = load_pyplot()
+    t = ds["time"].values
+    vehicles = [int(a) for a in ds["agent"].values]
     fig, axes = plt.subplots(len(panels), 1, figsize=figsize, sharex=True)
-    for ax, (ylabel, curves) in zip(axes, panels, strict=True):
-        for y, style, label in curves:
-            ax.plot(t, y, style, lw=1.0, label=label)
+    for ax, (ylabel, series) in zip(axes, panels, strict=True):
+        lines = len(series) * len(vehicles) <= LINES_PER_PANEL
+        for s, (values, style, label) in enumerate(series):
+            if lines:
+                colors = [f"C{(s + k * len(series)) % 10}" for k in range(len(vehicles))]
+                labels = [_vehicle_label(label, v, len(vehicles)) for v in vehicles]
+                draw_curves(ax, t, values, labels if label else [], colors=colors, ls=style,
+                            lw=1.0, ranges=False)  # fmt: skip
+            else:
+                name = label.replace("vehicle {vehicle}", "").strip(" ,")
+                prefix = f"{name}: " if name and len(series) > 1 else ""
+                draw_bands(ax, t, values, noun="vehicles", color=f"C{s % 10}", prefix=prefix,
+                           label_bands=len(series) == 1)  # fmt: skip
+        if not lines and len(series) > 1:
+            band_key(ax)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        if any(label for _, _, label in curves):
-            ax.legend(fontsize=8)
+        entries = len(ax.get_legend_handles_labels()[1])
+        add_legend(ax, loc="best", ncol=1 if entries <= 3 else 2)
     axes[0].set_title(title)
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
     return fig
 
 
+def _vehicle_label(label: str, vehicle: int, n: int) -> str:
+    if "{vehicle}" in label:
+        return label.format(vehicle=vehicle)
+    return f"{label}, vehicle {vehicle}" if label and n > 1 else label
+
+
 def plot_capture_signals(ds, title: str | None = None):
     """Fig. 6.5: the range ``d_AT`` (top), the true range rate ``d_AT'`` and the filtered
     ``z`` of (6.15) (bottom), per vehicle."""
-    agents = list(enumerate(ds["agent"].values))
-    top = [(ds["range"].values[:, k], "-", f"vehicle {int(a)}") for k, a in agents]
-    bottom = []
-    for k, _ in agents:
-        bottom.append((ds["station_range_rate"].values[:, k, 0], "-", "d_AT' (true)"))
-        bottom.append((ds["filtered_range_rate"].values[:, k], "--", "z, filtered (6.15)"))
-    panels = [("d_AT [m]", top), ("[m/s]", bottom)]
-    return _over_time(ds["time"].values, panels, title or "Range and range rate")
+    panels = [
+        ("d_AT [m]", [(ds["range"].values, "-", "vehicle {vehicle}")]),
+        (
+            "[m/s]",
+            [
+                (ds["station_range_rate"].values[:, :, 0], "-", "d_AT' (true)"),
+                (ds["filtered_range_rate"].values, "--", "z, filtered (6.15)"),
+            ],
+        ),
+    ]
+    return _over_time(ds, panels, title or "Range and range rate")
 
 
 def plot_heading_inputs(ds, title: str | None = None):
     """Fig. 6.6: the heading ``theta_h`` and the inputs ``v``, ``omega`` over time."""
-    agents = list(enumerate(ds["agent"].values))
     control = ds["control"].values
     panels = [
-        (
-            "theta_h [rad]",
-            [(ds["heading"].values[:, k], "-", f"vehicle {int(a)}") for k, a in agents],
-        ),
-        ("v [m/s]", [(control[:, k, 0], "-", "") for k, _ in agents]),
-        ("omega [rad/s]", [(control[:, k, 1], "-", "") for k, _ in agents]),
+        ("theta_h [rad]", [(ds["heading"].values, "-", "vehicle {vehicle}")]),
+        ("v [m/s]", [(control[:, :, 0], "-", "")]),
+        ("omega [rad/s]", [(control[:, :, 1], "-", "")]),
     ]
-    return _over_time(ds["time"].values, panels, title or "Heading and inputs", (7.5, 6.5))
+    return _over_time(ds, panels, title or "Heading and inputs", (7.5, 6.5))
 
 
 def plot_range_error(ds, title: str | None = None):
     """Fig. 6.8: the range error ``e_A`` of (6.18) and its filtered derivative over time, with
     ``norm(p_A - p_A*)`` (which the vehicle does not know) beside ``e_A``."""
-    agents = list(enumerate(ds["agent"].values))
-    top = []
-    for k, a in agents:
-        top.append((ds["range_error"].values[:, k], "-", f"e_A, vehicle {int(a)}"))
-        top.append((ds["tracking_error"].values[:, k], ":", "norm(p_A - p_A*)"))
-    bottom = [
-        (ds["range_error_rate"].values[:, k], "-", "e_A', filtered (6.15)") for k, _ in agents
+    panels = [
+        (
+            "[m]",
+            [
+                (ds["range_error"].values, "-", "e_A, vehicle {vehicle}"),
+                (ds["tracking_error"].values, ":", "norm(p_A - p_A*)"),
+            ],
+        ),
+        ("[m/s]", [(ds["range_error_rate"].values, "-", "e_A', filtered (6.15)")]),
     ]
-    panels = [("[m]", top), ("[m/s]", bottom)]
-    return _over_time(ds["time"].values, panels, title or "Range error and its derivative")
+    return _over_time(ds, panels, title or "Range error and its derivative")
 
 
 CAPTURE_FIGURES = {

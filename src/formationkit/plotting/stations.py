@@ -1,9 +1,11 @@
 """Figures of station-keeping results (thesis Figs 5.4-5.15) and of the cost comparison.
 
 ``plot_station_path``: the vehicles' paths with the stations and targets (2D, or
-3D axes for a 3D result), as the thesis's odd-numbered figures; ``plot_station_errors``:
+3D axes for a 3D result), as the thesis's odd-numbered figures (coloured by agent number
+past ten vehicles); ``plot_station_errors``:
 ``||p_A - p_A*||``, ``||p_A - p_hat_A||``, ``||e_i - e_hat_i||`` and
-``||p_N - p_hat_N||`` over time (log axes), as its even-numbered ones;
+``||p_N - p_hat_N||`` over time (log axes), as its even-numbered ones (bands past a dozen
+curves);
 ``plot_end_maps``: where the gradient laws (5.6) and (5.9) end from a grid of starts;
 ``plot_drift``: the error left by drifting stations against their speed.
 """
@@ -12,25 +14,51 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.plotting.figures import load_pyplot
+from formationkit.plotting.scale import (
+    MAX_LABELLED,
+    add_legend,
+    agent_colorbar,
+    agent_colours,
+    agent_label,
+    colour_lines,
+    draw_curves,
+    load_pyplot,
+    marker_size,
+)
 
 
 def plot_station_path(ds, title: str | None = None):
-    """Paths of the vehicles (start circle, end square), stations (triangles), targets (stars)."""
+    """Paths of the vehicles (start circle, end square), stations (triangles), targets (stars).
+
+    Past ten vehicles the paths are coloured by agent number (colorbar "agent").
+    """
     plt = load_pyplot()
     pos = ds["position"].values
     stations = ds["station_position"].values
     targets = ds["target"].values
     three_d = pos.shape[-1] == 3
+    agents = [int(a) for a in ds["agent"].values]
     fig = plt.figure(figsize=(7.5, 6))
     ax = fig.add_subplot(projection="3d") if three_d else fig.add_subplot()
-    colors = plt.get_cmap("tab10")
-    for k, agent in enumerate(ds["agent"].values):
-        c = colors(k % 10)
-        ax.plot(*pos[:, k].T, color=c, lw=0.9, label=f"vehicle {int(agent)}")
-        ax.plot(*pos[0, k][:, None], "o", color=c, ms=5)
-        ax.plot(*pos[-1, k][:, None], "s", color=c, ms=5)
-        ax.plot(*targets[-1, k][:, None], "*", color="black", ms=12)
+    scatter = {"depthshade": False} if three_d else {}
+    lines = None
+    if len(agents) <= MAX_LABELLED - 2:  # a legend entry each, with the stations and target
+        colors = plt.get_cmap("tab10")
+        for k, agent in enumerate(agents):
+            c = colors(k % 10)
+            ax.plot(*pos[:, k].T, color=c, lw=0.9, label=f"vehicle {agent}")
+            ax.plot(*pos[0, k][:, None], "o", color=c, ms=5)
+            ax.plot(*pos[-1, k][:, None], "s", color=c, ms=5)
+            ax.plot(*targets[-1, k][:, None], "*", color="black", ms=12)
+    else:
+        lines = colour_lines(ax, pos.transpose(1, 0, 2), agents, lw=0.6, alpha=0.7)
+        ms, rgba = marker_size(len(agents), 5, 1.5), agent_colours(agents)
+        for record, marker in ((0, "o"), (-1, "s")):
+            ax.scatter(*pos[record].T, s=ms**2, c=rgba, marker=marker, lw=0, zorder=3, **scatter)
+        star = marker_size(len(agents), 12, 3) ** 2
+        ax.scatter(*targets[-1].T, s=star, c="black", marker="*", lw=0, zorder=4, **scatter)
+        if three_d:
+            _limits_3d(ax, pos, stations, targets)
     moved = np.abs(stations[-1] - stations[0]).max() > 0
     if moved:
         for i in range(stations.shape[1]):
@@ -42,8 +70,9 @@ def plot_station_path(ds, title: str | None = None):
         ms=9,
         label="stations" + (" (at the end)" if moved else ""),
     )
-    for i, p in enumerate(stations[-1], start=1):
-        ax.text(*p, f" $S_{i}$", color="tab:red")
+    if len(stations[-1]) <= MAX_LABELLED:
+        for i, p in enumerate(stations[-1], start=1):
+            ax.text(*p, f" {agent_label(i, 'S')}", color="tab:red")
     ax.plot([], [], "*", color="black", ms=10, label="target $p_A^*$")
     ax.set_xlabel("x")
     ax.set_ylabel("y")
@@ -52,16 +81,32 @@ def plot_station_path(ds, title: str | None = None):
     else:
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    add_legend(ax, loc="best", ncol=1)
     ax.set_title(
         title or "Vehicle paths with the stations and the target (circle: start, square: end)"
     )
+    if lines is not None:
+        agent_colorbar(fig, lines, ax)
     fig.tight_layout()
     return fig
 
 
+def _limits_3d(ax, *arrays) -> None:
+    """3D limits around every finite point of ``arrays`` (collections do not autoscale)."""
+    points = np.concatenate([np.asarray(a, dtype=float).reshape(-1, 3) for a in arrays])
+    points = points[np.isfinite(points).all(axis=1)]
+    if len(points):
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        pad = np.where(hi > lo, 0.05 * (hi - lo), 0.5)
+        ax.set(xlim=(lo[0] - pad[0], hi[0] + pad[0]), ylim=(lo[1] - pad[1], hi[1] + pad[1]))
+        ax.set_zlim(lo[2] - pad[2], hi[2] + pad[2])
+
+
 def plot_station_errors(ds, title: str | None = None):
-    """Four panels over time, log axes: the target, generator and localisation errors."""
+    """Four panels over time, log axes: the target, generator and localisation errors.
+
+    Past a dozen curves in a panel (vehicles, or vehicles times pairs) it shows bands.
+    """
     plt = load_pyplot()
     t = ds["time"].values
     fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
@@ -73,13 +118,13 @@ def plot_station_errors(ds, title: str | None = None):
     ]
     for ax, (name, label) in zip(axes, panels, strict=True):
         values = ds[name].values.reshape(t.size, -1)
-        for k in range(values.shape[1]):
-            tag = _label(ds, name, k)
-            ax.semilogy(t, np.maximum(values[:, k], 1e-12), lw=0.9, label=tag)
+        tags = [_label(ds, name, k) for k in range(values.shape[1])]
+        noun = "(vehicle, i)" if ds[name].dims[1:] == ("agent", "pair") else "vehicles"
+        draw_curves(ax, t, values, tags, noun=noun, log=True, floor=1e-12, ranges=False, lw=0.9)
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
-        if values.shape[1] > 1 and values.shape[1] <= 10:
-            ax.legend(loc="upper right", fontsize=7, ncol=min(values.shape[1], 5))
+        if values.shape[1] > 1:
+            add_legend(ax, loc="upper right", fontsize=7, ncol=5)
     axes[0].axhline(0.05, color="gray", ls=":", lw=0.8)
     axes[-1].set_xlabel("t [s]")
     axes[0].set_title(title or "Target, trajectory-generator and localisation errors")

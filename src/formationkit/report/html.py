@@ -9,6 +9,7 @@ every claim that does not hold.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from urllib.parse import quote
 
@@ -46,11 +47,17 @@ def _href(path: Path, root: Path) -> str:
 
 
 def _figure_caption(stem: str) -> str:
+    """The first paragraph of the figure function's docstring as plain text, without its
+    final period: reST literals (double backquotes) and roles (:func: ...) are unwrapped."""
     from formationkit.plotting import FIGURES
 
     plot = FIGURES.get(stem)
-    doc = (plot.__doc__ or "").strip().splitlines() if plot is not None else []
-    return doc[0].rstrip(".") if doc else stem.replace("_", " ").replace("-", " ")
+    doc = (plot.__doc__ or "").strip() if plot is not None else ""
+    if not doc:
+        return stem.replace("_", " ").replace("-", " ")
+    first = " ".join(doc.split("\n\n")[0].split())
+    first = re.sub(r":[\w:.-]+:`~?([^`]*)`", r"\1", first)  # :func:`x` -> x
+    return re.sub(r"`{1,2}([^`]*)`{1,2}", r"\1", first).rstrip(".")
 
 
 def _files(folder: Path, root: Path) -> tuple[list[dict], dict, list[dict]]:

@@ -118,8 +118,12 @@ def validation_error(
     if not unknown:
         # a union (a number or a list) fails once per alternative at one place: say what is
         # wrong with the value for the alternative of its own type, not that it is another type
-        same = [e for e in errors if e["loc"] == errors[0]["loc"]]
-        first = min(same, key=lambda e: e["type"].endswith("_type"))
+        here = errors[0]["loc"]
+        same = [e for e in errors if e["loc"][: len(here)] == here]
+        first = min(
+            same,
+            key=lambda e: (e["type"].endswith("_type"), -len(e["loc"]), e["type"] == "list_type"),
+        )
         return FormationError(error_message(first), field=field_path((*prefix, *first["loc"])))
     loc = unknown[0]["loc"]
     message = "unknown field"
