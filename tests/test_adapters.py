@@ -519,7 +519,9 @@ def test_adapter_table_refused_where_none_is_needed():
 
 def test_unknown_adapter_field_refused():
     err = refusal("ch3-unicycles", ["plant.adapter.offsett=0.1"])
-    assert str(err) == "ch3-unicycles: plant.adapter.offsett: unknown field"
+    assert (
+        str(err) == "ch3-unicycles: plant.adapter.offsett: unknown field (did you mean 'offset'?)"
+    )
     assert err.field == "plant.adapter.offsett"
     err = refusal("fig3.6", ["plant.model=double_integrator", "plant.adapter.offset=0.1"])
     assert err.field == "plant.adapter.offset"  # the point mass's adapter takes a gain

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from scipy import signal
 
 import formationkit  # noqa: F401  (float64)
 from formationkit.control.adaptive import AdaptiveVirtualLeaderLaw
 from formationkit.dynamics.brunovsky import Brunovsky
 from formationkit.errors import FormationError
-from formationkit.estimation import BetaRowSet, LeastSquares, TrackingObserver
+from formationkit.estimation import BetaRowSet
 from formationkit.references import Reference, stack, virtual_leader
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, check_locality, simulate
@@ -32,41 +33,31 @@ P_V = ["5.05 + 0.3*t - 0.05*cos(2*t)", "8.8 - 3.8*cos(0.5*t)", "1 - cos(0.5*t)"]
 PROJECTION = BetaRowSet(np.ones(3), [0.7, 1.2, 0.6], [0.34, 0.55, 0.28])
 
 
-def build(
-    alpha,
-    theta_hat0,
-    mu=3.0,
-    p0=10.0,
-    projection=PROJECTION,
-    leader=P_V,
-    observer=None,
-    beta=BETA,
-    reset_to="mu",
-):
+THESIS_PARAMS = dict(
+    c=[25.0, 15.0],  # c0 = 25, c1 = 15 (section 4.5)
+    alpha_hat0=ALPHA_HAT0.tolist(),
+    beta_hat0=BETA_HAT0.tolist(),
+    M1=[0.7, 1.2, 0.6],
+    M2=[0.34, 0.55, 0.28],
+)
+"""The section 4.5 example's [law] values: the thesis's gains and estimates, PROJECTION's S."""
+
+
+def build(alpha, leader=P_V, beta=BETA, **values):
+    """The law made in Python from its Params (THESIS_PARAMS updated by ``values``)."""
     pv = Reference.from_strings(leader)
     offsets = P_START - np.asarray(pv(0.0))  # the start is the desired configuration
     references = stack([virtual_leader(pv, o) for o in offsets])
     sensor = Sensor(3, [], own_position=True, relative_position=False, distance=False)
-    law = AdaptiveVirtualLeaderLaw(
-        sensor,
-        references,
-        2,
-        observer or TrackingObserver([25.0, 15.0]),  # c0 = 25, c1 = 15 (section 4.5)
-        LeastSquares(mu=mu, P0=p0, projection=projection, reset_to=reset_to),
-        5.0,
-        np.broadcast_to(theta_hat0, (3, 3, 4)),
-    )
+    params = AdaptiveVirtualLeaderLaw.Params(**{**THESIS_PARAMS, **values})
+    law = AdaptiveVirtualLeaderLaw(sensor, references, 2, params)
     plant = Brunovsky(3, order=2, dim=3, alpha=alpha, beta=beta)
     loop = ClosedLoop(plant, sensor, law, reference=references, tracked_agents=(1, 2, 3))
     return loop, loop.initial_state(plant.initial_state(P_START))
 
 
-def thesis_estimates():
-    return np.concatenate([ALPHA_HAT0[:, None], BETA_HAT0], axis=1)
-
-
 def test_each_agent_reads_only_itself_command_and_estimator():
-    loop, state = build(["0.1", "0.2", "0.2"], thesis_estimates())
+    loop, state = build(["0.1", "0.2", "0.2"])
     report = check_locality(loop, state, t=0.5)
     assert report["dependencies"] == {1: [1], 2: [2], 3: [3]}
 
@@ -105,7 +96,7 @@ def test_lemma_4_3_1_iv_a_persistently_exciting_reference_makes_theta_hat_conver
         "2*sin(1.3*t) + cos(0.5*t)",
     ]
     alpha = [0.1, 0.2, 0.2]
-    loop, state = build([str(a) for a in alpha], thesis_estimates(), leader=rich)
+    loop, state = build([str(a) for a in alpha], leader=rich)
     ds = simulate(loop, state, 120.0, 0.002, save_dt=0.05).to_dataset()
     assert np.all(excitation(ds) > 0.05)  # measured 0.074
     error = np.abs(ds["theta_hat"].values - theta_star(alpha)).max(axis=(1, 2, 3))
@@ -119,8 +110,8 @@ def test_lemma_4_3_1_iv_a_persistently_exciting_reference_makes_theta_hat_conver
 
 def test_with_the_true_parameters_certainty_equivalence_tracks_exactly():
     alpha = np.array([0.1, 0.2, 0.2])
-    theta_star = np.concatenate([alpha[:, None], BETA], axis=1)
-    loop, state = build([str(a) for a in alpha], theta_star, mu=1e-12, p0=1e-12, projection=None)
+    true = dict(alpha_hat0=alpha.tolist(), beta_hat0=BETA.tolist())  # inside S, off its edges
+    loop, state = build([str(a) for a in alpha], mu=1e-12, P0=1e-12, **true)
     ds = simulate(loop, state, 10.0, 0.002, save_dt=0.1).to_dataset()
     assert np.abs(ds["prediction_error"].values).max() < 1e-10  # z = theta*^T phi (4.8)
     assert ds["tracking_error"].values[-1].max() < 1e-8  # E -> 0 at the rates of Delta, Delta_h
@@ -128,7 +119,7 @@ def test_with_the_true_parameters_certainty_equivalence_tracks_exactly():
 
 @pytest.mark.slow
 def test_theorem_4_3_1_tracking_errors_and_prediction_error_go_to_zero():
-    loop, state = build(["0.1", "0.2", "0.2"], thesis_estimates())
+    loop, state = build(["0.1", "0.2", "0.2"])
     ds = simulate(loop, state, 240.0, 0.002, save_dt=0.1).to_dataset()
     t = ds["time"].values
     track = ds["tracking_error"].values.max(axis=1)
@@ -153,24 +144,44 @@ def test_theorem_4_3_1_tracking_errors_and_prediction_error_go_to_zero():
 
 
 def test_bad_input():
-    with pytest.raises(FormationError, match="theta_hat0"):
-        singular = np.concatenate([ALPHA_HAT0[:, None], np.zeros((3, 3))], axis=1)
-        build(["0.1", "0.2", "0.2"], singular, projection=None)
-    with pytest.raises(FormationError, match=r"agent 1: entry \[1, 1\] = 0.5 is outside \[0.7"):
-        outside = thesis_estimates().copy()
-        outside[0, 1] = 0.5  # beta_hat_11 = 0.5 < M_1,1 = 0.7
-        build(["0.1", "0.2", "0.2"], outside)
+    """A zero diagonal of beta_hat0 is refused by the Params; beta_hat(0) outside S and c
+    not of r coefficients by the constructor, which can see them against S and r."""
+    singular = np.zeros((3, 3)).tolist()
+    with pytest.raises(ValidationError, match=r"\[1, 1\] = 0 must be nonzero") as err:
+        AdaptiveVirtualLeaderLaw.Params(**{**THESIS_PARAMS, "beta_hat0": singular})
+    assert err.value.errors()[0]["loc"] == ("beta_hat0",)
+    outside = BETA_HAT0.copy()
+    outside[0, 0] = 0.5  # beta_hat_11 = 0.5 < M_1,1 = 0.7
+    with pytest.raises(
+        FormationError, match=r"agent 1: entry \[1, 1\] = 0.5 is outside \[0.7"
+    ) as err:
+        build(["0.1", "0.2", "0.2"], beta_hat0=outside.tolist())
+    assert err.value.field == "law.beta_hat0"
     sensor = Sensor(3, [], own_position=True, relative_position=False, distance=False)
-    with pytest.raises(FormationError, match="order"):
-        AdaptiveVirtualLeaderLaw(
-            sensor,
-            None,
-            3,
-            TrackingObserver([25.0, 15.0]),
-            LeastSquares(),
-            5.0,
-            np.zeros((3, 3, 4)),
-        )
+    params = AdaptiveVirtualLeaderLaw.Params(**THESIS_PARAMS)
+    with pytest.raises(FormationError, match=r"need r = 3 coefficients c_0..c_2, got 2") as err:
+        AdaptiveVirtualLeaderLaw(sensor, None, 3, params)
+    assert err.value.field == "law.c"
+
+
+@pytest.mark.parametrize(
+    ("values", "field", "words"),
+    [
+        ({"c": [10.0, 1.0, 1.0]}, "c", "Delta(s) = s^3 + 1 s^2 + 1 s + 10 is not Hurwitz"),
+        ({"beta_hat0": [[0.9, 0.15], [0.02, 2.2], [0.1, 0.17]]}, "beta_hat0", "square"),
+        ({"alpha_hat0": [0.09, 0.18]}, "beta_hat0", "one row per entry of alpha_hat0 (2)"),
+        ({"resetting": "P0", "mu": 3.0, "P0": 1.0}, "P0", "lambda_min(P0) = 1 < mu = 3.0"),
+        ({"observer_speedup": 1.0}, "observer_speedup", "greater than 1"),
+    ],
+)
+def test_the_params_refuse_what_is_wrong_alone(values, field, words):
+    """What needs neither the plant nor the sensor is refused by the Params, naming the field
+    (the scenario path: tests/test_adaptive_bad_input.py)."""
+    with pytest.raises(ValidationError) as err:
+        AdaptiveVirtualLeaderLaw.Params(**{**THESIS_PARAMS, **values})
+    first = err.value.errors()[0]
+    assert first["loc"][0] == field
+    assert words in first["msg"], first["msg"]
 
 
 def composed(beta=BETA, **params):
@@ -181,15 +192,7 @@ def composed(beta=BETA, **params):
 
     pv = Reference.from_strings(P_V)
     spec = FormationSpec(((2, 1), (3, 1), (3, 2)), P_START)
-    values = dict(
-        c=[25.0, 15.0],
-        alpha_hat0=ALPHA_HAT0.tolist(),
-        beta_hat0=BETA_HAT0.tolist(),
-        M1=[0.7, 1.2, 0.6],
-        M2=[0.34, 0.55, 0.28],
-        offsets=(P_START - np.asarray(pv(0.0))).tolist(),
-    )
-    values.update(params)
+    values = {**THESIS_PARAMS, "offsets": (P_START - np.asarray(pv(0.0))).tolist(), **params}
     plant = Brunovsky(3, order=2, dim=3, alpha=["0.1", "0.2", "0.2"], beta=beta)
     problem = FormationProblem(spec, LeaderMotion(pv), InitialState(P_START))
     return compose(
@@ -199,9 +202,7 @@ def composed(beta=BETA, **params):
 
 def test_the_composed_loop_is_the_hand_built_one():
     loop, state = composed()
-    poles = TrackingObserver([25.0, 15.0]).poles()[0]
-    observer = TrackingObserver.from_poles(poles, 5.0 * poles)  # observer_speedup = 5
-    hand, hand_state = build(["0.1", "0.2", "0.2"], thesis_estimates(), observer=observer)
+    hand, hand_state = build(["0.1", "0.2", "0.2"])
     assert loop.law.order == 2 and loop.tracked_agents == (1, 2, 3)
     a = simulate(loop, state, 1.0, 0.002, save_dt=0.1).to_dataset()
     b = simulate(hand, hand_state, 1.0, 0.002, save_dt=0.1).to_dataset()

@@ -18,7 +18,7 @@ from formationkit.control.adaptive_cfsfc import AdaptiveCFSFCLaw
 from formationkit.control.cfsfc import CFSFCLaw
 from formationkit.dynamics.brunovsky import Brunovsky
 from formationkit.errors import FormationError
-from formationkit.estimation import BetaRowSet, LeastSquares
+from formationkit.estimation import BetaRowSet
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, check_locality, simulate
 
@@ -36,7 +36,6 @@ def build(
     beta_hat0=((0.75, 0.45), (0.02, 1.2)),
     alpha_hat0=(0.15, 0.27),
     beta=BETA,
-    estimator=None,
     shape_gain=4.0,
     flocking_gain=1.0,
 ):
@@ -57,16 +56,18 @@ def build(
         FLOCK,
         SHAPE_EDGES,
         [3.0, 3.0, 3.0],
-        flocking_gain=flocking_gain,
-        shape_gain=shape_gain,
+        CFSFCLaw.Params(flocking_gain=flocking_gain, shape_gain=shape_gain),
     )
-    follower = np.concatenate([np.asarray(alpha_hat0)[:, None], np.asarray(beta_hat0)], axis=1)
-    law = AdaptiveCFSFCLaw(
-        cfsfc,
-        estimator or LeastSquares(mu=3.0, P0=10.0, projection=PROJECTION),
-        5.0,
-        np.stack([follower, follower, follower]),  # the leader's is unused: u_1 = 0,
+    params = AdaptiveCFSFCLaw.Params(
+        filter_bandwidth=5.0,
+        mu=3.0,
+        P0=10.0,
+        alpha_hat0=list(alpha_hat0),
+        beta_hat0=[list(row) for row in beta_hat0],
+        M1=[0.7, 1.0],  # PROJECTION's S
+        M2=[0.55, 0.6],
     )
+    law = AdaptiveCFSFCLaw(cfsfc, params)  # every agent starts there; the leader's is unused
     plant = Brunovsky(
         3, order=2, dim=2, alpha=[["0", "0"], alpha, alpha], beta=np.stack([np.eye(2), beta, beta])
     )
@@ -119,10 +120,35 @@ def test_proposition_4_4_1_velocities_to_v_c_and_distances_to_d_star(alpha, v_fi
 
 
 def test_bad_input():
+    """beta_hat(0) outside S: the constructor sees both, and names the field."""
     with pytest.raises(
         FormationError, match=r"agent 1: entry \[1, 1\] = 0.5 is outside \[0.7, inf\]"
-    ):
+    ) as err:
         build(THESIS_ALPHA, beta_hat0=((0.5, 0.45), (0.02, 1.2)))  # beta_hat_11 < M_1,1 = 0.7
+    assert err.value.field == "law.beta_hat0"
+
+
+@pytest.mark.parametrize(
+    "setting,field,words",
+    [
+        ("law.shape_gain=-4", "law.shape_gain", "must be > 0, got -4"),
+        ("law.flocking_gain=nan", "law.flocking_gain", "must be a finite number"),
+        ("law.flocking_edges=[[2,1],[3,3]]", "law.flocking_edges[1]", "(3, 3) is a loop"),
+        ("law.flocking_edges=[[2,1],[3,4]]", "law.flocking_edges[1]", "not a link"),
+        ("law.flocking_edges=[[2,1]]", "law.flocking_edges", "agent 3 has no path"),
+    ],
+)
+def test_fig45_refuses_a_bad_cfsfc_field_by_name(setting, field, words):
+    """The CFSFC part's fields: its values by the parameter model, its graph by CFSFCLaw."""
+    from formationkit.errors import ScenarioError
+    from formationkit.scenarios import load_scenario, resolve
+    from formationkit.scenarios.build import build as build_scenario
+
+    source, text = resolve("fig4.5")
+    with pytest.raises(ScenarioError) as err:
+        build_scenario(load_scenario(text, source, [setting]), source)
+    assert err.value.field == field
+    assert words in str(err.value)
 
 
 def composed(leader_beta=None, follower_beta=BETA, alpha=THESIS_ALPHA):

@@ -12,12 +12,13 @@ section 4.4.1 (three agents, r = 2, m = 3) with
 * a true beta satisfying Assumption 4.2.1 but possibly outside S, so that the
   least squares pushes beta_hat against the boundary;
 * controller poles up to 20 /s, observer poles up to 10 times faster, P0 up to
-  1000 and mu up to P0, both reset rules.
+  1000 and mu up to P0, both reset rules (the virtual-leader law made from its Params).
 
 Every step is recorded (save_dt = dt = 0.001 s, RK4 stays inside its stability
 region for these rates) and every recorded beta_hat must lie in S with
 |det beta_hat| at or above the Ostrowski bound prod_j (M_j1 - (m - 1) M_j2).
-The adaptive CFSFC loop (4.23) gets the same treatment with large shape gains.
+The adaptive CFSFC loop (4.23) gets the same treatment with large shape gains (fig4.5 with the
+drawn values, built as a scenario is).
 """
 
 from __future__ import annotations
@@ -27,11 +28,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import formationkit  # noqa: F401  (float64)
-from formationkit.estimation import BetaRowSet, TrackingObserver
-from formationkit.estimation.observer import controller_gain_from_poles, observer_gain_from_poles
+from formationkit.estimation import BetaRowSet
+from formationkit.estimation.observer import controller_gain_from_poles
 from formationkit.sim import simulate
 from tests import test_adaptive as vl
-from tests import test_adaptive_cfsfc as cf
 
 DT = 0.001
 SETTINGS = settings(
@@ -90,19 +90,18 @@ def test_virtual_leader_loop_keeps_beta_hat_in_s_at_every_step(data):
     speedup = data.draw(st.floats(1.5, 10.0))
     P0 = data.draw(st.floats(0.1, 1000.0))
     mu = data.draw(st.floats(0.01, 1.0)) * P0
-    observer = TrackingObserver(
-        controller_gain_from_poles(poles), observer_gain_from_poles(speedup * poles)
-    )
-    theta0 = np.concatenate([alpha_hat0[:, None], beta_hat0], axis=1)
-    loop, state = vl.build(
+    loop, state = vl.build(  # the law made from its Params, as a scenario gives them
         ["0.1", "0.2", "0.2"],
-        theta0,
-        mu=mu,
-        p0=P0,
-        projection=projection,
-        observer=observer,
         beta=beta,
-        reset_to=data.draw(st.sampled_from(["mu", "P0"])),
+        c=controller_gain_from_poles(poles).tolist(),
+        observer_speedup=speedup,
+        alpha_hat0=alpha_hat0.tolist(),
+        beta_hat0=beta_hat0.tolist(),
+        M1=np.asarray(projection.M1).tolist(),
+        M2=np.asarray(projection.M2).tolist(),
+        mu=mu,
+        P0=P0,
+        resetting=data.draw(st.sampled_from(["mu", "P0"])),
     )
     ds = simulate(loop, state, 2.0, DT, save_dt=DT).to_dataset()
     assert_in_set_at_every_step(ds, projection)
@@ -111,30 +110,30 @@ def test_virtual_leader_loop_keeps_beta_hat_in_s_at_every_step(data):
 @SETTINGS
 @given(data=st.data())
 def test_adaptive_cfsfc_loop_keeps_beta_hat_in_s_at_every_step(data):
-    from formationkit.estimation import LeastSquares
+    """fig4.5 with the drawn [law] and plant.beta values, built as a scenario is."""
+    import json
+
+    from formationkit.scenarios import load_scenario, resolve
+    from formationkit.scenarios.build import build
 
     projection, beta_hat0 = data.draw(beta_set_and_estimate(2))
     beta = data.draw(true_beta(np.asarray(projection.signs)))
     alpha_hat0 = np.array(data.draw(st.lists(st.floats(-20, 20), min_size=2, max_size=2)))
     P0 = data.draw(st.floats(0.1, 1000.0))
-    estimator = LeastSquares(
-        mu=data.draw(st.floats(0.01, 1.0)) * P0,
-        P0=P0,
-        projection=BetaRowSet(
-            np.broadcast_to(projection.signs, (3, 2)),
-            np.broadcast_to(projection.M1, (3, 2)),
-            np.broadcast_to(projection.M2, (3, 2)),
-        ),
-        reset_to=data.draw(st.sampled_from(["mu", "P0"])),
-    )
-    loop, state = cf.build(
-        cf.THESIS_ALPHA,
-        beta_hat0=beta_hat0,
-        alpha_hat0=alpha_hat0,
-        beta=beta,
-        estimator=estimator,
-        shape_gain=data.draw(st.floats(1.0, 20.0)),
-        flocking_gain=data.draw(st.floats(0.5, 10.0)),
-    )
-    ds = simulate(loop, state, 2.0, DT, save_dt=DT).to_dataset()
+    values = {
+        "law.mu": data.draw(st.floats(0.01, 1.0)) * P0,
+        "law.P0": P0,
+        "law.resetting": data.draw(st.sampled_from(["mu", "P0"])),
+        "law.shape_gain": data.draw(st.floats(1.0, 20.0)),
+        "law.flocking_gain": data.draw(st.floats(0.5, 10.0)),
+        "law.alpha_hat0": alpha_hat0.tolist(),
+        "law.beta_hat0": beta_hat0.tolist(),
+        "law.M1": np.asarray(projection.M1).tolist(),
+        "law.M2": np.asarray(projection.M2).tolist(),
+        "plant.beta": [np.eye(2).tolist(), beta.tolist(), beta.tolist()],  # the leader's: I
+    }
+    source, text = resolve("fig4.5")
+    overrides = [f"{key}={json.dumps(value)}" for key, value in values.items()]
+    built = build(load_scenario(text, source, overrides), source)
+    ds = simulate(built.loop, built.state0, 2.0, DT, save_dt=DT).to_dataset()
     assert_in_set_at_every_step(ds, projection)

@@ -429,7 +429,7 @@ def test_one_way_follower_links_break_the_energy_argument():
         neighbour_velocity=True,
         distance=False,
     )
-    law = CFSFCLaw(sensor, flock, pairs, dstar)
+    law = CFSFCLaw(sensor, flock, pairs, dstar, CFSFCLaw.Params())
     loop = ClosedLoop(DoubleIntegrator(n), sensor, law)
     lbar = cfsfc.grounded_laplacian(flock, n)
     assert np.linalg.eigvals(lbar).real.min() > 0
@@ -539,8 +539,8 @@ def test_bad_input():
         FormationError, match=r"^law\.flocking_edges: agent 3 has no path to the leader 1"
     ):
         cfsfc_loop(spec, MOTION, CFSFCLaw.Params(flocking_edges=[(2, 1)]), InitialState(p0))
-    with pytest.raises(FormationError, match=r"^law\.flocking_edges\[1\]"):
-        cfsfc_loop(spec, MOTION, CFSFCLaw.Params(flocking_edges=[(2, 1), (3, 3)]), InitialState(p0))
+    with pytest.raises(FormationError, match=r"^law\.flocking_edges\[1\]: \(3, 4\) is not a link"):
+        cfsfc_loop(spec, MOTION, CFSFCLaw.Params(flocking_edges=[(2, 1), (3, 4)]), InitialState(p0))
     for field in ("flocking_gain", "shape_gain"):
         with pytest.raises(pydantic.ValidationError, match=field):
             CFSFCLaw.Params(**{field: -1.0})
@@ -548,6 +548,11 @@ def test_bad_input():
             CFSFCLaw.Params(**{field: float("inf")})
     with pytest.raises(pydantic.ValidationError):
         CFSFCLaw.Params(gains=[1, 2])  # extra fields are refused
+    # a link that is a loop, or names agent 0, is the parameter model's to refuse
+    with pytest.raises(pydantic.ValidationError, match=r"flocking_edges\.1\n.*\(3, 3\) is a loop"):
+        CFSFCLaw.Params(flocking_edges=[(2, 1), (3, 3)])
+    with pytest.raises(pydantic.ValidationError, match=r"flocking_edges\.0\.0\n"):
+        CFSFCLaw.Params(flocking_edges=[(0, 1)])
     square = FormationSpec(
         ((2, 1), (3, 2), (4, 3), (1, 4)), np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
     )
@@ -559,8 +564,13 @@ def test_bad_input():
         cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(p0, np.zeros((2, 2))))
     with pytest.raises(FormationError, match=r"^initial\.positions"):
         cfsfc_loop(spec, MOTION, CFSFCLaw.Params(), InitialState(p0[:2]))
-    with pytest.raises(FormationError, match=r"^law\.leader"):
+    with pytest.raises(FormationError, match=r"^law\.leader: must be one of agents 1\.\.3, got 4"):
         cfsfc_loop(spec, MOTION, CFSFCLaw.Params(leader=4), InitialState(p0))
+    pinched = FormationSpec(FIG34, np.array([[0.0, 0.0], [-1.0, 0.5], [-1.0, 0.5]]))
+    with pytest.raises(
+        FormationError, match=r"^formation\.shape: agents 2 and 3 coincide, so d_23\* = 0"
+    ):
+        cfsfc_loop(pinched, MOTION, CFSFCLaw.Params(), InitialState(p0))
     sensor = Sensor(
         3,
         [(2, 1), (1, 2), (3, 1), (1, 3), (2, 3), (3, 2)],
@@ -568,12 +578,19 @@ def test_bad_input():
         neighbour_velocity=True,
     )
     pairs, dstar = [(1, 2), (1, 3), (2, 3)], [1.0, 1.0, 1.0]
-    with pytest.raises(FormationError, match=r"^shape_gain: must be > 0"):
-        CFSFCLaw(sensor, [(2, 1), (3, 1)], pairs, dstar, shape_gain=-4.0)
-    with pytest.raises(FormationError, match=r"^flocking_edges: \(1, 2\) leaves the leader"):
-        CFSFCLaw(sensor, [(1, 2), (2, 1), (3, 1)], pairs, dstar)
+    params = CFSFCLaw.Params()
+    with pytest.raises(FormationError, match=r"^law\.leader: must be one of agents 1\.\.3, got 4"):
+        CFSFCLaw(sensor, [(2, 1), (3, 1)], pairs, dstar, CFSFCLaw.Params(leader=4))
+    with pytest.raises(FormationError, match=r"^law\.flocking_edges: agent 3 has no path"):
+        CFSFCLaw(sensor, [(2, 1)], pairs, dstar, params)
+    with pytest.raises(FormationError, match=r"^law\.flocking_edges: \(1, 2\) leaves the leader"):
+        CFSFCLaw(sensor, [(1, 2), (2, 1), (3, 1)], pairs, dstar, params)
+    with pytest.raises(FormationError, match=r"^formation\.shape: d_13\* must be > 0, got -1"):
+        CFSFCLaw(sensor, [(2, 1), (3, 1)], pairs, [1.0, -1.0, 1.0], params)
+    with pytest.raises(FormationError, match=r"^desired_distance: need one d_ij\* per shape edge"):
+        CFSFCLaw(sensor, [(2, 1), (3, 1)], pairs, dstar[:2], params)
     with pytest.raises(FormationError, match=r"^sensor: CFSFC needs"):
-        CFSFCLaw(Sensor(3, sensor.edges), [(2, 1), (3, 1)], pairs, dstar)
+        CFSFCLaw(Sensor(3, sensor.edges), [(2, 1), (3, 1)], pairs, dstar, params)
     with pytest.raises(
         FormationError, match=r"^sensing\.edges: agent 2 must sense its shape neighbour 3"
     ):
@@ -582,4 +599,31 @@ def test_bad_input():
             [(2, 1), (3, 1)],
             pairs,
             dstar,
+            params,
         )
+
+
+@pytest.mark.parametrize(
+    "setting,field,words",
+    [
+        ("law.shape_gain=-4", "law.shape_gain", "must be > 0, got -4"),
+        ("law.flocking_gain=inf", "law.flocking_gain", "must be a finite number"),
+        ("law.flocking_edges=[[2,1],[3,3]]", "law.flocking_edges[1]", "(3, 3) is a loop"),
+        ("law.flocking_edges=[[2,1],[0,1]]", "law.flocking_edges[1][0]", "must be >= 1, got 0"),
+        ("law.flocking_edges=[[2,1],[3,4]]", "law.flocking_edges[1]", "not a link"),
+        ("law.flocking_edges=[[2,1]]", "law.flocking_edges", "agent 3 has no path"),
+        ("law.leader=0", "law.leader", "must be >= 1, got 0"),
+        ("law.leader=4", "law.leader", "must be one of agents 1..3, got 4"),
+    ],
+)
+def test_a_scenario_refuses_a_bad_law_field_by_name(setting, field, words):
+    from formationkit.errors import ScenarioError
+    from formationkit.scenarios import resolve
+    from formationkit.scenarios.build import build
+    from formationkit.scenarios.schema import load_scenario
+
+    source, text = resolve("ch3-cfsfc")
+    with pytest.raises(ScenarioError) as err:
+        build(load_scenario(text, source, [setting]), source)
+    assert err.value.field == field
+    assert words in str(err.value)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +18,7 @@ import scipy.optimize
 import scipy.signal
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from formationkit.errors import FormationError
 from formationkit.estimation import (
@@ -28,6 +30,7 @@ from formationkit.estimation import (
     parametric_model,
     regressor_signal,
 )
+from formationkit.estimation.least_squares_settings import LeastSquaresSettings
 
 
 def rk4(rate, y0, dt, n_steps, reset=None, record=None):
@@ -613,3 +616,41 @@ def test_ls_bad_inputs():
         LeastSquares().init(jnp.zeros((2, 2)))
     with pytest.raises(FormationError, match=r"^estimator\.P0: shape"):
         LeastSquares(P0=jnp.eye(4)).init(THETA0)
+
+
+def test_ls_settings_are_checked_in_one_place():
+    """LeastSquares(**values) checks them with LeastSquaresSettings, which a law's Params
+    reuse; settings checked already (settings=, a law's) are not checked again and build the
+    same estimator."""
+    values = dict(mu=0.1, P0=2.0, reset_to="P0", forgetting=0.5, rho_max=4.0)
+    settings_ = LeastSquaresSettings(**values)
+    assert eqx.tree_equal(LeastSquares(**values), LeastSquares(settings=settings_))
+    with pytest.raises(ValidationError):
+        LeastSquaresSettings(mu=0.0)
+    with pytest.raises(FormationError, match=r"^estimator: give the settings or their values"):
+        LeastSquares(settings=settings_, mu=1.0)
+    with pytest.raises(FormationError, match=r"^estimator\.rho_max: must be > mu = 1.0"):
+        LeastSquares(mu=1.0, rho_max=0.5)
+    with pytest.raises(FormationError, match=r"^estimator\.P0: lambda_max\(P0\) = 5 > rho_max"):
+        LeastSquares(P0=5.0, rho_max=4.0)
+    with pytest.raises(FormationError, match=r"^estimator\.forgetting: must be >= 0"):
+        LeastSquares(forgetting=-0.1)
+    with pytest.raises(FormationError, match=r"^estimator\.resetto: unknown field"):
+        LeastSquares(resetto="P0")
+
+
+def test_checked_components_check_only_how_their_values_fit():
+    """checked=True: the caller (a law's Params) checked each value; what relates them to
+    one another or to the other arguments is still checked, once."""
+    with pytest.raises(FormationError, match=r"^beta_set\.M2: projection bounds contradict"):
+        BetaRowSet([1, 1, 1], [1.0, 1.0, 1.0], [0.5, 0.4, 0.4], checked=True)
+    with pytest.raises(FormationError, match=r"^beta_set\.M1: .* must both fit the 3 rows"):
+        BetaRowSet([1, 1, 1], [1.0, 1.0], [0.1, 0.1], checked=True)
+    assert eqx.tree_equal(
+        BetaRowSet([1, -1], [0.7, 1.0], [0.5, 0.6], checked=True),
+        BetaRowSet([1, -1], [0.7, 1.0], [0.5, 0.6]),
+    )
+    assert eqx.tree_equal(BallSet([0.0, 0.0], 3.0, checked=True), BallSet([0.0, 0.0], 3.0))
+    assert eqx.tree_equal(LowPassFilter(2, 5.0, checked=True), LowPassFilter(2, 5.0))
+    with pytest.raises(FormationError, match=r"^filter\.order"):
+        LowPassFilter(0, 5.0, checked=True)  # the order is not a checked value

@@ -27,10 +27,13 @@ import formationkit  # noqa: F401  (float64)
 from formationkit.control import hierarchical as H
 from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
-from formationkit.errors import FormationError, GraphError
+from formationkit.errors import FormationError, GraphError, ScenarioError
 from formationkit.graphs import closest_circle_intersection, henneberg_mpf
 from formationkit.references import Reference
+from formationkit.scenarios import load_scenario, resolve
+from formationkit.scenarios.build import build as build_scenario
 from formationkit.scenarios.build import compose
+from formationkit.sensing import Sensor
 from formationkit.sim import Adaptive, check_locality, simulate
 from tests.reference import hierarchical_ode as ref
 
@@ -266,9 +269,33 @@ def test_bad_input():
     cyclic = FormationSpec(((1, 2), (2, 3), (3, 1)), ref.SHAPE35[:3])
     with pytest.raises(GraphError):
         build(cyclic, motion, law.Params(), ref.SHAPE35[:3])
-    for kw in ({"speeds": [1, -1, 1, 1, 1]}, {"eps_f": 0}, {"speeds": float("nan")}, {"gain": 1}):
+    for kw in (
+        {"speeds": [1, -1, 1, 1, 1]},
+        {"eps_f": 0},
+        {"speeds": float("nan")},
+        {"feedforward_bandwidth": -1},
+        {"gain": 1},
+    ):
         with pytest.raises(ValidationError):
             law.Params(**kw)
+    # the values' ranges are the parameter model's alone: a scenario names their field
+    source, text = resolve("ch3-hierarchical")
+    for setting, words in (
+        ("law.speeds=[1,-1,1,1,1]", "must be > 0, got -1"),
+        ("law.eps_f=0", "must be > 0, got 0"),
+        ("law.feedforward_bandwidth=inf", "must be a finite number"),
+    ):
+        with pytest.raises(ScenarioError, match=words) as err:
+            build_scenario(load_scenario(text, source, [setting]), source)
+        assert err.value.field.startswith(setting.split("=")[0])
+    # the count of speeds and the dimension are the constructor's
+    sensor = Sensor(5, spec.bidirectional_edges())
+    with pytest.raises(FormationError, match="^law.speeds: need 5 speeds") as err:
+        law(sensor, spec.roles(), spec.shape, law.Params(speeds=[1, 2]), GOAL)
+    assert err.value.field == "law.speeds"
+    with pytest.raises(FormationError, match="^formation.dim: .* 2D only, got 3D") as err:
+        law(Sensor(3, spec3.bidirectional_edges()), spec3.roles(), spec3.shape, law.Params(), GOAL)
+    assert err.value.field == "formation.dim"
 
 
 @pytest.mark.parametrize("n,seed", [(10, 3), pytest.param(20, 11, marks=pytest.mark.slow)])

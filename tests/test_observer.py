@@ -23,6 +23,8 @@ from formationkit.estimation.observer import (
     DEFAULT_OBSERVER_SPEEDUP,
     TrackingObserver,
     controller_gain_from_poles,
+    controller_poles,
+    hurwitz_gain,
     observer_gain_from_poles,
 )
 from formationkit.sensing import Sensor
@@ -271,3 +273,17 @@ def test_slow_observer_allowed_on_request_and_pole_errors():
         TrackingObserver.from_poles([-1.0, -2.0], [-5 + 1j, -6.0])
     with pytest.raises(FormationError, match=r"^observer_poles: expected 2 poles"):
         TrackingObserver.from_poles([-1.0, -2.0], [-5.0, -6.0, -7.0])
+
+
+def test_a_checked_observer_is_the_same_observer():
+    """A law whose Params checked c (Hurwitz) and the observer speedup (> 1) builds its
+    observer with checked=True: the same gains, nothing checked again."""
+    poles = controller_poles(C_THESIS)
+    checked = TrackingObserver.from_poles(poles, 5.0 * poles, checked=True)
+    assert eqx.tree_equal(checked, TrackingObserver.from_poles(poles, 5.0 * poles))
+    assert eqx.tree_equal(
+        TrackingObserver(C_THESIS, checked=True), TrackingObserver(C_THESIS)
+    )  # the default h, 5x the poles
+    with pytest.raises(ValueError, match=r"^Delta\(s\) = s\^2 - 15 s \+ 25 is not Hurwitz"):
+        hurwitz_gain([25.0, -15.0])  # the check of a law's Params, as a pydantic validator
+    assert hurwitz_gain(C_THESIS) == C_THESIS

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 from scipy.integrate import solve_ivp
 
 import formationkit  # noqa: F401  (float64)
@@ -18,7 +19,7 @@ from formationkit.control.regulation import (
     regulation_output_matrix,
     regulation_state_space,
 )
-from formationkit.errors import FormationError, GraphError
+from formationkit.errors import FormationError, GraphError, ScenarioError
 from formationkit.graphs import henneberg_mpf
 from formationkit.references import Reference
 from formationkit.runner import run_scenario
@@ -197,9 +198,8 @@ def test_fig36_law_is_local(fig36):
 def test_locality_check_catches_a_law_reading_a_non_neighbour():
     sensor = Sensor(5, [(2, 1), (3, 2), (4, 3), (5, 4)])
     chain = {2: 1, 3: 2, 4: 3, 5: 4}
-    law = RegulationLaw(
-        sensor, chain, ref.GAINS, np.zeros((5, 2)), Reference.from_strings(["t", "0"])
-    )
+    params = RegulationLaw.Params(gains=ref.GAINS.tolist())
+    law = RegulationLaw(sensor, chain, params, np.zeros((5, 2)), Reference.from_strings(["t", "0"]))
 
     class Spy(RegulationLaw):
         def command(self, t, y, z):
@@ -209,7 +209,7 @@ def test_locality_check_catches_a_law_reading_a_non_neighbour():
     from formationkit.dynamics import SingleIntegrator
     from formationkit.sim import ClosedLoop
 
-    spy = Spy(sensor, chain, ref.GAINS, np.zeros((5, 2)), Reference.from_strings(["t", "0"]))
+    spy = Spy(sensor, chain, params, np.zeros((5, 2)), Reference.from_strings(["t", "0"]))
     x0 = {"position": jax.numpy.asarray(ref.initial_positions())}
     check_locality(ClosedLoop(SingleIntegrator(5), sensor, law), (x0, {}))
     message = "agent 5's command reads own_position measured by agent 1"
@@ -238,15 +238,29 @@ def test_leader_feedforward_removes_the_leader_error():
 
 
 def test_bad_input():
+    # a gain <= 0 (3.26) is refused by the parameter model, naming the entry ...
+    with pytest.raises(ValidationError, match=r"gains\.\S*\.2\n.*greater than 0"):
+        RegulationLaw.Params(gains=[1, 1, -2, 1, 1])
+    with pytest.raises(ValidationError, match="gains"):
+        RegulationLaw.Params(gains=[1, 1, float("nan"), 1, 1])
+    # ... and so by a scenario, on the file's field
+    source, text = resolve("fig3.6")
+    with pytest.raises(ScenarioError, match=r"law\.gains\[2\]: must be > 0, got -2") as info:
+        build(load_scenario(text, source, ["law.gains=[1,1,-2,1,1]"]), source)
+    assert info.value.field == "law.gains[2]"
+    # the count depends on the formation: the constructor refuses it, and so does a scenario
     sensor = Sensor(5, [(2, 1), (3, 2), (4, 3), (5, 4)])
     chain = {2: 1, 3: 2, 4: 3, 5: 4}
     r = Reference.from_strings(["t", "0"])
-    with pytest.raises(FormationError, match=r"gains\[3\]: must be > 0"):
-        RegulationLaw(sensor, chain, [1, 1, -2, 1, 1], np.zeros((5, 2)), r)
-    with pytest.raises(FormationError, match="need 5 gains"):
-        RegulationLaw(sensor, chain, [1, 1], np.zeros((5, 2)), r)
+    with pytest.raises(FormationError, match=r"^law\.gains: need 5 gains") as info:
+        RegulationLaw(sensor, chain, RegulationLaw.Params(gains=[1, 1]), np.zeros((5, 2)), r)
+    assert info.value.field == "law.gains"
+    with pytest.raises(ScenarioError, match="need 5 gains k_1..k_5 or one for all, got 2") as info:
+        build(load_scenario(text, source, ["law.gains=[1,1]"]), source)
+    assert info.value.field == "law.gains"
+    params = RegulationLaw.Params(gains=ref.GAINS.tolist())
     with pytest.raises(FormationError, match="agent 3 must sense its chain leader 2") as info:
-        RegulationLaw(Sensor(5, [(2, 1)]), chain, ref.GAINS, np.zeros((5, 2)), r)
+        RegulationLaw(Sensor(5, [(2, 1)]), chain, params, np.zeros((5, 2)), r)
     assert info.value.field == "sensing.edges"
     with pytest.raises(GraphError):
         regulation_chain([(1, 2), (2, 3), (3, 1)])

@@ -112,6 +112,9 @@ def test_hierarchical_refuses_circles_that_do_not_meet_at_the_start(tmp_path, mo
         ("virtual_leader", "gains = [0.0]", "law.gains[0]"),
         ("cfsfc", "shape_gain = -4", "law.shape_gain"),
         ("cfsfc", "flocking_gain = inf", "law.flocking_gain"),
+        ("cfsfc", "flocking_edges = [[2, 1], [3, 3]]", "law.flocking_edges[1]"),
+        ("sliding_mode", "boundary_layer = -0.1", "law.boundary_layer"),
+        ("hierarchical", "feedforward_bandwidth = 0", "law.feedforward_bandwidth"),
         ("regulation", "gains = [1, 1, 1, 1, -1]", "law.gains[4]"),
         ("sliding_mode", "gamma = 1", "law.gamma"),
     ],
@@ -239,3 +242,31 @@ def test_equations_and_choices_round_trip():
         dumped = built_in.model_dump()
         assert dumped["equations"] == built_in.equations and dumped["choices"] == built_in.choices
         assert validate(dumped, source) == built_in
+
+
+@pytest.mark.parametrize(
+    ("scenario", "field", "scalar", "listed"),
+    [
+        ("fig3.6", "law.gains", "4.0", "[4.0, 4.0, 4.0, 4.0, 4.0]"),
+        ("ch3-virtual-leader", "law.gains", "2.5", "[2.5, 2.5, 2.5, 2.5, 2.5]"),
+        ("ch3-hierarchical", "law.speeds", "1.5", "[1.5]"),
+    ],
+)
+def test_one_value_for_all_agents_is_taken_wherever_a_per_agent_list_is(
+    scenario, field, scalar, listed
+):
+    """A number, a list of one, and a list of N equal values are the same run."""
+    from formationkit.scenarios.build import build
+    from formationkit.sim import simulate
+
+    source, text = resolve(scenario)
+    runs = []
+    for value in (scalar, listed):
+        built = build(load_scenario(text, source, [f"{field}={value}", "simulation.duration=2"]),
+                      source)  # fmt: skip
+        kwargs = {k: v for k, v in built.run_kwargs.items() if k != "seed"}
+        runs.append(simulate(built.loop, built.state0, **kwargs)["position"])
+    assert abs(runs[0] - runs[1]).max() == 0.0
+    with pytest.raises(ScenarioError) as err:
+        build(load_scenario(text, source, [f"{field}=[1.0, 2.0]"]), source)
+    assert err.value.field == field and "or one for all" in str(err.value)

@@ -12,9 +12,11 @@ import formationkit  # noqa: F401  (float64)
 from formationkit.control import sliding_mode as sm
 from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
-from formationkit.errors import FormationError, GraphError
+from formationkit.errors import FormationError, GraphError, ScenarioError
 from formationkit.graphs import henneberg_mpf, mpf_roles
 from formationkit.references import Reference
+from formationkit.scenarios import load_scenario, resolve
+from formationkit.scenarios.build import build as build_scenario
 from formationkit.scenarios.build import compose
 from formationkit.sensing import Sensor
 from formationkit.sim import ClosedLoop, check_locality, simulate
@@ -168,9 +170,7 @@ def test_literal_thesis_sign_of_3_10_diverges_ours_converges():
         desired,
         1,
         loop.law.reference,
-        alpha,
-        beta,
-        phi,
+        sm.SlidingModeLaw.Params(alpha=alpha, beta=beta, boundary_layer=phi),
         literal_thesis_sign=True,
     )
     literal = ClosedLoop(loop.plant, loop.sensor, literal_law)
@@ -184,7 +184,13 @@ def test_literal_thesis_sign_of_3_10_diverges_ours_converges():
     small = 0.01 * PERTURBATION
     p0 = start(SHAPE, small)
     literal_sgn = sm.SlidingModeLaw(
-        loop.sensor, edges, desired, 1, loop.law.reference, literal_thesis_sign=True
+        loop.sensor,
+        edges,
+        desired,
+        1,
+        loop.law.reference,
+        sm.SlidingModeLaw.Params(),
+        literal_thesis_sign=True,
     )
     mine, s0 = build(spec, p0)
     lit = ClosedLoop(mine.plant, mine.sensor, literal_sgn)
@@ -328,25 +334,41 @@ def test_bad_input():
             InitialState(SHAPE[:3]),
         )
         compose(sm.SlidingModeLaw, cyclic, sm.SlidingModeLaw.Params())
+    # the gains' ranges are the parameter model's alone, named by a scenario as its fields
+    for bad, field in (({"beta": -1.0}, "beta"), ({"alpha": float("nan")}, "alpha")):
+        with pytest.raises(ValidationError, match=field):
+            sm.SlidingModeLaw.Params(**bad)
+    source, text = resolve("ch3-sliding-mode")
+    for setting, message in (
+        ("law.beta=-1", r"law\.beta: must be > 0, got -1"),
+        ("law.alpha=nan", r"law\.alpha: must be a finite number"),
+        ("law.boundary_layer=-1", r"law\.boundary_layer: must be >= 0, got -1"),
+        ("law.leader_gain=-0.5", r"law\.leader_gain: must be >= 0, got -0.5"),
+    ):
+        with pytest.raises(ScenarioError, match=message) as err:
+            build_scenario(load_scenario(text, source, [setting]), source)
+        assert err.value.field == setting.split("=")[0]
     sensor = Sensor(5, spec.bidirectional_edges())
     r = Reference.from_strings(THESIS_REF)
     desired = np.zeros((7, 2))
-    with pytest.raises(FormationError, match=r"^beta: must be > 0, got -1"):
-        sm.SlidingModeLaw(sensor, EDGES, desired, 1, r, beta=-1)
-    with pytest.raises(FormationError, match=r"^alpha: must be >= 0"):
-        sm.SlidingModeLaw(sensor, EDGES, desired, 1, r, alpha=float("nan"))
+    params = sm.SlidingModeLaw.Params()
     with pytest.raises(
         FormationError, match=r"^sensing\.edges: agent 3 must sense its leader 1, but \(3, 1\)"
     ) as err:
-        sm.SlidingModeLaw(Sensor(5, [(2, 1)]), EDGES, desired, 1, r)
+        sm.SlidingModeLaw(Sensor(5, [(2, 1)]), EDGES, desired, 1, r, params)
     assert err.value.field == "sensing.edges"
     with pytest.raises(FormationError, match=r"^desired_relative: expected shape \(7, dim\)"):
-        sm.SlidingModeLaw(sensor, EDGES, desired[:3], 1, r)
+        sm.SlidingModeLaw(sensor, EDGES, desired[:3], 1, r, params)
     with pytest.raises(
         FormationError, match="^sensor: the sliding-mode law needs relative_position"
     ):
         sm.SlidingModeLaw(
-            Sensor(5, spec.bidirectional_edges(), relative_position=False), EDGES, desired, 1, r
+            Sensor(5, spec.bidirectional_edges(), relative_position=False),
+            EDGES,
+            desired,
+            1,
+            r,
+            params,
         )
     with pytest.raises(FormationError, match=r"^position: expected shape"):
         build(spec, p0[:3])

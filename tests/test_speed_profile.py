@@ -15,10 +15,13 @@ import formationkit  # noqa: F401  (float64)
 from formationkit.control import speed_profile as S
 from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
-from formationkit.errors import FormationError
+from formationkit.errors import FormationError, ScenarioError
 from formationkit.graphs import henneberg_mpf
 from formationkit.references import Reference
+from formationkit.scenarios import load_scenario, resolve
+from formationkit.scenarios.build import build as build_scenario
 from formationkit.scenarios.build import compose
+from formationkit.sensing import Sensor
 from formationkit.sim import check_locality, simulate
 from tests.reference import speed_profile_ode as ref
 
@@ -124,6 +127,25 @@ def test_bad_input():
     for kw in ({"alpha_2": 0}, {"sigma": -1}, {"vbar_1": float("inf")}, {"eps_f": 0}, {"beta": 1}):
         with pytest.raises(ValidationError):
             LAW.Params(**kw)
+    # the values' ranges are the parameter model's alone: a scenario names their field
+    source, text = resolve("ch3-speed-profile")
+    for setting, words in (
+        ("law.vbar_1=0", "must be > 0, got 0"),
+        ("law.alpha_2=-0.1", "must be > 0, got -0.1"),
+        ("law.sigma=inf", "must be a finite number"),
+        ("law.eps_f=0", "must be > 0, got 0"),
+    ):
+        with pytest.raises(ScenarioError, match=words) as err:
+            build_scenario(load_scenario(text, source, [setting]), source)
+        assert err.value.field == setting.split("=")[0]
+    # N = 2 is the constructor's: three agents with one constraint edge between two of them
+    lone = FormationSpec(((2, 1),), np.array([[0.0, 0.0], [-1.0, 0.0], [-2.0, 0.0]]))
+    with pytest.raises(FormationError, match="^formation.edges: .* two-agent law.*N = 3") as err:
+        motion = LeaderMotion(STILL, final_point=GOAL)
+        compose(LAW, FormationProblem(lone, motion, InitialState(lone.shape)), PARAMS)
+    assert err.value.field == "formation.edges"
+    with pytest.raises(FormationError, match="^formation.edges: .* got N = 3"):
+        LAW(Sensor(3, [(1, 2), (2, 1)]), 1, 2, SHAPE[0] - SHAPE[1], GOAL, PARAMS)
 
 
 def test_goal_time_takes_the_reference_end_point():

@@ -10,11 +10,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from scipy.linalg import expm
 
-from formationkit.control.dither import DitherGain, DitherMatrix, J
+from formationkit.control.dither import DitherGain, DitherMatrix, J, check_gain_text, check_rates
 from formationkit.errors import FormationError, ScenarioError, SimulationError
 from formationkit.estimation.least_squares import LeastSquares
+from formationkit.estimation.localisation import RangeLocaliser
+from formationkit.estimation.localisation_settings import LocaliserSettings
 from formationkit.scenarios import load_scenario, resolve
 from formationkit.scenarios.build import build
 from formationkit.sim import check_locality, simulate
@@ -108,6 +111,21 @@ def test_dither_matrix_refuses(dim, h, words):
         assert word in str(err.value)
 
 
+def test_a_checked_dither_matrix_still_fits_h_to_the_dimension():
+    """checked=True (a law's Params checked h with check_rates, and rho): only whether h fits
+    dim is checked."""
+    assert eqx.tree_equal(
+        DitherMatrix(3, [1.0, 2.0], 0.2, checked=True), DitherMatrix(3, [1.0, 2.0], 0.2)
+    )
+    with pytest.raises(FormationError, match="one scalar"):
+        DitherMatrix(2, [1.0, 2.0], checked=True)
+    with pytest.raises(ValueError, match=r"nonzero \(5.37\), got \[1.0, 0.0\]"):
+        check_rates([1.0, 0.0])
+    with pytest.raises(ValueError, match=r"f\(0\) = 1, must be 0"):
+        check_gain_text("tanh(x) + 1")
+    assert check_gain_text("atan(x)") == "atan(x)"
+
+
 def test_dither_gain_meets_assumption_5_4_1():
     f = DitherGain()
     x = jnp.linspace(0.0, 50.0, 501)
@@ -134,6 +152,54 @@ def test_dither_gain_refuses_what_breaks_assumption_5_4_1(text, words):
     assert "law.dither" in message
     for word in words:
         assert word in message, message
+
+
+# ------------------------------------------------------------------ the localiser's settings
+
+
+def test_the_localiser_is_built_of_its_settings_checked_once():
+    """RangeLocaliser(dim, M, **values) checks them with LocaliserSettings; the law's Params
+    are LocaliserSettings, checked by the scenario, and build the same localiser."""
+    values = dict(alpha=2.0, rho_min=0.01, rho0=5.0, R=100.0, form="covariance")
+    by_values = RangeLocaliser(2, 3, **values)
+    assert eqx.tree_equal(by_values, RangeLocaliser(2, 3, LocaliserSettings(**values)))
+    law = built("fig5.4").loop.law
+    assert issubclass(law.Params, LocaliserSettings)
+    source, text = resolve("fig5.4")
+    table = load_scenario(text, source).law.params()
+    own = {k: v for k, v in table.items() if k in LocaliserSettings.model_fields}
+    assert eqx.tree_equal(law.localiser, RangeLocaliser(2, 3, **own))
+    with pytest.raises(FormationError, match=r"^localiser\.rho0: must lie in \(rho_min, rho_max\]"):
+        RangeLocaliser(2, 3, rho0=200.0)
+    with pytest.raises(FormationError, match=r"^localiser\.form: must be one of"):
+        RangeLocaliser(2, 3, form="implicit")
+    with pytest.raises(FormationError, match=r"^stations: 2D station keeping needs more than 2"):
+        RangeLocaliser(2, 2)
+    with pytest.raises(ValidationError, match="rho0"):
+        LocaliserSettings(rho_min=20.0)
+
+
+def test_the_law_made_in_python_is_the_built_one_and_checks_what_it_sees():
+    """StationKeepingLaw(params, d_star, true_targets): the law a scenario builds; the shapes
+    of the guesses against V, M, n and the ball R are refused by the constructor itself."""
+    from formationkit.control.station_keeping import StationKeepingLaw
+
+    law = built("fig5.4").loop.law
+    source, text = resolve("fig5.4")
+    params = StationKeepingLaw.Params(**load_scenario(text, source).law.params())
+    made = StationKeepingLaw(params, law.d_star, law.true_targets)
+    for name in ("localiser", "d_star", "kappa", "H", "theta_hat0", "sigma_a0"):
+        assert eqx.tree_equal(getattr(made, name), getattr(law, name)), name
+    with pytest.raises(FormationError, match=r"R = 1 is smaller than") as err:
+        StationKeepingLaw(params.model_copy(update={"R": 1.0}), law.d_star, law.true_targets)
+    assert err.value.field == "law.R"
+    with pytest.raises(FormationError, match=r"needs more than 2 stations, got 2") as err:
+        StationKeepingLaw(params, law.d_star[:, :2], law.true_targets)  # the localiser's M > n
+    assert err.value.field == "stations"
+    two = params.model_copy(update={"station_guess": [[2.0, 3.0], [2.0, 3.0]]})
+    with pytest.raises(FormationError, match=r"expected shape \[3, 2\] \(shared\)") as err:
+        StationKeepingLaw(two, law.d_star, law.true_targets)
+    assert err.value.field == "law.station_guess"
 
 
 # ------------------------------------------------------------------ least squares, two forms

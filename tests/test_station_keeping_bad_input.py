@@ -25,7 +25,7 @@ CASES = [
         ["world.stations", "coplanar", "1, 2, 3, 4"],
     ),
     ("fig5.4", ["world.stations=[[2,0,1],[10,0,1],[6,6,1]]"], ["world.stations[0]", "dimension 2"]),
-    ("fig5.4", ["law.target_distances=[[1,2,3]]"], ["law.target_points", "exactly one"]),
+    ("fig5.4", ["law.target_distances=[[1,2,3]]"], ["law.target_distances", "exactly one", "both"]),
     ("fig5.4", ["law.target_points=[[8,2,1]]"], ["law.target_points", "[2]"]),
     ("fig5.4", ["law.rho0=200"], ["law.rho0", "(rho_min, rho_max]"]),
     ("fig5.4", ["law.rho0=0.0001"], ["law.rho0", "(rho_min, rho_max]"]),
@@ -37,14 +37,20 @@ CASES = [
     ("fig5.4", ['law.dither="tanh(x) + 1"'], ["law.dither", "f(0) = 1"]),
     ("fig5.4", ['law.dither="tanh(t)"'], ["law.dither", "'t'"]),
     ("fig5.4", ["law.h=0"], ["law.h", "nonzero"]),
+    ("ch5-3d", ["law.h=[1, 0]"], ["law.h", "nonzero"]),
+    ("fig5.4", ["law.rho=0"], ["law.rho", "> 0"]),
     ("ch5-3d", ["law.h=1"], ["law.h", "3D", "[h1, h2]"]),
     ("fig5.4", ["law.h=[1, 2]"], ["law.h", "2D", "one scalar"]),
     ("fig5.4", ["law.sigma_a0=[0, 0]"], ["law.sigma_a0", "nonzero"]),
+    ("fig5.4", ["law.sigma_a0=[[2, 0], [0, 0]]"], ["law.sigma_a0", "nonzero"]),
     ("fig5.4", ["law.sigma_a0=[1, 0, 0]"], ["law.sigma_a0", "shape"]),
     ("fig5.4", ["law.station_guess=[[2,3],[2,3]]"], ["law.station_guess", "shape"]),
     ("fig5.4", ["law.kappa=0"], ["law.kappa", "> 0"]),
     ("fig5.4", ["law.alpha=-1"], ["law.alpha", "> 0"]),
     ("fig5.4", ["law.form=implicit"], ["law.form", "information"]),
+    ("fig5.4", ["law.eps_A=0"], ["law.eps_A", "> 0"]),
+    ("fig5.4", ["law.parametrisation=polar"], ["law.parametrisation", "relative"]),
+    ("fig5.4", ["law.filter_start=late"], ["law.filter_start", "rest"]),
     ("fig5.4", ["initial.positions=[[1, 2, 3]]"], ["initial.positions[0]", "dimension 2"]),
     ("fig5.4", ["world.station_velocity=[1, 0, 0]"], ["world.station_velocity", "dimension 2"]),
     ("fig5.4", ["sensing.dropout.station_range=1"], ["sensing.dropout.station_range", "< 1"]),
@@ -87,6 +93,17 @@ def test_bad_target_distances(tmp_path, monkeypatch, capsys, distances, words):
     out = tmp_path / "out"
     code, _, stderr = cli(monkeypatch, capsys, "run", path, "--out", out)
     assert_refused(code, stderr, words, out)
+
+
+def test_neither_target_is_refused_by_the_params(tmp_path, monkeypatch, capsys):
+    """No target_points and no target_distances: the Params refuse it, naming the field."""
+    path = _fig54_with_distances(tmp_path, "[[6.32456, 2.82843, 4.47214]]")
+    path.write_text(
+        path.read_text().replace("target_distances = [[6.32456, 2.82843, 4.47214]]", "")
+    )
+    out = tmp_path / "out"
+    code, _, stderr = cli(monkeypatch, capsys, "run", path, "--out", out)
+    assert_refused(code, stderr, ["law.target_distances", "exactly one", "neither"], out)
 
 
 def test_target_distances_equal_to_the_points_run(tmp_path, monkeypatch, capsys):

@@ -100,7 +100,7 @@ def test_bad_sweep_files_name_the_file_and_field(body, match):
         ('name = "x"\nbase = "fig3.6"\n[vary]\n"law.gains" = { values = [[1, -1, 1, 1, 1]] }\n',
          r"values law.gains=\[1, -1, 1, 1, 1\]: fig3.6: law.gains\[1\]: must be > 0, got -1"),
         ('name = "x"\nbase = "fig3.6"\n[vary]\n"law.gains" = { values = [[1, 1]] }\n',
-         r"law.gains: need 5 gains"),
+         r"law.gains: need (.* )?5 gains"),
         ('name = "x"\nbase = "fig3.6"\n[vary]\n"law.gainz" = { values = [1] }\n',
          r"values law.gainz=1: fig3.6: law.gainz: unknown field"),
         ('name = "x"\nbase = "fig3.6"\nset = ["simulation.method=\'adaptive\'"]\n',
@@ -413,36 +413,156 @@ def test_a_sweep_killed_at_any_point_resumes_to_the_same_store(tmp_path, workers
     assert (out / "summary.csv").read_text() == (reference / "summary.csv").read_text()
 
 
+@pytest.mark.slow
+def test_a_repair_killed_midway_resumes_to_the_same_store(tmp_path):
+    """A store whose checks are gone has every chunk recomputed; kill that, then resume."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import time
+
+    path = write(tmp_path, KILLED)
+    reference = tmp_path / "reference"
+    run_sweep(path, reference, workers=0, quiet=True)
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    shutil.rmtree(out / STORE / "checks")
+    proc = subprocess.Popen(
+        _sweep_command(path, out, 0),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 120
+    seen, cleared = _committed(out), False
+    while proc.poll() is None and time.monotonic() < deadline:
+        cleared = cleared or seen == 0  # the repair has taken every flag down
+        if cleared and seen >= 4:
+            break
+        time.sleep(0.01)
+        seen = _committed(out)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    seen = _committed(out)
+    print("killed the repair with", seen, "of 12 chunks committed again")
+    assert cleared and seen < 12, "the repair finished before it was killed: nothing proved"
+    assert not (out / "summary.csv").exists()  # it went when the damage was found
+    done = subprocess.run(_sweep_command(path, out, 0), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert f"{12 - seen} run now" in done.stdout.replace("\n", " ")
+    assert store_files(out) == store_files(reference)
+    assert (out / "summary.csv").read_text() == (reference / "summary.csv").read_text()
+
+
 # ---------------------------------------------------------------------------------------------
 # the command line
 # ---------------------------------------------------------------------------------------------
 
 
+GIB = 1 << 30
+GAINS_1E5 = '[vary]\n"formation.shape" = { uniform = [0.0, 10.0], shape = [100000, 2] }\n'
+
+
+# (body, extra arguments, machine limits, words the one line must hold). Limits replace what
+# the machine has ("memory": bytes available, "disk": bytes free) so that every case refuses
+# on every machine; "build_oom" makes building a varied scenario run out of memory.
+BAD_SWEEPS = [
+    ('name = "x"\nbase = "fig3.6"\nfoo = 1\n', [], {}, ["foo: unknown field"]),
+    ('name = "x"\nbase = "fig3.6"\n[vary]\n"law.gains" = { values = [[1, 0, 1, 1, 1]] }\n',
+     [], {}, ["law.gains[1]", "> 0"]),
+    ('name = "x"\nbase = "fig3.6"\n[record]\nvariables = ["heading"]\n', [], {},
+     ["record.variables", "'heading' is not recorded"]),
+    ('name = "x"\nbase = "fig3.6"\n[record]\nvariables = ["position"]\nevery = 0.07\n', [], {},
+     ["record.every", "multiple of simulation.save_dt"]),
+    ('name = "x"\nbase = "fig3.6"\n', ["--workers", "-3"], {}, ["--workers", ">= 0"]),
+    (None, [], {}, ["no such scenario file"]),
+    # seeds: what a seed may be, said in words
+    ('name = "x"\nbase = "fig3.6"\nseeds = []\n', [], {},
+     ["seeds:", "a count n >= 1", "0..9223372036854775807", "empty list"]),
+    ('name = "x"\nbase = "fig3.6"\nseeds = [18446744073709551617]\n', [], {},
+     ["seeds:", "0..9223372036854775807", "seeds[0] is 18446744073709551617"]),
+    ('name = "x"\nbase = "fig3.6"\nseeds = [-1, 2]\n', [], {},
+     ["seeds:", "integers in 0..9223372036854775807", "seeds[0] is -1"]),
+    ('name = "x"\nbase = "fig3.6"\nseeds = 0\n', [], {}, ["seeds:", "got 0"]),
+    ('name = "x"\nbase = "fig3.6"\nseeds = [4, 2, 4]\n', [], {},
+     ["seeds:", "must not repeat", "4 is given twice"]),
+    # sizes: refused before the plan is made, naming the field and the numbers
+    ('name = "x"\nbase = "fig3.6"\nseeds = 10000000\n', [], {"memory": 4 * GIB},
+     ["seeds:", "10,000,000 runs", "of memory to plan", "4.0 GiB is available"]),
+    ('name = "x"\nbase = "fig3.6"\n[vary]\n'
+     '"law.gains" = { uniform = [1.0, 2.0], draws = 10000000 }\n', [], {"memory": 4 * GIB},
+     ["vary.law.gains.draws:", "10,000,000 runs", "10,000,000 scenarios to build", "GiB"]),
+    ('name = "x"\nbase = "fig3.6"\nmode = "sample"\nsamples = 10000000\n[vary]\n'
+     '"law.gains" = { uniform = [1.0, 2.0] }\n', [], {"memory": 4 * GIB},
+     ["samples:", "10,000,000 runs", "TiB of memory to plan"]),
+    ('name = "x"\nbase = "fig3.6"\nseeds = 100\n' + GAINS_1E5, [], {"memory": 1 * GIB},
+     ["vary.formation.shape:", "100 runs", "4.8 GiB of memory to plan"]),
+    ('name = "x"\nbase = "fig3.6"\n' + GAINS_1E5, [], {},
+     ["values formation.shape=[[", "(200000 entries)", "law.gains", "100000"]),
+    ('name = "x"\nbase = "fig3.6"\n[vary]\n"law.gains" = { values = [[4, 4, 4, 4, 4]] }\n',
+     [], {"build_oom": True}, ["vary.law.gains:", "ran out of memory", "available"]),
+    ('name = "x"\nbase = "fig3.6"\nseeds = 1000\n', [], {"disk": 1000},
+     ["seeds:", "store of 1,000 runs needs about", "1000 B is free"]),
+    ('name = "x"\nbase = "fig3.6"\n[record]\nvariables = ["position"]\n', [],
+     {"disk": 1000}, ["record.variables:", "store of 1 run needs about"]),
+    ('name = "x"\nbase = "fig3.6"\nseeds = 256\n', ["--workers", "0"], {"memory": 40 << 20},
+     ["chunk_size:", "1 chunk of 256 runs at once record about", "of memory is available"]),
+    # an empty scheduler address is not "no scheduler"
+    ('name = "x"\nbase = "fig3.6"\n', ["--scheduler", ""], {},
+     ["--scheduler:", "give the address of a Dask scheduler", "got an empty one"]),
+]  # fmt: skip
+
+
+def _limits(monkeypatch, limits: dict) -> None:
+    if not limits:
+        return
+    from formationkit.scenarios import build as build_module
+    from formationkit.sweep import sizing
+
+    if "memory" in limits:
+        monkeypatch.setattr(sizing, "available_memory", lambda: limits["memory"])
+    if "disk" in limits:
+        monkeypatch.setattr(sizing, "free_disk", lambda path: limits["disk"])
+    if limits.get("build_oom"):  # the base builds; the first varied scenario runs out of memory
+        real, calls = build_module.build, []
+
+        def build(*args, **kwargs):
+            calls.append(1)
+            if len(calls) > 1:
+                raise MemoryError
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(build_module, "build", build)
+
+
 @pytest.mark.parametrize(
-    ("body", "args", "words"),
-    [
-        ('name = "x"\nbase = "fig3.6"\nfoo = 1\n', [], ["foo: unknown field"]),
-        ('name = "x"\nbase = "fig3.6"\n[vary]\n"law.gains" = { values = [[1, 0, 1, 1, 1]] }\n',
-         [], ["law.gains[1]", "> 0"]),
-        ('name = "x"\nbase = "fig3.6"\n[record]\nvariables = ["heading"]\n', [],
-         ["record.variables", "'heading' is not recorded"]),
-        ('name = "x"\nbase = "fig3.6"\n[record]\nvariables = ["position"]\nevery = 0.07\n', [],
-         ["record.every", "multiple of simulation.save_dt"]),
-        ('name = "x"\nbase = "fig3.6"\n', ["--workers", "-3"], ["--workers", ">= 0"]),
-        (None, [], ["no such scenario file"]),
-    ],
-)  # fmt: skip
+    ("body", "args", "limits", "words"),
+    [case for case in BAD_SWEEPS],
+    ids=[f"{k}:{case[3][0].split(':')[0]}" for k, case in enumerate(BAD_SWEEPS)],
+)
 def test_cli_refuses_bad_sweeps_with_one_line_and_writes_nothing(
-    tmp_path, monkeypatch, capsys, body, args, words
+    tmp_path, monkeypatch, capsys, body, args, limits, words
 ):
     path = tmp_path / "missing.toml" if body is None else write(tmp_path, body)
     out = tmp_path / "out"
+    _limits(monkeypatch, limits)
     code, stdout, stderr = cli(monkeypatch, capsys, "sweep", path, "--out", out, *args)
     assert code == 2, stderr
     assert stderr.count("\n") == 1 and "Traceback" not in stderr
+    assert len(stderr) < 700, stderr  # one readable line, not a dump of the values
     for word in words:
         assert word in stderr, stderr
     assert not out.exists()
+
+
+def test_an_empty_scheduler_is_refused_by_run_sweep(tmp_path):
+    path = write(tmp_path, 'name = "x"\nbase = "fig3.6"\n')
+    for address in ("", "  "):
+        with pytest.raises(ScenarioError, match=r"--scheduler: give the address") as info:
+            run_sweep(path, tmp_path / "out", scheduler=address, quiet=True)
+        assert "\n" not in str(info.value)
+    assert not (tmp_path / "out").exists()
 
 
 def test_cli_sweep_prints_the_summary(tmp_path, monkeypatch, capsys):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -127,10 +128,24 @@ def test_the_sensor_measures_what_the_law_reads_and_nothing_else(name, kinds):
     assert set(b.loop.observe(0.0, x0).values) == kinds
 
 
+@pytest.mark.parametrize("name", ["fig6.4", "fig6.7"])
+def test_the_law_made_in_python_from_its_params_is_the_built_one(name):
+    """The constructors take the checked Params (the gains as they are) and what the scenario
+    built of the world: the true targets, and for station keeping the distances d_i*."""
+    from formationkit.scenarios import load_scenario, resolve
+
+    law = built(name).loop.law
+    source, text = resolve(name)
+    params = type(law).Params(**load_scenario(text, source).law.params())
+    world = (law.d_star,) if name == "fig6.7" else ()
+    assert eqx.tree_equal(type(law)(params, *world, law.true_targets), law)
+
+
 BAD = [
     ("fig6.4", ["law.eps_d=0"], ["law.eps_d", "> 0"]),
-    ("fig6.4", ["law.eps_theta=0"], ["law.eps_theta", "(0, 1)"]),
-    ("fig6.4", ["law.eps_theta=1.5"], ["law.eps_theta", "(0, 1)"]),
+    ("fig6.4", ["law.eps_theta=0"], ["law.eps_theta", "> 0"]),
+    ("fig6.4", ["law.eps_theta=1.5"], ["law.eps_theta", "< 1"]),
+    ("fig6.4", ["law.eps_theta=nan"], ["law.eps_theta", "finite"]),
     ("fig6.4", ["law.gamma=0"], ["law.gamma", "> 0"]),
     ("fig6.4", ["law.gamma=-2"], ["law.gamma", "> 0"]),
     ("fig6.4", ["law.vbar=0"], ["law.vbar", "> 0"]),
@@ -210,13 +225,29 @@ BAD += [  # station keeping (6.18)-(6.21)
     ("fig6.7", ["law.target_distances=[[1, 2]]", "law.target_points=null"], ["law.target"]),
     ("fig6.7", ["initial.positions=[[23, 22]]"], ["initial.positions", "inside"]),
     ("fig6.7", ["law.norm=1"], ["law.norm"]),
-    ("fig6.7", ["law.eps_theta=-0.1"], ["law.eps_theta", "(0, 1)"]),
+    ("fig6.7", ["law.eps_theta=-0.1"], ["law.eps_theta", "> 0"]),
+    ("fig6.7", ["law.gamma=0"], ["law.gamma", "> 0"]),
+    ("fig6.7", ["law.target_distances=[[1, 2, 3]]"], ["law.target_distances", "both"]),
 ]
 
 
 @pytest.mark.parametrize("case", BAD, ids=[f"{c[0]}:{c[1][0].split('=')[0]}" for c in BAD])
 def test_bad_chapter6_setting(case, tmp_path, monkeypatch, capsys):
     assert_run_refused(monkeypatch, capsys, tmp_path, *case)
+
+
+def test_a_negative_target_distance_is_refused_by_the_params(tmp_path, monkeypatch, capsys):
+    """d_i* >= 0 is a constraint of the Params' field: the scenario names the entry."""
+    from importlib import resources
+
+    text = (resources.files("formationkit.scenarios") / "thesis" / "fig6.7.toml").read_text()
+    old = "target_points = [[23, 22]]"
+    assert old in text
+    path = tmp_path / "case.toml"
+    path.write_text(text.replace(old, "target_distances = [[3.6, -2.8, 3.2]]"))
+    out = tmp_path / "out"
+    code, _, stderr = cli(monkeypatch, capsys, "run", path, "--out", out)
+    assert_refused(code, stderr, ["law.target_distances[0][1]", ">= 0", "-2.8"], out)
 
 
 def test_a_sampled_range_is_held_between_samples():

@@ -11,10 +11,11 @@ import formationkit  # noqa: F401  (float64)
 from formationkit.control import virtual_leader as vl
 from formationkit.control.problems import FormationProblem
 from formationkit.control.setup import FormationSpec, InitialState, LeaderMotion
-from formationkit.errors import FormationError
+from formationkit.errors import FormationError, ScenarioError
 from formationkit.graphs import henneberg_mpf
 from formationkit.references import Reference
-from formationkit.scenarios.build import compose
+from formationkit.scenarios import load_scenario, resolve
+from formationkit.scenarios.build import build, compose
 from formationkit.sensing import Sensor
 from formationkit.sim import check_locality, simulate
 from tests.reference import virtual_leader_ode as ref
@@ -189,7 +190,7 @@ def test_bad_input():
         law.Params(gains=[-1.0])
     with pytest.raises(ValidationError):
         law.Params(gain=[1.0])
-    with pytest.raises(FormationError, match=r"^law\.gains: need 1 or 5 gains") as err:
+    with pytest.raises(FormationError, match=r"^law\.gains: need 5 gains") as err:
         compose(law, FormationProblem(spec, motion, InitialState(SHAPE)), law.Params(gains=[1, 2]))
     assert err.value.field == "law.gains"
     with pytest.raises(FormationError, match=r"^reference\.leader: expected 2 components") as err:
@@ -198,8 +199,20 @@ def test_bad_input():
     assert err.value.field == "reference.leader"
     with pytest.raises(FormationError, match=r"^position: expected shape \(5, 2\)"):
         compose(law, FormationProblem(spec, motion, InitialState(SHAPE[:4])), law.Params())
+    # a gain <= 0 is the parameter model's to refuse, and so a scenario's, naming the entry
+    with pytest.raises(ValidationError, match=r"gains\.\S*\.1\n.*greater than 0"):
+        law.Params(gains=[1, -3, 1, 1, 1])
+    source, text = resolve("ch3-virtual-leader")
+    with pytest.raises(ScenarioError, match=r"law\.gains\[1\]: must be > 0, got -3") as err:
+        build(load_scenario(text, source, ["law.gains=[1,-3,1,1,1]"]), source)
+    assert err.value.field == "law.gains[1]"
+    # the count and the reference's dimension are the constructor's (as compose showed above)
     targets_ = vl.AgentReferences(motion.reference, SHAPE)
-    with pytest.raises(FormationError, match=r"^gains\[2\]: must be > 0, got -3"):
-        vl.VirtualLeaderLaw(Sensor(5), targets_, [1, -3, 1, 1, 1])
+    with pytest.raises(FormationError, match=r"^law\.gains: need 5 gains") as err:
+        vl.VirtualLeaderLaw(Sensor(5), targets_, law.Params(gains=[1, 2]))
+    assert err.value.field == "law.gains"
+    flat = vl.AgentReferences(Reference.from_strings(["t"]), SHAPE)
+    with pytest.raises(FormationError, match=r"^reference\.leader: expected 2 components"):
+        vl.VirtualLeaderLaw(Sensor(5), flat, law.Params())
     with pytest.raises(FormationError, match="^sensor: the virtual-leader law needs own_position"):
-        vl.VirtualLeaderLaw(Sensor(5, own_position=False), targets_, [1.0])
+        vl.VirtualLeaderLaw(Sensor(5, own_position=False), targets_, law.Params())

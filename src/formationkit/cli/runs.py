@@ -36,8 +36,8 @@ def sweep(
     workers: int = typer.Option(
         -1, "--workers", help="Local worker processes (default: one per core; 0: in this process)."
     ),
-    scheduler: str = typer.Option(
-        "", "--scheduler", help="Address of a Dask distributed scheduler to run the chunks on."
+    scheduler: str | None = typer.Option(
+        None, "--scheduler", help="Address of a Dask distributed scheduler to run the chunks on."
     ),
     plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
@@ -57,7 +57,7 @@ def sweep(
         file,
         out,
         workers=(os.cpu_count() or 1) if workers == -1 else workers,
-        scheduler=scheduler or None,
+        scheduler=scheduler,
     )
     console = Console()
     console.print(summary_table(outcome.dataset))

@@ -18,12 +18,12 @@ Corollary 4.4.1: every agent tracks p_i*, so the formation moves as a whole.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from formationkit.control.law import Law, Tracking
 from formationkit.control.problems import FormationProblem
@@ -32,7 +32,15 @@ from formationkit.dynamics.plant import ANY_DERIVATIVE
 from formationkit.errors import FormationError
 from formationkit.estimation.adaptation import ESTIMATOR_VARIABLES, ParameterEstimator
 from formationkit.estimation.least_squares import LeastSquares
-from formationkit.estimation.observer import TrackingObserver
+from formationkit.estimation.least_squares_settings import (
+    LeastSquaresSettings,
+    ResetLevel,
+    ResetTarget,
+    ScalarCovariance,
+    check_reset_level,
+)
+from formationkit.estimation.observer import TrackingObserver, controller_poles, hurwitz_gain
+from formationkit.estimation.projection import BetaRowSet
 from formationkit.measurements import Measurements
 
 
@@ -58,8 +66,31 @@ Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
+def _square_with_nonzero_diagonal(rows):
+    """``beta_hat0`` as it is if it is a square matrix whose diagonal has no zero."""
+    m = len(rows)
+    if m == 0 or any(len(row) != m for row in rows):
+        lengths = [len(row) for row in rows]
+        raise ValueError(f"must be a square m x m matrix, got rows of lengths {lengths}")
+    zero = [j for j in range(m) if rows[j][j] == 0]
+    if zero:
+        j = zero[0]
+        raise ValueError(
+            f"diagonal entry [{j + 1}, {j + 1}] = 0 must be nonzero, with the known sign of "
+            "beta's (Assumption 4.2.1)"
+        )
+    return rows
+
+
 class EstimatorParams(BaseModel):
-    """Per-agent estimator of both adaptive laws: least squares (4.8)-(4.11), projection (4.10)."""
+    """Per-agent estimator of both adaptive laws: least squares (4.8)-(4.11), projection (4.10).
+
+    ``mu``, ``resetting`` and ``P0`` have the types of
+    :class:`~formationkit.estimation.least_squares_settings.LeastSquaresSettings`, and
+    ``P0`` its check against ``mu``
+    (:func:`~formationkit.estimation.least_squares_settings.check_reset_level`): the
+    estimator built of them (:meth:`least_squares`) checks nothing again.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -68,30 +99,32 @@ class EstimatorParams(BaseModel):
         description="lambda_filt (1/s) of the filters F = lambda^r / (s + lambda)^r of the "
         "parametric model (4.8). The thesis gives none: formationkit's choice.",
     )
-    mu: Positive = Field(
+    mu: ResetLevel = Field(
         3.0,
         description="Resetting level mu of (4.9): P is reset wherever lambda_min(P) < mu. "
         "The thesis gives no value: formationkit's choice.",
     )
-    P0: Positive = Field(
-        10.0,
-        description="Initial covariance P(0) = P0 I of (4.9), also the reset value with "
-        "resetting = 'P0'. The thesis gives none: formationkit's choice.",
-    )
-    resetting: Literal["mu", "P0", "none"] = Field(
+    resetting: ResetTarget = Field(
         "mu",
         description="'mu': P = mu I whenever lambda_min(P) < mu, the thesis's rule of (4.9); "
-        "'P0': reset to P0 I; 'none': no resetting, a smooth loop that "
+        "'P0': reset to P0 I (then P0 >= mu); 'none': no resetting, a smooth loop that "
         "simulation.method = 'adaptive' can run.",
+    )
+    P0: ScalarCovariance = Field(
+        10.0,
+        validate_default=True,  # checked against the fields before it
+        description="Initial covariance P(0) = P0 I of (4.9), also the reset value with "
+        "resetting = 'P0'. The thesis gives none: formationkit's choice.",
     )
     alpha_hat0: list[Finite] = Field(
         description="Initial estimate alpha_hat(0), m numbers (one per input channel), the "
         "same for every agent; the thesis gives it for its simulations (section 4.5).",
     )
-    beta_hat0: list[list[Finite]] = Field(
-        description="Initial estimate beta_hat(0), an m x m matrix, the same for every agent: "
-        "inside the set S of (4.10) and nonsingular; the signs of its diagonal are the known "
-        "signs of beta_i's (Assumption 4.2.1). The thesis gives it (section 4.5).",
+    beta_hat0: Annotated[list[list[Finite]], AfterValidator(_square_with_nonzero_diagonal)] = Field(
+        description="Initial estimate beta_hat(0), an m x m matrix, the same for every "
+        "agent: inside the set S of (4.10) and nonsingular; the signs of its diagonal "
+        "(nonzero) are the known signs of beta_i's (Assumption 4.2.1). The thesis gives "
+        "it (section 4.5).",
     )
     M1: list[Positive] = Field(
         description="Bounds M_j1 > 0 of the projection set S (4.10), one per channel j: "
@@ -103,11 +136,32 @@ class EstimatorParams(BaseModel):
         "abs(beta_hat_jk) <= M_j2 for k != j. The thesis gives none: formationkit's choice.",
     )
 
+    @field_validator("beta_hat0")
+    @classmethod
+    def _one_row_per_alpha(cls, beta_hat0, info: ValidationInfo):
+        alpha = info.data.get("alpha_hat0")
+        if alpha is not None and len(alpha) != len(beta_hat0):
+            raise ValueError(
+                f"must have one row per entry of alpha_hat0 ({len(alpha)}), got {len(beta_hat0)}"
+            )
+        return beta_hat0
+
+    @field_validator("P0")
+    @classmethod
+    def _fits_mu(cls, P0, info: ValidationInfo):
+        if "mu" in info.data and "resetting" in info.data:
+            check_reset_level(P0, info.data["mu"], info.data["resetting"], "resetting")
+        return P0
+
+    def least_squares(self) -> LeastSquaresSettings:
+        """The settings of the least squares (4.9), of these checked values."""
+        return LeastSquaresSettings.model_construct(mu=self.mu, P0=self.P0, reset_to=self.resetting)
+
 
 class AdaptiveVirtualLeaderParams(EstimatorParams):
     """Adaptive virtual-leader law, section 4.4.1: (4.6), (4.8)-(4.11), (4.15), (4.19)."""
 
-    c: list[Positive] = Field(
+    c: Annotated[list[Positive], AfterValidator(hurwitz_gain)] = Field(
         min_length=1,
         description="Controller coefficients [c_0, ..., c_{r-1}] of (4.15), one per derivative "
         "(r the plant's order), with s^r + c_{r-1} s^{r-1} + ... + c_0 Hurwitz; section 4.5 "
@@ -141,40 +195,22 @@ def true_input_gain(plant) -> np.ndarray:
     return np.broadcast_to(np.asarray(beta, dtype=float), (n, m, m))
 
 
-def estimator_from_params(params: EstimatorParams, beta, agents) -> tuple[LeastSquares, np.ndarray]:
-    """The least squares (4.9)-(4.11) with the set S (4.10) and ``[alpha_hat0, beta_hat0]``.
+def check_input_gain(params: EstimatorParams, beta, agents) -> None:
+    """Refuse estimates that do not fit the plant's true beta ``(N, m, m)``.
 
-    ``beta`` is the plant's true beta, ``(N, m, m)``; ``agents`` (0-based) are those
-    whose input (4.6) applies the estimates: the diagonal signs of their beta must be
-    those of ``beta_hat0``, which S takes (Assumption 4.2.1: they are known). Returns the
-    estimator and the ``(m, m+1)`` initial row block.
-
-    Raises
-    ------
-    FormationError
-        On its scenario field: ``law.beta_hat0`` of the wrong shape, with a zero
-        diagonal entry, outside S or singular; ``plant.beta`` with a diagonal sign
-        other than ``beta_hat0``'s for one of ``agents``; ``law.M1``/``law.M2`` bounds
-        that contradict each other.
+    FormationError on ``law.beta_hat0`` when ``beta_hat0`` is not m x m or ``alpha_hat0``
+    not of m entries; on ``plant.beta`` when the diagonal signs of ``beta`` of one of
+    ``agents`` (0-based, those whose input (4.6) applies the estimates) are not those of
+    ``beta_hat0``, which S takes (Assumption 4.2.1: they are known).
     """
-    from formationkit.estimation.projection import BetaRowSet
-
     beta = np.asarray(beta, float)
     m = beta.shape[-1]
-    rows = params.beta_hat0
-    if len(rows) != m or any(len(row) != m for row in rows) or len(params.alpha_hat0) != m:
+    if len(params.beta_hat0) != m or len(params.alpha_hat0) != m:
         raise FormationError(
             f"need an ({m}, {m}) matrix and {m} alpha_hat0 entries", field="law.beta_hat0"
         )
-    beta_hat0 = np.asarray(rows, float)
+    beta_hat0 = np.asarray(params.beta_hat0, float)
     signs = np.sign(np.diag(beta_hat0))
-    if np.any(signs == 0):
-        j = int(np.flatnonzero(signs == 0)[0])
-        raise FormationError(
-            f"diagonal entry [{j + 1}, {j + 1}] = 0 must be nonzero, with the known sign of "
-            "beta's (Assumption 4.2.1)",
-            field="law.beta_hat0",
-        )
     for a in agents:
         wrong = np.flatnonzero(np.sign(np.diag(beta[a])) != signs)
         if wrong.size:
@@ -185,6 +221,22 @@ def estimator_from_params(params: EstimatorParams, beta, agents) -> tuple[LeastS
                 "(Assumption 4.2.1)",
                 field="plant.beta",
             )
+
+
+def least_squares_from_params(params: EstimatorParams) -> tuple[LeastSquares, np.ndarray]:
+    """The least squares (4.9)-(4.11) with the set S (4.10) and ``[alpha_hat0, beta_hat0]``.
+
+    Returns the estimator and the ``(m, m+1)`` initial row block. The values were checked
+    by ``params``; what they do not check alone is checked here, once.
+
+    Raises
+    ------
+    FormationError
+        ``law.M1``/``law.M2`` bounds that do not fit beta_hat0's rows or contradict each
+        other; ``law.beta_hat0`` outside S.
+    """
+    beta_hat0 = np.asarray(params.beta_hat0, float)
+    signs = np.sign(np.diag(beta_hat0))
     theta_row0 = np.concatenate([np.asarray(params.alpha_hat0, float)[:, None], beta_hat0], 1)
     renamed = {
         "beta_set.M1": "law.M1",
@@ -192,12 +244,19 @@ def estimator_from_params(params: EstimatorParams, beta, agents) -> tuple[LeastS
         "estimator.theta_hat0": "law.beta_hat0",
     }
     with fields_renamed(renamed):
-        projection = BetaRowSet(signs, params.M1, params.M2)
-        estimator = LeastSquares(
-            mu=params.mu, P0=params.P0, projection=projection, reset_to=params.resetting
-        )
-        estimator.init(theta_row0[None])
+        projection = BetaRowSet(signs, params.M1, params.M2, checked=True)
+        estimator = LeastSquares(projection, settings=params.least_squares())
+        estimator.check_start(theta_row0[None])
     return estimator, theta_row0
+
+
+def estimator_from_params(params: EstimatorParams, beta, agents) -> tuple[LeastSquares, np.ndarray]:
+    """:func:`check_input_gain` and :func:`least_squares_from_params`: the estimator of
+    ``params`` for a plant whose true beta is ``beta`` ``(N, m, m)``, checked against the
+    diagonal signs of ``agents`` (0-based). Returns the estimator and the ``(m, m+1)``
+    initial row block."""
+    check_input_gain(params, beta, agents)
+    return least_squares_from_params(params)
 
 
 class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
@@ -220,14 +279,17 @@ class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
         ``targets`` (the class variable ``references`` names the leader motions it follows).
     order:
         Relative degree r of the agents (4.22).
-    observer:
-        The :class:`~formationkit.estimation.observer.TrackingObserver` (c, h).
-    estimator:
-        The :class:`~formationkit.estimation.least_squares.LeastSquares` (mu, P0, projection).
-    filter_bandwidth:
-        lambda_filt of (4.8).
-    theta_hat0:
-        ``(N, m, m+1)`` initial estimates (checked: inside the projection set, nonsingular).
+    params:
+        The checked :class:`AdaptiveVirtualLeaderParams`: r coefficients ``c`` of (4.15),
+        the observer (4.19) at ``observer_speedup`` times the controller's poles, the least
+        squares with the set S and the initial estimates ``[alpha_hat0, beta_hat0]`` of
+        every agent (:func:`least_squares_from_params`) and lambda_filt of (4.8).
+
+    Raises
+    ------
+    FormationError
+        ``sensor`` without ``own_position``; ``law.c`` not of r coefficients; and those of
+        :func:`least_squares_from_params`.
     """
 
     name = "adaptive_virtual_leader"
@@ -245,26 +307,26 @@ class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
     observer: TrackingObserver
     order: int = eqx.field(static=True)
 
-    def __init__(
-        self,
-        sensor,
-        references,
-        order: int,
-        observer,
-        estimator,
-        filter_bandwidth,
-        theta_hat0,
-    ):
+    def __init__(self, sensor, references, order: int, params: AdaptiveVirtualLeaderParams):
         if "own_position" not in sensor.kinds:
             raise FormationError("the adaptive law needs own_position", field="sensor")
-        if observer.order != order:
-            raise FormationError(f"observer: order {observer.order} does not match r = {order}")
+        if len(params.c) != order:
+            raise FormationError(
+                f"need r = {order} coefficients c_0..c_{order - 1}, got {len(params.c)}",
+                field="law.c",
+            )
         self.n_agents = sensor.n_agents
         self.targets = references
         self.order = int(order)
-        self.observer = observer
+        poles = controller_poles(params.c)  # the observer's: observer_speedup times these
+        self.observer = TrackingObserver.from_poles(
+            poles, params.observer_speedup * poles, checked=True
+        )
+        estimator, theta_row0 = least_squares_from_params(params)
+        m = theta_row0.shape[0]
+        theta0 = np.broadcast_to(theta_row0, (self.n_agents, m, m + 1))
         self.adaptation = ParameterEstimator(
-            self.n_agents, order, estimator, filter_bandwidth, theta_hat0
+            self.n_agents, order, estimator, params.filter_bandwidth, theta0, checked=True
         )
 
     def reads(self):
@@ -310,23 +372,15 @@ class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
 
         r is the order of the plant's input; every agent starts with the same estimates
         ``[alpha_hat0, beta_hat0]`` and tracks p_i*(t) = p_v*(t) + r_iv* (3.2), p_v* the
-        leader's reference. FormationError on ``law.c`` (not r coefficients, or Delta
-        not Hurwitz), ``law.offsets``, and those of :func:`estimator_from_params`.
+        leader's reference. FormationError on ``law.offsets``, those of
+        :func:`check_input_gain` (the plant's dim and the signs of its beta) and of the
+        constructor.
         """
         from formationkit.references import stack, virtual_leader
 
         spec = problem.spec
         n, m, r = spec.n, spec.dim, int(plant.input.order)
-        if len(params.c) != r:
-            raise FormationError(
-                f"need r = {r} coefficients c_0..c_{r - 1}, got {len(params.c)}", field="law.c"
-            )
-        with fields_renamed({"c": "law.c"}):
-            controller = TrackingObserver(params.c)
-        ctrl_poles = controller.poles()[0]
-        observer = TrackingObserver.from_poles(ctrl_poles, params.observer_speedup * ctrl_poles)
-        estimator, theta_row0 = estimator_from_params(params, true_input_gain(plant), range(n))
-        theta0 = np.broadcast_to(theta_row0, (n, m, m + 1))
+        check_input_gain(params, true_input_gain(plant), range(n))
         if params.offsets is not None:
             offsets = np.asarray(params.offsets, float)
             if offsets.shape != (n, m):
@@ -334,4 +388,4 @@ class AdaptiveVirtualLeaderLaw(AdaptiveLaw):
         else:
             offsets = spec.shape - spec.shape[spec.roles().leader - 1]
         references = stack([virtual_leader(problem.motion.reference, o) for o in offsets])
-        return cls(sensor, references, r, observer, estimator, params.filter_bandwidth, theta0)
+        return cls(sensor, references, r, params)

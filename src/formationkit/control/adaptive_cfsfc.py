@@ -15,8 +15,6 @@ alpha and beta per agent, the leader's row alpha = 0 and beta = I (a double inte
 
 from __future__ import annotations
 
-from typing import Annotated
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -25,10 +23,11 @@ from pydantic import Field
 from formationkit.control.adaptive import (
     AdaptiveLaw,
     EstimatorParams,
-    estimator_from_params,
+    check_input_gain,
+    least_squares_from_params,
     true_input_gain,
 )
-from formationkit.control.cfsfc import CFSFCLaw, CFSFCParams
+from formationkit.control.cfsfc import CFSFCLaw, CFSFCParams, Gain, Link
 from formationkit.control.law import Tracking
 from formationkit.control.problems import FormationProblem
 from formationkit.dynamics.plant import ACCELERATION
@@ -36,26 +35,24 @@ from formationkit.errors import FormationError
 from formationkit.estimation.adaptation import ESTIMATOR_VARIABLES, ParameterEstimator
 from formationkit.measurements import Measurements
 
-_Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-
 
 class AdaptiveCFSFCParams(EstimatorParams):
     """Adaptive CFSFC, section 4.4.2: the CFSFC nu_i (4.23) in the input (4.6), (4.8)-(4.11)."""
 
-    flocking_gain: _Positive = Field(
+    flocking_gain: Gain = Field(
         1.0,
         description="k_f, weight of the alignment sum of the CFSFC nu_i (4.23), as in (3.4); "
         "(3.5) has 1, and the thesis gives no other value for chapter 4.",
     )
-    shape_gain: _Positive = Field(
+    shape_gain: Gain = Field(
         4.0,
         description="c in the shape potential V = (c/4) sum (d_ij^2 - d_ij*^2)^2 of (3.4), "
         "used in (4.23); (3.5) has c = 4.",
     )
-    flocking_edges: list[tuple[int, int]] | None = Field(
+    flocking_edges: list[Link] | None = Field(
         None,
-        description="Links of G_f: one touching the leader is one-way towards it, one between "
-        "followers two-way. Default: the constraint edges of the formation.",
+        description="Links [i, j] of G_f, i != j: one touching the leader is one-way towards it, "
+        "one between followers two-way. Default: the constraint edges of the formation.",
     )
 
 
@@ -70,12 +67,16 @@ class AdaptiveCFSFCLaw(AdaptiveLaw):
     cfsfc:
         The :class:`~formationkit.control.cfsfc.CFSFCLaw` whose command is nu_i (4.23)
         (its sensor must also provide ``own_position`` for the estimator).
-    estimator:
-        :class:`~formationkit.estimation.least_squares.LeastSquares` (mu, P0, projection).
-    filter_bandwidth:
-        lambda_filt of (4.8); the filters have order r = 2.
-    theta_hat0:
-        ``(N, m, m+1)`` initial estimates (the leader's row is kept but unused: u_1 = 0).
+    params:
+        The validated :class:`AdaptiveCFSFCParams`; its estimator fields are read here (the
+        CFSFC part's are ``cfsfc``'s): the least squares with the set S (4.10), every
+        agent's estimates starting at ``[alpha_hat0, beta_hat0]`` (the leader's too, kept
+        but unused: u_1 = 0), and lambda_filt of (4.8), the filters of order r = 2.
+
+    Raises
+    ------
+    FormationError
+        Those of :func:`~formationkit.control.adaptive.least_squares_from_params`.
     """
 
     name = "adaptive_cfsfc"
@@ -99,12 +100,15 @@ class AdaptiveCFSFCLaw(AdaptiveLaw):
     cfsfc: CFSFCLaw
     leader: int = eqx.field(static=True)
 
-    def __init__(self, cfsfc: CFSFCLaw, estimator, filter_bandwidth, theta_hat0):
-        self.n_agents = cfsfc.n_agents
+    def __init__(self, cfsfc: CFSFCLaw, params: AdaptiveCFSFCParams):
+        n = cfsfc.n_agents
+        self.n_agents = n
         self.cfsfc = cfsfc
         self.leader = cfsfc.leader
+        estimator, theta_row0 = least_squares_from_params(params)
+        theta0 = np.repeat(theta_row0[None], n, axis=0)
         self.adaptation = ParameterEstimator(
-            self.n_agents, 2, estimator, filter_bandwidth, theta_hat0
+            n, 2, estimator, params.filter_bandwidth, theta0, checked=True
         )
 
     @property
@@ -147,19 +151,18 @@ class AdaptiveCFSFCLaw(AdaptiveLaw):
 
         Every agent's estimator starts at ``[alpha_hat0, beta_hat0]``; the leader's runs
         but is unused (u_1 = 0), started where the followers' are so that it starts
-        inside the projection set as theirs do. FormationError as for CFSFC, and on
-        ``plant.beta`` when a follower's true beta has a diagonal sign other than
-        ``beta_hat0``'s (Assumption 4.2.1), with those of
-        :func:`~formationkit.control.adaptive.estimator_from_params`.
+        inside the projection set as theirs do. FormationError as for CFSFC, and those of
+        :func:`~formationkit.control.adaptive.check_input_gain` (on ``plant.beta`` when a
+        follower's true beta has a diagonal sign other than ``beta_hat0``'s, Assumption
+        4.2.1) and of the constructor.
         """
-        base = CFSFCParams(
+        # the CFSFC part's values, checked by ``params`` with CFSFCParams's own types
+        base = CFSFCParams.model_construct(
             flocking_gain=params.flocking_gain,
             shape_gain=params.shape_gain,
             flocking_edges=params.flocking_edges,
         )
         cfsfc = CFSFCLaw.build(problem, base, sensor, plant)
-        n = cfsfc.n_agents
-        followers = [a for a in range(n) if a != cfsfc.leader_index]
-        estimator, follower = estimator_from_params(params, true_input_gain(plant), followers)
-        theta0 = np.repeat(follower[None], n, axis=0)
-        return cls(cfsfc, estimator, params.filter_bandwidth, theta0)
+        followers = [a for a in range(cfsfc.n_agents) if a != cfsfc.leader_index]
+        check_input_gain(params, true_input_gain(plant), followers)
+        return cls(cfsfc, params)

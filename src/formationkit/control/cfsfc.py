@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import networkx as nx
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from formationkit.control.law import Law, Tracking
 from formationkit.control.problems import FormationProblem
@@ -54,16 +54,6 @@ from formationkit.errors import FormationError
 from formationkit.graphs import is_rigid
 from formationkit.measurements import Measurements
 from formationkit.variables import Variable
-
-
-def _check_gain(name: str, value) -> float:
-    try:
-        k = float(value)
-    except (TypeError, ValueError):
-        raise FormationError(f"must be a number > 0, got {value!r}", field=name) from None
-    if not (np.isfinite(k) and k > 0):
-        raise FormationError(f"must be > 0, got {value!r}", field=name)
-    return k
 
 
 def _undirected(edges: Iterable) -> list[tuple[int, int]]:
@@ -84,10 +74,10 @@ def flocking_graph(
 
     A link that touches the leader becomes the one-way edge ``(i, leader)``
     (follower i senses v_leader); a link between followers becomes both edges
-    ``(i, j)`` and ``(j, i)``. Raises FormationError (on ``field``) for a
-    link outside ``1..N`` or a loop, and, naming the agent, for a follower with
-    no path to the leader in G_f (then L_bar is singular and that follower's
-    velocity is not steered to v_1).
+    ``(i, j)`` and ``(j, i)``. The links are those of :class:`CFSFCParams` (agents
+    >= 1, no loop); FormationError (on ``field``) for a link beyond agent N.
+    Whether every follower reaches the leader is :class:`CFSFCLaw`'s check
+    (:func:`check_reaches_leader`).
 
     Returns
     -------
@@ -97,7 +87,7 @@ def flocking_graph(
     edges = set()
     for k, link in enumerate(links):
         i, j = (int(a) for a in link)
-        if not (1 <= i <= n_agents and 1 <= j <= n_agents) or i == j:
+        if max(i, j) > n_agents:
             raise FormationError(
                 f"({i}, {j}) is not a link between two of agents 1..{n_agents}",
                 field=f"{field}[{k}]",
@@ -106,7 +96,6 @@ def flocking_graph(
             edges.add((j if i == leader else i, leader))
         else:
             edges |= {(i, j), (j, i)}
-    check_reaches_leader(sorted(edges), n_agents, leader, field)
     return sorted(edges)
 
 
@@ -155,7 +144,18 @@ def cfsfc_potential(positions, shape_edges, desired_distance, shape_gain=4.0):
     return shape_gain / 4.0 * jnp.sum((d2 - jnp.asarray(desired_distance) ** 2) ** 2)
 
 
-_Gain = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Gain = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+def _no_loop(link: tuple[int, int]) -> tuple[int, int]:
+    if link[0] == link[1]:
+        raise ValueError(f"({link[0]}, {link[1]}) is a loop, not a link between two agents")
+    return link
+
+
+_Agent = Annotated[int, Field(ge=1)]
+Link = Annotated[tuple[_Agent, _Agent], AfterValidator(_no_loop)]
+"""A link of the flocking graph G_f: two distinct agents, 1-based."""
 
 
 class CFSFCParams(BaseModel):
@@ -163,16 +163,16 @@ class CFSFCParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    flocking_gain: _Gain = Field(1.0, description="k_f, weight of the alignment sum; (3.5) has 1.")
-    shape_gain: _Gain = Field(
+    flocking_gain: Gain = Field(1.0, description="k_f, weight of the alignment sum; (3.5) has 1.")
+    shape_gain: Gain = Field(
         4.0,
         description="c in V = (c/4) sum (d_ij^2 - d_ij*^2)^2, so that -dV/dp_i = "
         "c sum (d_ij*^2 - d_ij^2)(p_i - p_j); (3.5) has c = 4.",
     )
-    flocking_edges: list[tuple[int, int]] | None = Field(
+    flocking_edges: list[Link] | None = Field(
         None,
-        description="Links of G_f: one touching the leader is one-way towards it, one between "
-        "followers two-way. Default: the constraint edges of the formation.",
+        description="Links [i, j] of G_f, i != j: one touching the leader is one-way towards it, "
+        "one between followers two-way. Default: the constraint edges of the formation.",
     )
     leader: int = Field(1, ge=1, description="The flocking leader; the thesis takes agent 1.")
 
@@ -200,15 +200,16 @@ class CFSFCLaw(Law):
         Must hold every flocking edge and both directions of every shape edge out of a
         follower, and measure ``own_velocity``, ``neighbour_velocity``, ``relative_position``.
     flocking_edges:
-        Directed edges ``(i, j)`` of G_f, i senses v_j (see :func:`flocking_graph`).
-        Edges out of the leader are refused; one-way follower edges are
-        accepted (the thesis's G_f has them two-way).
+        Directed edges ``(i, j)`` of G_f, i senses v_j (see :func:`flocking_graph`), along
+        which every follower reaches the leader; edges out of the leader are refused (both
+        on ``law.flocking_edges``); one-way follower edges are accepted (the thesis's are two-way).
     shape_edges:
-        Undirected pairs of G_sh; ``desired_distance`` holds their d_ij* > 0.
-    flocking_gain, shape_gain:
-        k_f > 0 and c > 0.
-    leader:
-        The flocking leader, 1-based (thesis: agent 1).
+        Undirected pairs of G_sh; ``desired_distance`` holds their d_ij* > 0 (else
+        FormationError on ``formation.shape``).
+    params:
+        The validated :class:`CFSFCParams`: the gains k_f > 0 and c > 0 and the flocking
+        ``leader``, 1-based (thesis: agent 1; beyond N: FormationError on ``law.leader``).
+        Its ``flocking_edges`` are not read: :meth:`build` makes the edges above of them.
     reference:
         The leader's p_1*(t), with a ``velocity(t)`` method, or ``None`` (no tracking
         error recorded; the leader's initial velocity is the one given).
@@ -241,32 +242,32 @@ class CFSFCLaw(Law):
         flocking_edges,
         shape_edges,
         desired_distance,
-        flocking_gain=1.0,
-        shape_gain=4.0,
-        leader: int = 1,
+        params: CFSFCParams,
         reference=None,
     ):
         n = sensor.n_agents
         self.n_agents = n
-        if not (isinstance(leader, int | np.integer) and 1 <= leader <= n):
-            raise FormationError(f"leader: must be one of agents 1..{n}, got {leader!r}")
-        self.leader = int(leader)
+        if params.leader > n:
+            raise FormationError(
+                f"must be one of agents 1..{n}, got {params.leader}", field="law.leader"
+            )
+        self.leader = params.leader
         needed = ("own_velocity", "neighbour_velocity", "relative_position")
         missing = [k for k in needed if k not in sensor.kinds]
         if missing:
             raise FormationError(
                 f"CFSFC needs {', '.join(needed)}; {', '.join(missing)} disabled", field="sensor"
             )
-        self.flocking_gain = jnp.asarray(_check_gain("flocking_gain", flocking_gain))
-        self.shape_gain = jnp.asarray(_check_gain("shape_gain", shape_gain))
+        self.flocking_gain = jnp.asarray(float(params.flocking_gain))
+        self.shape_gain = jnp.asarray(float(params.shape_gain))
         flock = sorted({(int(i), int(j)) for i, j in flocking_edges})
         for i, j in flock:
             if i == self.leader:
                 raise FormationError(
-                    f"flocking_edges: ({i}, {j}) leaves the leader, whose command is 0; "
-                    "leader links point to it"
+                    f"({i}, {j}) leaves the leader, whose command is 0; leader links point to it",
+                    field="law.flocking_edges",
                 )
-        check_reaches_leader(flock, n, self.leader, "flocking_edges")
+        check_reaches_leader(flock, n, self.leader, "law.flocking_edges")
         pairs = _undirected(shape_edges)
         dstar = np.asarray(desired_distance, dtype=float).reshape(-1)
         if dstar.shape != (len(pairs),):
@@ -274,8 +275,13 @@ class CFSFCLaw(Law):
                 f"desired_distance: need one d_ij* per shape edge ({len(pairs)}), "
                 f"got {dstar.shape[0]}"
             )
-        if not np.all(np.isfinite(dstar) & (dstar > 0)):
-            raise FormationError(f"desired_distance: every d_ij* must be > 0, got {dstar.tolist()}")
+        bad = np.flatnonzero(~(np.isfinite(dstar) & (dstar > 0)))
+        if bad.size:
+            (a, b), value = pairs[bad[0]], dstar[bad[0]]
+            message = f"agents {a} and {b} coincide, so d_{a}{b}* = 0"
+            if value != 0:
+                message = f"d_{a}{b}* must be > 0, got {value:g}"
+            raise FormationError(message, field="formation.shape")
         self.flock_idx = tuple(sensed_edge(sensor, i, j, "flocking neighbour") for i, j in flock)
         shape_idx, shape_of = [], []
         for k, (a, b) in enumerate(pairs):
@@ -371,13 +377,13 @@ class CFSFCLaw(Law):
         ``flocking_edges`` or the same edges (:func:`flocking_graph`; Fig. 3.4 for three
         agents). The sensor must hold every flocking edge and both directions of every
         shape edge out of a follower, as the default sensing graph does for the default G_f.
-        FormationError on ``law.leader``, ``formation.edges`` (G_sh not rigid),
-        ``law.flocking_edges``, ``formation.shape`` (coinciding agents), ``sensing.edges``.
+        FormationError on ``formation.edges`` (G_sh not rigid) and ``law.flocking_edges`` (a
+        link beyond agent N); the constructor's on ``law.leader``, ``law.flocking_edges``
+        (a follower that does not reach the leader), ``formation.shape`` (coinciding agents)
+        and ``sensing.edges``.
         """
         spec = problem.spec
         n, dim, leader = spec.n, spec.dim, params.leader
-        if leader > n:
-            raise FormationError(f"must be one of agents 1..{n}, got {leader}", field="law.leader")
         shape_edges = _undirected(spec.edges)
         if not is_rigid(shape_edges, dim=dim, n=n):
             raise FormationError(
@@ -389,10 +395,4 @@ class CFSFCLaw(Law):
         links = spec.edges if params.flocking_edges is None else params.flocking_edges
         flock = flocking_graph(links, n, leader, "law.flocking_edges")
         desired = np.array([np.linalg.norm(spec.relative(i, j)) for i, j in shape_edges])
-        if not np.all(desired > 0):
-            a, b = shape_edges[int(np.argmin(desired))]
-            raise FormationError(
-                f"agents {a} and {b} coincide, so d_{a}{b}* = 0", field="formation.shape"
-            )
-        gains = (params.flocking_gain, params.shape_gain)
-        return cls(sensor, flock, shape_edges, desired, *gains, leader, problem.motion.reference)
+        return cls(sensor, flock, shape_edges, desired, params, problem.motion.reference)

@@ -32,6 +32,16 @@ def ramp(s):
     return 0.5 * (1.0 - jnp.cos(jnp.pi * s))
 
 
+def check_rates(h):
+    """``h`` as it is if its rates (one, or the pair ``[h1, h2]``) are finite and nonzero
+    (5.37)-(5.38), else ValueError naming them: the check of :class:`DitherMatrix`'s ``h``,
+    as a pydantic validator for a law's ``Params``."""
+    hs = np.atleast_1d(np.asarray(h, dtype=float))
+    if not np.all(np.isfinite(hs)) or np.any(hs == 0):
+        raise ValueError(f"must be finite and nonzero (5.37), got {[float(v) for v in hs]}")
+    return h
+
+
 class DitherMatrix(eqx.Module):
     """``H(t)`` of (5.37) (2D, constant ``hJ``) or (5.38)-(5.39) (3D, switching).
 
@@ -43,6 +53,9 @@ class DitherMatrix(eqx.Module):
         2D: the nonzero scalar h of ``H = hJ``. 3D: the pair ``(h_1, h_2)``.
     rho:
         3D only: the ramp length ``rho > 0`` of (5.39) (default 0.1).
+    checked:
+        The caller has checked ``h`` (:func:`check_rates`) and ``rho`` (a law's ``Params``
+        do): only whether ``h`` fits ``dim`` is checked.
 
     Raises
     ------
@@ -55,7 +68,7 @@ class DitherMatrix(eqx.Module):
     rho: jax.Array
     dim: int = eqx.field(static=True)
 
-    def __init__(self, dim: int, h, rho=0.1):
+    def __init__(self, dim: int, h, rho=0.1, *, checked: bool = False):
         hs = np.atleast_1d(np.asarray(h, dtype=float))
         shown = [float(v) for v in hs]
         if dim == 2 and hs.shape != (1,):
@@ -70,11 +83,14 @@ class DitherMatrix(eqx.Module):
             )
         if dim not in (2, 3):
             raise FormationError(f"dim: must be 2 or 3, got {dim}")
-        if not np.all(np.isfinite(hs)) or np.any(hs == 0):
-            raise FormationError(f"must be finite and nonzero (5.37), got {shown}", field="law.h")
         r = float(rho)
-        if not math.isfinite(r) or r <= 0:
-            raise FormationError(f"must be > 0, got {rho!r}", field="law.rho")
+        if not checked:
+            try:
+                check_rates(hs)
+            except ValueError as err:
+                raise FormationError(str(err), field="law.h") from None
+            if not math.isfinite(r) or r <= 0:
+                raise FormationError(f"must be > 0, got {rho!r}", field="law.rho")
         self.dim = int(dim)
         self.h = jnp.asarray(hs)
         self.rho = jnp.asarray(r)
@@ -128,6 +144,8 @@ class DitherGain(eqx.Module):
     not decreasing beyond (a bounded f saturates in floating point);
     bounded, read as ``f(1e6) - f(1e3) <= 0.01 max(1, f(1e3))`` (``tanh``,
     ``x/(1+x)`` and ``atan`` pass, ``log(1+x)`` does not); finite everywhere.
+    ``checked=True``: the caller has checked ``text`` (a law's ``Params`` do, with
+    :func:`check_gain_text`), and it is only parsed.
 
     Raises
     ------
@@ -139,36 +157,55 @@ class DitherGain(eqx.Module):
     expression: object
     text: str = eqx.field(static=True)
 
-    def __init__(self, text: str = DEFAULT_GAIN, field: str = "law.dither"):
+    def __init__(
+        self, text: str = DEFAULT_GAIN, field: str = "law.dither", *, checked: bool = False
+    ):
         from formationkit.references import parse_expression
 
         expr = parse_expression(text, field=field, variables=("x",))
-        xs = np.concatenate([[0.0], np.logspace(-6, 6, 400)])
-        with jax.ensure_compile_time_eval():
-            fx = np.asarray(jax.vmap(expr)(jnp.asarray(xs)), dtype=float)
-
-        def fail(why):
-            return ScenarioError(f"f = {text!r} breaks Assumption 5.4.1: {why}", field=field)
-
-        if not np.all(np.isfinite(fx)):
-            k = int(np.flatnonzero(~np.isfinite(fx))[0])
-            raise fail(f"f({xs[k]:.3g}) is not finite")
-        if abs(fx[0]) > 1e-12:
-            raise fail(f"f(0) = {fx[0]:.6g}, must be 0")
-        above = fx[1:] > xs[1:] * (1 + 1e-9)
-        if np.any(above):
-            k = int(np.flatnonzero(above)[0]) + 1
-            raise fail(f"f({xs[k]:.3g}) = {fx[k]:.6g} > x")
-        steps = np.diff(fx)
-        early = xs[1:] <= 1.0
-        if np.any(steps[early] <= 0) or np.any(steps < 0):
-            k = int(np.flatnonzero((steps <= 0) & early | (steps < 0))[0])
-            raise fail(f"not increasing between x = {xs[k]:.3g} and {xs[k + 1]:.3g}")
-        f3 = float(np.interp(1e3, xs, fx))
-        if fx[-1] - f3 > 0.01 * max(1.0, f3):
-            raise fail(f"not bounded: f(1e3) = {f3:.6g}, f(1e6) = {fx[-1]:.6g}")
+        if not checked:
+            why = _breaks_assumption_5_4_1(expr)
+            if why:
+                raise ScenarioError(f"f = {text!r} breaks Assumption 5.4.1: {why}", field=field)
         self.expression = expr
         self.text = text
 
     def __call__(self, x):
         return self.expression(x)
+
+
+def _breaks_assumption_5_4_1(expr) -> str | None:
+    """Why ``f = expr`` breaks Assumption 5.4.1 at a sample (see :class:`DitherGain`), or
+    ``None``."""
+    xs = np.concatenate([[0.0], np.logspace(-6, 6, 400)])
+    with jax.ensure_compile_time_eval():
+        fx = np.asarray(jax.vmap(expr)(jnp.asarray(xs)), dtype=float)
+    if not np.all(np.isfinite(fx)):
+        k = int(np.flatnonzero(~np.isfinite(fx))[0])
+        return f"f({xs[k]:.3g}) is not finite"
+    if abs(fx[0]) > 1e-12:
+        return f"f(0) = {fx[0]:.6g}, must be 0"
+    above = fx[1:] > xs[1:] * (1 + 1e-9)
+    if np.any(above):
+        k = int(np.flatnonzero(above)[0]) + 1
+        return f"f({xs[k]:.3g}) = {fx[k]:.6g} > x"
+    steps = np.diff(fx)
+    early = xs[1:] <= 1.0
+    if np.any(steps[early] <= 0) or np.any(steps < 0):
+        k = int(np.flatnonzero((steps <= 0) & early | (steps < 0))[0])
+        return f"not increasing between x = {xs[k]:.3g} and {xs[k + 1]:.3g}"
+    f3 = float(np.interp(1e3, xs, fx))
+    if fx[-1] - f3 > 0.01 * max(1.0, f3):
+        return f"not bounded: f(1e3) = {f3:.6g}, f(1e6) = {fx[-1]:.6g}"
+    return None
+
+
+def check_gain_text(text: str) -> str:
+    """``text`` as it is if it is an ``f`` of ``x`` meeting Assumption 5.4.1, else ValueError
+    saying why: the check of :class:`DitherGain`, as a pydantic validator for a law's
+    ``Params``."""
+    try:
+        DitherGain(text)
+    except FormationError as err:
+        raise ValueError(err.detail) from None
+    return text

@@ -43,7 +43,7 @@ from formationkit.control.goto import (  # noqa: F401  (circle_target, safe_unit
 )
 from formationkit.control.law import Law, Tracking
 from formationkit.control.problems import FormationProblem
-from formationkit.control.setup import sensed_edge
+from formationkit.control.setup import PerAgentGain, per_agent, sensed_edge
 from formationkit.dynamics.plant import VELOCITY
 from formationkit.errors import FormationError
 from formationkit.measurements import Measurements
@@ -57,7 +57,7 @@ class HierarchicalParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    speeds: list[Positive] | Positive = Field(
+    speeds: PerAgentGain = Field(
         1.0,
         description="vbar_i (m/s), one per agent or one for all (default 1; the thesis gives "
         "none). A follower slower than the desired point it chases lags behind: with "
@@ -122,14 +122,13 @@ class AbstractHierarchicalLaw(Law):
         :class:`formationkit.graphs.MPFRoles` of a 2D acyclic MPF.
     shape:
         ``(N, 2)`` desired shape (r_ij* = shape_i - shape_j).
-    speeds:
-        vbar_1..vbar_N > 0.
-    eps_f:
-        The threshold of (3.7), > 0.
+    params:
+        The validated :class:`HierarchicalParams`: ``speeds`` vbar_1..vbar_N > 0 (N of
+        them or one for all; another count: FormationError on ``law.speeds``), the
+        threshold ``eps_f`` > 0 of (3.7), and the FF's leader-velocity estimate above
+        (``first_follower_feedforward``) with its lambda ``feedforward_bandwidth`` > 0.
     targets:
         ``(K, 2)`` the leader's waypoints then its final point (K >= 1).
-    feedforward, bandwidth:
-        The FF's leader-velocity estimate above and its lambda > 0.
     """
 
     name = "hierarchical"
@@ -176,43 +175,31 @@ class AbstractHierarchicalLaw(Law):
     ordinary_edges: tuple[tuple[int, int], ...] = eqx.field(static=True)
     feedforward: bool = eqx.field(static=True)
 
-    def __init__(
-        self,
-        sensor,
-        roles,
-        shape,
-        speeds,
-        eps_f,
-        targets,
-        feedforward=False,
-        bandwidth=10.0,
-    ):
+    def __init__(self, sensor, roles, shape, params: HierarchicalParams, targets):
         n = sensor.n_agents
         self.n_agents = n
-        shape = np.asarray(shape, dtype=float)
-        if roles.dim != 2 or shape.shape != (n, 2):
+        if roles.dim != 2:
             raise FormationError(
-                f"the hierarchical law is 2D only, expected ({n}, 2), got {shape.shape}",
-                field="shape",
+                f"the hierarchical law is implemented in 2D only, got {roles.dim}D",
+                field="formation.dim",
             )
+        shape = np.asarray(shape, dtype=float)
+        if shape.shape != (n, 2):
+            raise FormationError(f"expected ({n}, 2), got {shape.shape}", field="shape")
         if not {"own_position", "relative_position"} <= set(sensor.kinds):
             raise FormationError(
                 "the hierarchical law needs own_position and relative_position", field="sensor"
             )
-        speeds = np.broadcast_to(np.asarray(speeds, dtype=float), (n,))
-        for k, value in enumerate(speeds):
-            if not (np.isfinite(value) and value > 0):
-                raise FormationError(f"must be > 0, got {value}", field=f"speeds[{k + 1}]")
-        for name, value in (("eps_f", eps_f), ("bandwidth", bandwidth)):
-            if not (np.isfinite(value) and value > 0):
-                raise FormationError(f"must be > 0, got {value}", field=name)
+        speeds = per_agent(params.speeds, n, "law.speeds", f"speeds vbar_1..vbar_{n}")
         targets = np.atleast_2d(np.asarray(targets, dtype=float))
         if targets.ndim != 2 or targets.shape[1] != 2 or not np.all(np.isfinite(targets)):
             raise FormationError(
                 f"expected finite (K, 2) points, got shape {targets.shape}", field="targets"
             )
-        self.speeds, self.eps_f = jnp.asarray(speeds), jnp.asarray(float(eps_f))
-        self.targets, self.bandwidth = jnp.asarray(targets), jnp.asarray(float(bandwidth))
+        self.speeds = jnp.asarray(speeds)
+        self.eps_f = jnp.asarray(float(params.eps_f))
+        self.targets = jnp.asarray(targets)
+        self.bandwidth = jnp.asarray(float(params.feedforward_bandwidth))
         self.leader_index, self.first_index = roles.leader - 1, roles.first_follower - 1
         self.ff_edge = sensed_edge(sensor, roles.first_follower, roles.leader, "leader")
         self.r21_star = jnp.asarray(shape[self.first_index] - shape[self.leader_index])
@@ -225,7 +212,7 @@ class AbstractHierarchicalLaw(Law):
             [np.linalg.norm(shape[a - 1] - shape[j - 1]) for j in roles.ordinary[a]] for a in agents
         ]
         self.radii = jnp.asarray(np.reshape(np.asarray(radii, dtype=float), (len(agents), 2)))
-        self.feedforward = bool(feedforward)
+        self.feedforward = params.first_follower_feedforward
 
     @property
     def leader(self) -> int:
@@ -324,38 +311,19 @@ class AbstractHierarchicalLaw(Law):
 
         Returns :class:`HierarchicalWaypointLaw` when the leader has waypoints, else
         :class:`HierarchicalLaw`. Raises GraphError for a graph that is not an acyclic
-        MPF, FormationError on ``formation.dim`` for a 3D formation, on ``law.speeds``
-        for a speed list of the wrong length, on ``reference.final_point`` when there is
-        no final point, on ``initial.positions`` when an ordinary follower's leaders'
-        circles miss at t = 0.
+        MPF, FormationError on ``reference.final_point`` when there is no final point, on
+        ``initial.positions`` when an ordinary follower's leaders' circles miss at t = 0;
+        the constructor raises it on ``formation.dim`` for a 3D formation and on
+        ``law.speeds`` for a speed list of the wrong length.
         """
         spec, motion, initial = problem.spec, problem.motion, problem.initial
-        if spec.dim != 2:
-            raise FormationError(
-                f"the hierarchical law is implemented in 2D only, got {spec.dim}D",
-                field="formation.dim",
-            )
         roles = spec.roles()
-        speeds = params.speeds
-        if isinstance(speeds, list) and len(speeds) != spec.n:
-            raise FormationError(
-                f"need {spec.n} speeds vbar_1..vbar_{spec.n} or one, got {len(speeds)}",
-                field="law.speeds",
-            )
         targets = leader_targets(motion, params.goal_time)
+        variant = HierarchicalWaypointLaw if len(targets) > 1 else HierarchicalLaw
+        law = variant(sensor, roles, spec.shape, params, targets)
         x0 = plant.initial_state(initial.positions, initial.velocities, initial.headings)
         check_circles_meet(spec, roles, plant.position(x0))
-        variant = HierarchicalWaypointLaw if len(targets) > 1 else HierarchicalLaw
-        return variant(
-            sensor,
-            roles,
-            spec.shape,
-            speeds,
-            params.eps_f,
-            targets,
-            params.first_follower_feedforward,
-            params.feedforward_bandwidth,
-        )
+        return law
 
 
 class HierarchicalLaw(AbstractHierarchicalLaw):

@@ -26,24 +26,36 @@ Functions of angles take arrays and are traceable (jit, vmap); :func:`theta_epsi
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import jax.numpy as jnp
 import numpy as np
+from pydantic import BaseModel, Field
 from scipy.optimize import brentq
 
 from formationkit.errors import FormationError
+from formationkit.settings import checked
 
 ROOT_GRID = 4096
 """Sign changes of (6.10) are bracketed on this many points of ``(0, pi/2]``, then refined."""
 
 
+PenaltyRate = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+"""``gamma > 0`` of the penalty (6.8)."""
+PenaltyWindow = Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)]
+"""``eps_theta`` of the penalty (6.8), in (0, 1)."""
+
+
+class _PenaltyGains(BaseModel):
+    gamma: PenaltyRate
+    eps_theta: PenaltyWindow
+
+
 def check_capture_gains(gamma, eps_theta) -> tuple[float, float]:
-    """``(gamma, eps_theta)`` as floats, refused unless ``gamma > 0`` and ``0 < eps_theta < 1``."""
-    g, e = float(gamma), float(eps_theta)
-    if not np.isfinite(g) or g <= 0:
-        raise FormationError(f"must be a finite number > 0, got {gamma!r}", field="law.gamma")
-    if not np.isfinite(e) or not 0 < e < 1:
-        raise FormationError(f"must lie in (0, 1), got {eps_theta!r}", field="law.eps_theta")
-    return g, e
+    """``(gamma, eps_theta)`` as floats, refused unless ``gamma > 0`` and ``0 < eps_theta < 1``
+    (the types of the laws' ``Params``), naming ``law.gamma`` or ``law.eps_theta``."""
+    gains = checked(_PenaltyGains, {"gamma": gamma, "eps_theta": eps_theta}, "law")
+    return gains.gamma, gains.eps_theta
 
 
 def sigma(x, gamma, eps_theta):
@@ -105,9 +117,9 @@ def theta_epsilon(gamma, eps_theta) -> float:
         ``(0, pi/2)`` (``gamma (1 - eps_theta) <= ln 2``: then ``2 sigma(0) <= 1``), or
         more than one (Proposition 6.2.1 claims one), naming the roots.
     """
-    roots = _roots(gamma, eps_theta)
+    g, e = check_capture_gains(gamma, eps_theta)
+    roots = _roots(g, e)
     if len(roots) != 1:
-        g, e = check_capture_gains(gamma, eps_theta)
         found = ", ".join(f"{r:.6g}" for r in roots) or "none"
         raise FormationError(
             f"with gamma = {g:g}, eps_theta = {e:g}, (6.10) sin(theta) = "
@@ -118,8 +130,8 @@ def theta_epsilon(gamma, eps_theta) -> float:
     return roots[0]
 
 
-def _roots(gamma, eps_theta) -> list[float]:
-    g, e = check_capture_gains(gamma, eps_theta)
+def _roots(g: float, e: float) -> list[float]:
+    """The roots of (6.10) in (0, pi/2] for checked gains."""
     grid = np.linspace(0.0, np.pi / 2, ROOT_GRID + 1)[1:]
     values = 2.0 * np.asarray(sigma(np.cos(grid), g, e)) - np.sin(grid)  # one call, the grid
     roots = []

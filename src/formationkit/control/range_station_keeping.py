@@ -18,7 +18,7 @@ The filter starts at ``zeta_e(0) = e_A(0)`` (``z_e(0) = 0``), as for target capt
 
 from __future__ import annotations
 
-from typing import Annotated, ClassVar, Literal
+from typing import ClassVar, Literal
 
 import equinox as eqx
 import jax
@@ -29,7 +29,12 @@ from pydantic import Field, field_validator
 from formationkit.control.law import Law, Tracking
 from formationkit.control.problems import WorldProblem
 from formationkit.control.range_capture import sigma, steering
-from formationkit.control.station_keeping import StationTargets, target_distances
+from formationkit.control.station_keeping import StationTargets, distances_and_targets
+from formationkit.control.station_keeping_params import (
+    TargetDistances,
+    TargetPoints,
+    exactly_one_target,
+)
 from formationkit.control.target_capture import CaptureGains
 from formationkit.dynamics.plant import UNICYCLE
 from formationkit.errors import FormationError
@@ -37,8 +42,6 @@ from formationkit.measurements import Measurements
 from formationkit.variables import Variable
 
 NORMS = ("2", "inf")
-
-_Fin = Annotated[float, Field(allow_inf_nan=False)]
 
 
 def range_error(d, d_star, norm: str = "2"):
@@ -53,13 +56,13 @@ def range_error(d, d_star, norm: str = "2"):
 class RangeStationKeepingParams(CaptureGains):
     """The ``range_station_keeping`` law (6.18)-(6.21); defaults: the thesis's (6.22)."""
 
-    target_points: list[_Fin] | list[list[_Fin]] | None = Field(
+    target_points: TargetPoints = Field(
         None,
         description="The target p_A*: one 2D point shared by every vehicle, or one per vehicle; "
         "turned into the distances d_i* = norm(p_A* - p_i) when the scenario is built (the "
         "law receives only d_i*). Give exactly one of this and target_distances.",
     )
-    target_distances: list[list[_Fin]] | None = Field(
+    target_distances: TargetDistances = Field(
         None,
         description="The distances d_i* (m) directly, one list of M floats >= 0 per vehicle; "
         "distances no point has are refused. Give exactly one of this and target_points.",
@@ -76,6 +79,8 @@ class RangeStationKeepingParams(CaptureGains):
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return {2.0: "2", float("inf"): "inf"}.get(float(value), value)
         return value
+
+    _one_target = field_validator("target_distances")(exactly_one_target)
 
 
 _AGENT = ("agent",)
@@ -122,6 +127,19 @@ class RangeStationKeepingLaw(Law):
     """The true ``p_A*(t)``, for :meth:`tracking` only: the law never reads it."""
     norm: str = eqx.field(static=True, default="2")
     has_reset: ClassVar[bool] = False
+
+    def __init__(self, params: RangeStationKeepingParams, d_star, true_targets: StationTargets):
+        """The law of the checked ``params`` for vehicles given the distances ``d_star``
+        ``(V, M)`` to their targets, whose true ``p_A*(t)`` is for :meth:`tracking` only."""
+        self.d_star = jnp.asarray(d_star)
+        self.n_agents = int(self.d_star.shape[0])
+        self.vbar = jnp.asarray(params.vbar)
+        self.eps_d = jnp.asarray(params.eps_d)
+        self.eps_theta = jnp.asarray(params.eps_theta)
+        self.gamma = jnp.asarray(params.gamma)
+        self.alpha = jnp.asarray(params.alpha)
+        self.true_targets = true_targets
+        self.norm = params.norm
 
     @property
     def n_stations(self) -> int:
@@ -173,24 +191,23 @@ class RangeStationKeepingLaw(Law):
         """The law (6.19)-(6.21) for the unicycles of ``problem`` among its stations.
 
         FormationError on ``world.stations`` (stations that do not fix a target),
-        ``world.dim`` (not planar), ``law.target_points`` / ``law.target_distances``, the
-        gains, and on ``initial.positions`` for a vehicle starting with ``e_A(0) <= eps_d``
-        (6.18), which would not move.
+        ``world.dim`` (not planar), ``law.target_points`` / ``law.target_distances``
+        (:func:`~formationkit.control.station_keeping.distances_and_targets`), and on
+        ``initial.positions`` for a vehicle starting with ``e_A(0) <= eps_d`` (6.18), which
+        would not move.
         """
-        from formationkit.control.radical_axis import check_stations, target_point
+        from formationkit.control.radical_axis import check_stations
 
         world = problem.stations
         positions = np.asarray(problem.initial.positions, dtype=float)
         n_vehicles = positions.shape[0]
-        gains = params.law_gains()
         stations = check_stations(np.asarray(world.positions), field="world.stations")
         if stations.shape[1] != 2:
             raise FormationError(
                 f"range-only station keeping is planar (section 6.4), got {world.dim}",
                 field="world.dim",
             )
-        d_star = target_distances(params, stations, n_vehicles)
-        targets = np.stack([target_point(stations, d) for d in d_star])
+        d_star, targets = distances_and_targets(params, stations, n_vehicles)
         e0 = np.asarray(range_error(world.ranges(0.0, jnp.asarray(positions)), d_star, params.norm))
         if np.any(e0 <= params.eps_d):
             v = int(np.argmax(e0 <= params.eps_d))
@@ -199,10 +216,4 @@ class RangeStationKeepingLaw(Law):
                 f"{params.eps_d:g} of its target distances: it would not move",
                 field="initial.positions",
             )
-        return cls(
-            n_agents=n_vehicles,
-            d_star=jnp.asarray(d_star),
-            **gains,
-            true_targets=StationTargets(jnp.asarray(targets), world.velocity),
-            norm=params.norm,
-        )
+        return cls(params, d_star, StationTargets(jnp.asarray(targets), world.velocity))

@@ -21,7 +21,6 @@ law (3.24) without it; :class:`RegulationLaw` offers both.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Annotated
 
 import equinox as eqx
 import jax
@@ -31,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from formationkit.control.law import Law, Tracking
 from formationkit.control.problems import FormationProblem
-from formationkit.control.setup import LeaderReference, sensed_edge
+from formationkit.control.setup import LeaderReference, PerAgentGain, per_agent, sensed_edge
 from formationkit.dynamics.plant import VELOCITY
 from formationkit.errors import FormationError
 from formationkit.graphs import mpf_roles
@@ -156,10 +155,9 @@ class RegulationParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    gains: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(
-        min_length=1,
-        description="k_1..k_N (1/s) of K in u = K zeta (3.24), one per agent, each > 0 (3.26); "
-        "section 3.5.2 has [10, 6, 8, 10, 12] for its five agents.",
+    gains: PerAgentGain = Field(
+        description="k_1..k_N (1/s) of K in u = K zeta (3.24), one per agent or one for all, "
+        "each > 0 (3.26); section 3.5.2 has [10, 6, 8, 10, 12] for its five agents.",
     )
     leader_feedforward: bool = Field(
         False,
@@ -184,16 +182,15 @@ class RegulationLaw(Law):
         follower i and chain leader j, with ``relative_position`` enabled.
     chain:
         Follower -> chain leader (see :func:`regulation_chain`).
-    gains:
-        k_1..k_N > 0 (3.26).
+    params:
+        The validated :class:`RegulationParams`: its ``gains`` k_1..k_N (> 0 (3.26), one
+        per agent of the sensor, else FormationError on ``law.gains``) and
+        ``leader_feedforward``.
     desired_relative:
         ``(N, dim)``: row i is r_ji* = p_j* - p_i* for follower i (row of the leader unused).
     reference:
         The leader's reference p_1*(t): a callable ``t -> (dim,)`` with a
         ``velocity(t)`` method (e.g. :class:`formationkit.references.Reference`).
-    leader_feedforward:
-        Add p_1*'(t) to the leader's command (the corrected (3.14)); the thesis's
-        simulation does not (default False).
     """
 
     name = "regulation"
@@ -226,17 +223,13 @@ class RegulationLaw(Law):
         self,
         sensor,
         chain: dict[int, int],
-        gains,
+        params: RegulationParams,
         desired_relative,
         reference,
-        leader_feedforward: bool = False,
     ):
         n = sensor.n_agents
         self.n_agents = n
-        k = _positive_gains(gains)
-        if k.shape != (n,):
-            raise FormationError(f"gains: need {n} gains k_1..k_{n}, got {k.shape[0]}")
-        self.gains = jnp.asarray(k)
+        self.gains = jnp.asarray(per_agent(params.gains, n, "law.gains", f"gains k_1..k_{n}"))
         chain_of = _chain_array(chain, n)
         leaders = np.flatnonzero(chain_of < 0)
         if len(leaders) != 1:
@@ -258,7 +251,7 @@ class RegulationLaw(Law):
             )
         self.desired_relative = rel
         self.reference = reference
-        self.leader_feedforward = bool(leader_feedforward)
+        self.leader_feedforward = params.leader_feedforward
 
     @property
     def leader(self) -> int:
@@ -308,25 +301,13 @@ class RegulationLaw(Law):
     def build(cls, problem, params, sensor, plant):
         """The regulation law (3.24) on the problem's acyclic MPF.
 
-        Raises GraphError for a graph that is not an acyclic MPF, FormationError on
-        ``law.gains`` for a list of the wrong length and on ``sensing.edges`` when a
-        follower does not sense its chain leader.
+        Raises GraphError for a graph that is not an acyclic MPF; the constructor raises
+        FormationError on ``law.gains`` for a list of the wrong length and on
+        ``sensing.edges`` when a follower does not sense its chain leader.
         """
         spec = problem.spec
         chain = regulation_chain(spec.edges, dim=spec.dim)
-        if len(params.gains) != spec.n:
-            raise FormationError(
-                f"need {spec.n} gains k_1..k_{spec.n}, got {len(params.gains)}",
-                field="law.gains",
-            )
         desired_relative = np.zeros((spec.n, spec.dim))
         for follower, leader in chain.items():
             desired_relative[follower - 1] = spec.relative(leader, follower)  # r_ji* = p_j* - p_i*
-        return cls(
-            sensor,
-            chain,
-            params.gains,
-            desired_relative,
-            problem.motion.reference,
-            params.leader_feedforward,
-        )
+        return cls(sensor, chain, params, desired_relative, problem.motion.reference)

@@ -2,18 +2,21 @@
 
 :class:`FormationSpec` (constraint graph and shape), :class:`LeaderMotion`,
 :class:`InitialState` and :class:`LeaderReference`, which the problems of
-:mod:`formationkit.control.problems` are made of, and :func:`sensed_edge`, with which a
-law finds the sensing edges it reads.
+:mod:`formationkit.control.problems` are made of; :func:`sensed_edge`, with which a
+law finds the sensing edges it reads; and :data:`PerAgentGain` with :func:`per_agent`, how
+every law takes one value for all agents or one per agent.
 """
 
 from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
+from pydantic import Field
 
 from formationkit.errors import FormationError
 from formationkit.graphs import MPFRoles, mpf_roles
@@ -151,3 +154,23 @@ def sensed_edge(sensor, i: int, j: int, what: str) -> int:
             field="sensing.edges",
         )
     return sensor.edges.index((i, j))
+
+
+Gain = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+"""A gain: a finite number > 0."""
+
+PerAgentGain = Gain | list[Gain]
+"""One gain for every agent, or a list of one per agent (a list of one is one for all)."""
+
+
+def per_agent(value, n_agents: int, field: str, what: str = "gains") -> np.ndarray:
+    """``value`` (a number, or a list of 1 or N numbers) as N values, one per agent.
+
+    Every law that takes a per-agent list takes a single number for all agents the same
+    way. FormationError on ``field`` for a list of another length.
+    """
+    values = np.atleast_1d(np.asarray(value, dtype=float))
+    if values.ndim != 1 or values.shape[0] not in (1, n_agents):
+        got = values.shape[0] if values.ndim == 1 else values.shape
+        raise FormationError(f"need {n_agents} {what} or one for all, got {got}", field=field)
+    return np.broadcast_to(values, (n_agents,)).copy()

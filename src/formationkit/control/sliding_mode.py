@@ -54,17 +54,6 @@ from formationkit.measurements import Measurements
 from formationkit.variables import Variable
 
 
-def _number(value, name: str, *, positive: bool) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise FormationError(f"must be a number, got {value!r}", field=name) from None
-    ok = np.isfinite(x) and (x > 0 if positive else x >= 0)
-    if not ok:
-        raise FormationError(f"must be {'> 0' if positive else '>= 0'}, got {value}", field=name)
-    return x
-
-
 class SlidingModeParams(BaseModel):
     """Gains of the sliding-mode law (3.8)-(3.11); the thesis gives no values."""
 
@@ -126,12 +115,10 @@ class SlidingModeLaw(Law):
         The leader (1-based), the only agent with no constraint edge.
     reference:
         p_1*(t): callable ``t -> (dim,)`` with ``velocity(t)``.
-    alpha, beta:
-        alpha >= 0, beta > 0.
-    boundary_layer:
-        phi >= 0; 0 for pure sgn, > 0 for the saturation clip(e / phi, -1, 1).
-    leader_gain:
-        k_1 >= 0.
+    params:
+        The validated :class:`SlidingModeParams`: alpha >= 0, beta > 0, the boundary layer
+        phi >= 0 (0 for pure sgn, > 0 for the saturation clip(e / phi, -1, 1)) and the
+        leader's gain k_1 >= 0.
     literal_thesis_sign:
         Use (3.10) as printed (v_i = +(alpha e_i + beta sgn e_i)) for followers
         with more than one leader: unstable, for demonstration only.
@@ -173,10 +160,7 @@ class SlidingModeLaw(Law):
         desired_relative,
         leader: int,
         reference,
-        alpha=1.0,
-        beta=3.0,
-        boundary_layer=0.0,
-        leader_gain=0.0,
+        params: SlidingModeParams,
         literal_thesis_sign: bool = False,
     ):
         n = sensor.n_agents
@@ -184,10 +168,10 @@ class SlidingModeLaw(Law):
         for kind in ("own_position", "relative_position"):
             if kind not in sensor.kinds:
                 raise FormationError(f"the sliding-mode law needs {kind}", field="sensor")
-        self.alpha = jnp.asarray(_number(alpha, "alpha", positive=False))
-        self.beta = jnp.asarray(_number(beta, "beta", positive=True))
-        self.boundary_layer = jnp.asarray(_number(boundary_layer, "boundary_layer", positive=False))
-        self.leader_gain = jnp.asarray(_number(leader_gain, "leader_gain", positive=False))
+        self.alpha = jnp.asarray(float(params.alpha))
+        self.beta = jnp.asarray(float(params.beta))
+        self.boundary_layer = jnp.asarray(float(params.boundary_layer))
+        self.leader_gain = jnp.asarray(float(params.leader_gain))
         edges = tuple((int(i), int(j)) for i, j in edges)
         if not 1 <= int(leader) <= n:
             raise FormationError(f"agent {leader} is not one of 1..{n}", field="leader")
@@ -267,14 +251,4 @@ class SlidingModeLaw(Law):
         roles = mpf_roles(spec.edges, dim=spec.dim, n=spec.n)
         edges = [(i, j) for i, leaders in sorted(roles.followers.items()) for j in leaders]
         desired = np.array([spec.relative(i, j) for i, j in edges]).reshape(len(edges), spec.dim)
-        return cls(
-            sensor,
-            edges,
-            desired,
-            roles.leader,
-            problem.motion.reference,
-            alpha=params.alpha,
-            beta=params.beta,
-            boundary_layer=params.boundary_layer,
-            leader_gain=params.leader_gain,
-        )
+        return cls(sensor, edges, desired, roles.leader, problem.motion.reference, params)

@@ -25,7 +25,6 @@ from typing import Annotated
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from formationkit.control.goto import GoalReference, leader_targets, safe_unit, switching_gamma
@@ -98,8 +97,8 @@ class SpeedProfileLaw(Law):
         r_12* = p_1* - p_2*.
     goal:
         p_1f.
-    vbar_1, alpha_2, sigma, eps_f:
-        > 0.
+    params:
+        The validated :class:`SpeedProfileParams` (vbar_1, alpha_2, sigma, eps_f > 0).
     """
 
     name = "speed_profile"
@@ -141,34 +140,27 @@ class SpeedProfileLaw(Law):
     edge_12: int = eqx.field(static=True)
     edge_21: int = eqx.field(static=True)
 
-    def __init__(
-        self, sensor, leader: int, first: int, r12_star, goal, vbar_1, alpha_2, sigma, eps_f
-    ):
+    def __init__(self, sensor, leader: int, first: int, r12_star, goal, params: SpeedProfileParams):
         self.n_agents = sensor.n_agents
         if self.n_agents != 2:
             raise FormationError(
-                f"the speed-profile law (3.37)-(3.39) is for 2 agents, got {self.n_agents}",
-                field="n_agents",
+                "the speed-profile law (3.37)-(3.39) is a two-agent law, for a leader and a "
+                f"first follower, got N = {self.n_agents}",
+                field="formation.edges",
             )
         if not {"own_position", "relative_position"} <= set(sensor.kinds):
             raise FormationError(
                 "the speed-profile law needs own_position and relative_position", field="sensor"
             )
-        for name, value in (
-            ("vbar_1", vbar_1),
-            ("alpha_2", alpha_2),
-            ("sigma", sigma),
-            ("eps_f", eps_f),
-        ):
-            if not (np.isfinite(value) and value > 0):
-                raise FormationError(f"must be > 0, got {value}", field=name)
         self.leader_index, self.first_index = leader - 1, first - 1
         self.edge_12 = sensed_edge(sensor, leader, first, "first follower")
         self.edge_21 = sensed_edge(sensor, first, leader, "leader")
         self.r12_star = jnp.asarray(r12_star, dtype=jnp.float64)
         self.goal = jnp.asarray(goal, dtype=jnp.float64)
-        self.vbar_1, self.alpha_2 = jnp.asarray(float(vbar_1)), jnp.asarray(float(alpha_2))
-        self.sigma, self.eps_f = jnp.asarray(float(sigma)), jnp.asarray(float(eps_f))
+        self.vbar_1 = jnp.asarray(float(params.vbar_1))
+        self.alpha_2 = jnp.asarray(float(params.alpha_2))
+        self.sigma = jnp.asarray(float(params.sigma))
+        self.eps_f = jnp.asarray(float(params.eps_f))
 
     @property
     def leader(self) -> int:
@@ -236,11 +228,12 @@ class SpeedProfileLaw(Law):
         """The two-agent speed-profile laws (3.37)-(3.39) on a leader and its first follower.
 
         Raises FormationError on ``formation.edges`` for any graph other than one leader
-        and one first follower, on ``reference.waypoints`` for waypoints and on
+        and one first follower (the constructor refuses N != 2, this method any number of
+        constraint edges but one), on ``reference.waypoints`` for waypoints and on
         ``reference.final_point`` for a missing final point.
         """
         spec, motion = problem.spec, problem.motion
-        if spec.n != 2 or len(spec.edges) != 1:
+        if len(spec.edges) != 1:
             raise FormationError(
                 "the speed-profile law (3.37)-(3.39) is a two-agent law, for a leader and a "
                 f"first follower (N = 2, one edge such as (2, 1)), got N = {spec.n} with edges "
@@ -253,14 +246,4 @@ class SpeedProfileLaw(Law):
             raise FormationError(
                 "the speed-profile law goes to its final point only", field="reference.waypoints"
             )
-        return cls(
-            sensor,
-            leader,
-            first,
-            spec.relative(leader, first),
-            targets[-1],
-            params.vbar_1,
-            params.alpha_2,
-            params.sigma,
-            params.eps_f,
-        )
+        return cls(sensor, leader, first, spec.relative(leader, first), targets[-1], params)

@@ -60,39 +60,37 @@ def _per_vehicle(value, n_vehicles: int, shape: tuple, field: str) -> np.ndarray
     raise FormationError(f"expected shape {shapes}, got {list(arr.shape)}", field=field)
 
 
-def target_distances(params, stations: np.ndarray, n_vehicles: int) -> np.ndarray:
-    """``d_i*`` ``(V, M)`` from ``params.target_points`` or ``.target_distances``, checked (5.8)."""
-    from formationkit.control.radical_axis import check_distances, distances_to, target_point
+def distances_and_targets(params, stations: np.ndarray, n_vehicles: int):
+    """``(d_i* (V, M), p_A* (V, n))`` from ``params.target_points`` or ``.target_distances``.
 
-    given = [params.target_points is not None, params.target_distances is not None]
-    if sum(given) != 1:
-        raise FormationError(
-            "give exactly one of target_points and target_distances", field="law.target_points"
-        )
+    The Params gave exactly one of them, each distance >= 0. FormationError on
+    ``law.target_points`` (not one point, or one per vehicle, of the stations' dimension)
+    and ``law.target_distances`` (not one list of M per vehicle; distances no point has,
+    (5.8), naming the stations).
+    """
+    from formationkit.control.radical_axis import distances_to, target_point
+
     m = stations.shape[0]
     if params.target_points is not None:
-        pts = _per_vehicle(
-            params.target_points, n_vehicles, (stations.shape[1],), "law.target_points"
-        )
-        return np.stack([distances_to(p, stations) for p in pts])
-    d = np.asarray(params.target_distances, dtype=float)
-    if d.ndim != 2 or d.shape[0] != n_vehicles:
+        field = "law.target_points"
+        points = _per_vehicle(params.target_points, n_vehicles, (stations.shape[1],), field)
+        d = np.stack([distances_to(p, stations) for p in points])
+        return d, np.stack([target_point(stations, row, field=field) for row in d])
+    rows = params.target_distances
+    if len(rows) != n_vehicles:
         raise FormationError(
-            f"need one list of {m} distances per vehicle ({n_vehicles} vehicles), got shape "
-            f"{list(d.shape)}",
+            f"need one list of {m} distances per vehicle ({n_vehicles} vehicles), got "
+            f"{len(rows)} lists",
             field="law.target_distances",
         )
-    for v in range(n_vehicles):
-        field = f"law.target_distances[{v}]"
-        check_distances(d[v], m, field=field)
-        target_point(stations, d[v], field=field)  # refuses distances no point satisfies
-    return d
+    targets = np.stack(
+        [target_point(stations, d, field=f"law.target_distances[{v}]") for v, d in enumerate(rows)]
+    )
+    return np.asarray(rows, dtype=float), targets  # target_point: M distances per vehicle
 
 
 _AGENT, _AXIS, _STATION = ("agent",), ("agent", "axis"), ("agent", "station")
 _PAIR, _EST = ("agent", "pair", "axis"), ("agent", "station", "axis")
-_LOC = {"alpha", "beta", "rho0", "rho_min", "rho_max", "eps_A", "parametrisation"}
-_LOC |= {"filter_start", "form", "resetting"}  # the localiser's keywords, as in the [law] table
 
 
 class StationKeepingLaw(Law):
@@ -177,6 +175,44 @@ class StationKeepingLaw(Law):
     locates_resets: ClassVar[bool] = True
     """The adaptive method locates lambda_min(P) = rho_min (5.16) and the switches of the
     bound (5.15) as events."""
+
+    def __init__(self, params: StationKeepingParams, d_star, true_targets: StationTargets):
+        """The law of the checked ``params`` for vehicles given the distances ``d_star``
+        ``(V, M)`` to their targets, whose true ``p_A*(t)`` (``(V, n)``, for
+        :meth:`tracking` only) fixes n.
+
+        FormationError on ``law.station_guess``, ``law.p_hat_A0``, ``law.sigma_a0`` (not
+        shared or one per vehicle, of the right shape), ``law.R`` (guesses outside the
+        ball (5.14)), ``law.h`` (not fitting n) and those of the localiser (M > n).
+        """
+        d_star = np.asarray(d_star, dtype=float)
+        n_vehicles, m = d_star.shape
+        dim = true_targets.targets.shape[-1]
+        localiser = RangeLocaliser(dim, m, params)
+        guess = _per_vehicle(params.station_guess, n_vehicles, (m, dim), "law.station_guess")
+        theta0 = localiser.rows_from_positions(guess)
+        norms = np.linalg.norm(theta0, axis=-1)
+        if np.any(norms > params.R):
+            v, i = np.unravel_index(int(np.argmax(norms)), norms.shape)
+            raise FormationError(
+                f"R = {params.R:g} is smaller than ||theta_hat(0)|| = {norms[v, i]:.6g} "
+                f"(vehicle {v + 1}, row {i + 1}); the estimates must start in the ball (5.14)",
+                field="law.R",
+            )
+        p_hat0 = params.p_hat_A0
+        if p_hat0 is not None:
+            p_hat0 = jnp.asarray(_per_vehicle(p_hat0, n_vehicles, (dim,), "law.p_hat_A0"))
+        sigma0 = _per_vehicle(params.sigma_a0, n_vehicles, (dim,), "law.sigma_a0")
+        self.n_agents = n_vehicles
+        self.localiser = localiser
+        self.d_star = jnp.asarray(d_star)
+        self.kappa = jnp.asarray(float(params.kappa))
+        self.H = DitherMatrix(dim, params.h, params.rho, checked=True)
+        self.f = DitherGain(params.dither, checked=True)
+        self.theta_hat0 = jnp.asarray(theta0)
+        self.p_hat_A0 = p_hat0
+        self.sigma_a0 = jnp.asarray(sigma0)
+        self.true_targets = true_targets
 
     @property
     def n_stations(self) -> int:
@@ -301,45 +337,13 @@ class StationKeepingLaw(Law):
     def build(cls, problem, params, sensor, plant):
         """The law (5.32)-(5.35) for the vehicles of ``problem``; ``p_A*`` from ``d_i*`` (5.8).
 
-        FormationError on ``world.stations``, ``law.target_*``, ``law.station_guess``,
-        ``law.R`` (guesses outside the ball (5.14)), ``law.sigma_a0`` and the gains.
+        FormationError on ``world.stations``, ``law.target_*``
+        (:func:`distances_and_targets`) and those of the constructor.
         """
-        from formationkit.control.radical_axis import check_stations, target_point
+        from formationkit.control.radical_axis import check_stations
 
         world = problem.stations
-        positions = np.asarray(problem.initial.positions, dtype=float)
-        n_vehicles, dim = positions.shape
+        n_vehicles = np.asarray(problem.initial.positions).shape[0]
         stations = check_stations(np.asarray(world.positions), field="world.stations")
-        m = stations.shape[0]
-        d_star = target_distances(params, stations, n_vehicles)
-        targets = np.stack([target_point(stations, d) for d in d_star])
-        localiser = RangeLocaliser(dim, m, radius=params.R, **params.model_dump(include=_LOC))
-        guess = _per_vehicle(params.station_guess, n_vehicles, (m, dim), "law.station_guess")
-        theta0 = localiser.rows_from_positions(guess)
-        norms = np.linalg.norm(theta0, axis=-1)
-        if np.any(norms > params.R):
-            v, i = np.unravel_index(int(np.argmax(norms)), norms.shape)
-            raise FormationError(
-                f"R = {params.R:g} is smaller than ||theta_hat(0)|| = {norms[v, i]:.6g} "
-                f"(vehicle {v + 1}, row {i + 1}); the estimates must start in the ball (5.14)",
-                field="law.R",
-            )
-        localiser.check_estimates(theta0)
-        p_hat0 = params.p_hat_A0
-        if p_hat0 is not None:
-            p_hat0 = jnp.asarray(_per_vehicle(p_hat0, n_vehicles, (dim,), "law.p_hat_A0"))
-        sigma0 = _per_vehicle(params.sigma_a0, n_vehicles, (dim,), "law.sigma_a0")
-        if np.any(np.linalg.norm(sigma0, axis=-1) == 0):
-            raise FormationError("must be nonzero (Assumption 5.4.2 iii)", field="law.sigma_a0")
-        return cls(
-            n_agents=n_vehicles,
-            localiser=localiser,
-            d_star=jnp.asarray(d_star),
-            kappa=jnp.asarray(float(params.kappa)),
-            H=DitherMatrix(dim, params.h, params.rho),
-            f=DitherGain(params.dither),
-            theta_hat0=jnp.asarray(theta0),
-            p_hat_A0=p_hat0,
-            sigma_a0=jnp.asarray(sigma0),
-            true_targets=StationTargets(jnp.asarray(targets), world.velocity),
-        )
+        d_star, targets = distances_and_targets(params, stations, n_vehicles)
+        return cls(params, d_star, StationTargets(jnp.asarray(targets), world.velocity))

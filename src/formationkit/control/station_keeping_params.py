@@ -7,31 +7,58 @@ value for every vehicle, or a list of one value per vehicle.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+import numpy as np
+from pydantic import AfterValidator, Field, ValidationInfo, field_validator
 
-from formationkit.control.dither import DEFAULT_GAIN
+from formationkit.control.dither import DEFAULT_GAIN, check_gain_text, check_rates
+from formationkit.estimation.localisation_settings import LocaliserSettings
 
-__all__ = ["StationKeepingParams"]
+__all__ = ["StationKeepingParams", "TargetPoints", "TargetDistances", "exactly_one_target"]
 
 _Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 _Fin = Annotated[float, Field(allow_inf_nan=False)]
 
+TargetPoints = list[_Fin] | list[list[_Fin]] | None
+"""A target p_A*, shared, or one per vehicle."""
+TargetDistances = Annotated[
+    list[list[Annotated[float, Field(ge=0, allow_inf_nan=False)]]] | None,
+    Field(validate_default=True),  # so that giving neither is refused
+]
+"""The distances d_i* >= 0 of each vehicle to the M stations."""
 
-class StationKeepingParams(BaseModel):
-    """Station keeping (5.33)-(5.35) on the localiser (5.14)-(5.26); defaults: section 5.5's."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+def exactly_one_target(cls, distances, info: ValidationInfo):
+    """A validator of ``target_distances``: exactly one of it and ``target_points`` given."""
+    if "target_points" in info.data and (distances is None) == (info.data["target_points"] is None):
+        given = "neither" if distances is None else "both"
+        raise ValueError(f"give exactly one of target_points and target_distances, got {given}")
+    return distances
 
-    target_points: list[_Fin] | list[list[_Fin]] | None = Field(
+
+def _nonzero_vectors(value):
+    """``sigma_a0`` as it is if it (or each vector of it) is nonzero."""
+    if np.any(np.linalg.norm(np.atleast_2d(np.asarray(value, dtype=float)), axis=-1) == 0):
+        raise ValueError(f"must be nonzero (Assumption 5.4.2 iii), got {value}")
+    return value
+
+
+class StationKeepingParams(LocaliserSettings):
+    """Station keeping (5.33)-(5.35) on the localiser (5.14)-(5.26); defaults: section 5.5's.
+
+    The localiser's fields are those of
+    :class:`~formationkit.estimation.localisation_settings.LocaliserSettings`.
+    """
+
+    target_points: TargetPoints = Field(
         None,
         description="The target p_A*, shared or per vehicle (one vector of length dim each); "
         "turned into the distances d_i* = norm(p_A* - p_i) when the scenario is built, so the "
         "law receives only the distances (thesis Case 1: [[8, 2]]). Give exactly one of this "
         "and target_distances.",
     )
-    target_distances: list[list[_Fin]] | None = Field(
+    target_distances: TargetDistances = Field(
         None,
         description="The distances d_i* (m) directly, one list of M floats >= 0 per vehicle; "
         "distances that no point has are refused, naming the stations (e.g. the triangle "
@@ -48,7 +75,7 @@ class StationKeepingParams(BaseModel):
         "max abs(h) norm(sigma_a(0)); it is not checked (fig5.10 breaks it, as the thesis's "
         "Case 4 does).",
     )
-    h: _Fin | list[_Fin] = Field(
+    h: Annotated[_Fin | list[_Fin], AfterValidator(check_rates)] = Field(
         1.0,
         description="2D: H = hJ of (5.37), a float (thesis: H = J; Case 4: 5J). 3D: [h1, h2] "
         "of the switching H(t) of (5.38), which a 3D scenario must give. Nonzero.",
@@ -58,67 +85,21 @@ class StationKeepingParams(BaseModel):
         description="3D only: the ramp length rho of (5.39). The thesis asks for a small one and "
         "gives no value: formationkit's choice.",
     )
-    sigma_a0: list[_Fin] | list[list[_Fin]] = Field(
+    sigma_a0: Annotated[list[_Fin] | list[list[_Fin]], AfterValidator(_nonzero_vectors)] = Field(
         [2.0, 0.0],
         description="sigma_a(0) of the dither (5.35), nonzero, shared or per vehicle (thesis: "
         "[2, 0]); a 3D scenario must give it.",
     )
-    dither: str = Field(
+    dither: Annotated[str, AfterValidator(check_gain_text)] = Field(
         DEFAULT_GAIN,
         description="f of (5.34), an expression of x, checked against Assumption 5.4.1 (f(0) = "
         "0, f(x) <= x, increasing, bounded; log(1+x) is refused as unbounded). The thesis "
         "names no f: formationkit's choice.",
-    )
-    alpha: _Pos = Field(
-        1.0,
-        description="The filter pole alpha (1/s) of (5.12)-(5.13), (5.20), (5.23). The thesis "
-        "gives no value: formationkit's choice.",
-    )
-    beta: _Pos = Field(0.9, description="The forgetting factor beta of (5.15) (thesis).")
-    rho0: _Pos = Field(
-        10.0,
-        description="P(0) = rho0 I, and P after a reset (5.16) (thesis); rho_min < rho0 <= "
-        "rho_max.",
-    )
-    rho_min: _Pos = Field(
-        0.001, description="P is reset where lambda_min(P) reaches rho_min (5.16) (thesis)."
-    )
-    rho_max: _Pos = Field(
-        100.0,
-        description="The bound lambda_max(P) <= rho_max of (5.15) (thesis). At the bound, P' = 0 "
-        "while the update would raise lambda_max (in any direction of a repeated top "
-        "eigenvalue), and the update applies again once it would lower it: formationkit's "
-        "reading of (5.15) as printed (its Filippov solution), recorded as bound_held; RK4 "
-        "decides the mode at step ends, the adaptive solver locates its switches.",
-    )
-    R: _Pos = Field(
-        5000.0,
-        description="Radius of the projection that keeps every estimated row in norm <= R "
-        "(5.14), Assumption 5.3.1 (thesis).",
-    )
-    eps_A: _Pos = Field(0.01, description="The floor of lambda_min(A_hat) in (5.25) (thesis).")
-    parametrisation: Literal["relative", "absolute"] = Field(
-        "relative",
-        description="'relative': estimate e_i = p_i - p_N and p_N, (5.21) and (5.24), the "
-        "localiser that section 5.4 and Theorem 5.4.1 use; 'absolute': estimate every p_i, "
-        "(5.14).",
-    )
-    filter_start: Literal["zero", "rest"] = Field(
-        "zero",
-        description="The filter states at t = 0: zero, so the filter errors delta_i of "
-        "(5.27)-(5.28) start nonzero and decay as exp(-alpha t); or at rest on the first "
-        "sample, so the models are exact from t = 0. The thesis does not say: formationkit's "
-        "choice.",
-    )
-    form: Literal["information", "covariance"] = Field(
-        "information",
-        description="The estimator's state: Q = P^-1 and r = Q theta_hat (the same estimator, "
-        "without the stiffness of P phi phi^T early in a run), or theta_hat and P as printed "
-        "in (5.14)-(5.15). formationkit's choice.",
     )
     p_hat_A0: list[_Fin] | list[list[_Fin]] | None = Field(
         None,
         description="The start of the trajectory generator (5.33), shared or per vehicle. The "
         "thesis leaves it arbitrary; none: formationkit starts it at the vehicle, p_A(0).",
     )
-    resetting: bool = Field(True, description="The covariance reset of (5.16); false turns it off.")
+
+    _one_target = field_validator("target_distances")(exactly_one_target)

@@ -37,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from formationkit.control.law import Law, Tracking
 from formationkit.control.problems import WorldProblem
-from formationkit.control.range_capture import check_capture_gains, steering
+from formationkit.control.range_capture import PenaltyRate, PenaltyWindow, steering
 from formationkit.control.station_keeping import StationTargets
 from formationkit.dynamics.plant import UNICYCLE
 from formationkit.errors import FormationError
@@ -50,7 +50,12 @@ _Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
 class CaptureGains(BaseModel):
-    """The gains of (6.6)-(6.8), (6.15) that chapter 6's laws share (the thesis's (6.22))."""
+    """The gains of (6.6)-(6.8), (6.15) that chapter 6's laws share (the thesis's (6.22)).
+
+    ``gamma`` and ``eps_theta`` have the types of the penalty (6.8)
+    (:data:`~formationkit.control.range_capture.PenaltyRate`,
+    :data:`~formationkit.control.range_capture.PenaltyWindow`).
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -64,12 +69,12 @@ class CaptureGains(BaseModel):
         description="eps_d (m): radius of the capture disc B_eps_d of (6.6), inside which "
         "v = omega = 0 (on d_AT, or on e_A for range_station_keeping); thesis (6.22): 0.2.",
     )
-    eps_theta: float = Field(
+    eps_theta: PenaltyWindow = Field(
         0.1,
         description="eps_theta of the penalty sigma (6.8), in (0, 1): no turning while "
         "cos(theta_T) >= 1 - eps_theta, the heading close to the target; thesis (6.22): 0.1.",
     )
-    gamma: float = Field(
+    gamma: PenaltyRate = Field(
         3.0,
         description="gamma > 0 of the penalty sigma(x) = 1 - exp(gamma (x + eps_theta - 1)) "
         "(6.8), how fast the turn rate grows away from the target; thesis (6.22): 3.",
@@ -79,13 +84,6 @@ class CaptureGains(BaseModel):
         description="alpha (1/s): pole of the range filter (6.15), zeta' = -alpha zeta + "
         "alpha d_AT, whose output z stands for the range rate; thesis (6.22): 20.",
     )
-
-    def law_gains(self) -> dict:
-        """The gains as the laws hold them (arrays), refused unless ``gamma > 0`` and
-        ``0 < eps_theta < 1`` (:func:`check_capture_gains`)."""
-        gamma, eps_theta = check_capture_gains(self.gamma, self.eps_theta)
-        values = dict(vbar=self.vbar, eps_d=self.eps_d, eps_theta=eps_theta, gamma=gamma)
-        return {k: jnp.asarray(v) for k, v in {**values, "alpha": self.alpha}.items()}
 
 
 class TargetCaptureParams(CaptureGains):
@@ -154,6 +152,19 @@ class TargetCaptureLaw(Law):
     """The target T's true position, for :meth:`tracking` only: the law never reads it."""
     range_rate: str = eqx.field(static=True, default="filtered")
     sample_period: float | None = eqx.field(static=True, default=None)
+
+    def __init__(self, params: TargetCaptureParams, true_targets: StationTargets):
+        """The law of the checked ``params`` for the vehicles whose target T's true position
+        ``true_targets`` (``(V, 2)``, for :meth:`tracking` only) gives V."""
+        self.n_agents = int(true_targets.targets.shape[0])
+        self.vbar = jnp.asarray(params.vbar)
+        self.eps_d = jnp.asarray(params.eps_d)
+        self.eps_theta = jnp.asarray(params.eps_theta)
+        self.gamma = jnp.asarray(params.gamma)
+        self.alpha = jnp.asarray(params.alpha)
+        self.true_targets = true_targets
+        self.range_rate = params.range_rate
+        self.sample_period = params.sample_period
 
     @property
     def has_reset(self) -> bool:
@@ -237,11 +248,10 @@ class TargetCaptureLaw(Law):
     def build(cls, problem, params, sensor, plant):
         """The capture law for the unicycles of ``problem``, ranging to its one station T.
 
-        FormationError on ``world.stations`` (not one point in the plane), on
+        FormationError on ``world.stations`` (not one point in the plane) and on
         ``initial.positions`` for a vehicle starting in ``B_eps_d(T)`` (Problem 6.2.1
-        assumes ``d_AT(0) > eps_d``) and on the gains (:meth:`CaptureGains.law_gains`).
+        assumes ``d_AT(0) > eps_d``).
         """
-        gains = params.law_gains()
         world = problem.stations
         if world.dim != 2 or world.count != 1:
             raise FormationError(
@@ -261,10 +271,4 @@ class TargetCaptureLaw(Law):
                 field="initial.positions",
             )
         targets = jnp.broadcast_to(jnp.asarray(target), (n_vehicles, 2))
-        return cls(
-            n_agents=n_vehicles,
-            **gains,
-            true_targets=StationTargets(targets, world.velocity),
-            range_rate=params.range_rate,
-            sample_period=params.sample_period,
-        )
+        return cls(params, StationTargets(targets, world.velocity))

@@ -25,8 +25,6 @@ inter-agent distance error obeys |d_ij - d_ij*| <= |e_i| + |e_j|.
 
 from __future__ import annotations
 
-from typing import Annotated
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -35,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from formationkit.control.law import Law, Tracking
 from formationkit.control.problems import FormationProblem
-from formationkit.control.setup import FormationSpec
+from formationkit.control.setup import FormationSpec, PerAgentGain, per_agent
 from formationkit.dynamics.plant import VELOCITY
 from formationkit.errors import FormationError, GraphError
 from formationkit.measurements import Measurements
@@ -87,26 +85,13 @@ class AgentReferences(eqx.Module):
         return jnp.broadcast_to(self.reference.velocity(t), self.offsets.shape)
 
 
-def _gains(gains, n: int, field: str = "gains") -> np.ndarray:
-    k = np.asarray(gains, dtype=float).reshape(-1)
-    if k.shape[0] == 1:
-        k = np.full(n, k[0])
-    if k.shape != (n,):
-        raise FormationError(f"need 1 or {n} gains k_1..k_{n}, got {k.shape[0]}", field=field)
-    for idx, value in enumerate(k):
-        if not (np.isfinite(value) and value > 0):
-            raise FormationError(f"must be > 0, got {value}", field=f"{field}[{idx + 1}]")
-    return k
-
-
 class VirtualLeaderParams(BaseModel):
     """Gains of the virtual-leader tracking law (3.2)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    gains: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(
-        default=[1.0],
-        min_length=1,
+    gains: PerAgentGain = Field(
+        default=1.0,
         description=(
             "k_i > 0: one gain for every agent, or N gains k_1..k_N. The thesis gives none; "
             "the default 1 gives a 1 s error time constant."
@@ -133,11 +118,12 @@ class VirtualLeaderLaw(Law):
     sensor:
         Must measure ``own_position``; its edges are not read.
     targets:
-        The agents' trajectories (:class:`AgentReferences`).
-    gains:
-        k_1..k_N > 0, or one gain for all.
-    feedforward:
-        Add p_i*'(t) (default True). Without it the error lags a moving reference.
+        The agents' trajectories (:class:`AgentReferences`); the reference p_v*(t) must
+        have the offsets' dimension (else FormationError on ``reference.leader``).
+    params:
+        The validated :class:`VirtualLeaderParams`: ``gains`` k_1..k_N > 0 or one gain
+        for all (another count: FormationError on ``law.gains``), and ``feedforward``
+        (add p_i*'(t); without it the error lags a moving reference).
     """
 
     name = "virtual_leader"
@@ -155,7 +141,7 @@ class VirtualLeaderLaw(Law):
     targets: AgentReferences
     feedforward: bool = eqx.field(static=True)
 
-    def __init__(self, sensor, targets: AgentReferences, gains, feedforward: bool = True):
+    def __init__(self, sensor, targets: AgentReferences, params: VirtualLeaderParams):
         n = sensor.n_agents
         self.n_agents = n
         if "own_position" not in sensor.kinds:
@@ -165,9 +151,13 @@ class VirtualLeaderLaw(Law):
                 f"expected shape ({n}, dim), got {tuple(targets.offsets.shape)}",
                 field="targets.offsets",
             )
-        self.gains = jnp.asarray(_gains(gains, n))
+        dim = targets.offsets.shape[1]
+        got = np.shape(targets.reference(0.0))
+        if got != (dim,):
+            raise FormationError(f"expected {dim} components, got {got}", field="reference.leader")
+        self.gains = jnp.asarray(per_agent(params.gains, n, "law.gains", f"gains k_1..k_{n}"))
         self.targets = targets
-        self.feedforward = bool(feedforward)
+        self.feedforward = params.feedforward
 
     def reads(self):
         """Every agent's own position, nothing along the edges."""
@@ -198,16 +188,10 @@ class VirtualLeaderLaw(Law):
         """The virtual-leader law (3.2) on the problem's formation: p_v* is the leader's
         reference, in the place of the MPF leader (agent 1 for another graph).
 
-        The sensor's edges are not read. Raises FormationError on ``law.gains`` for a
-        gain list of neither 1 nor N entries and on ``reference.leader`` for a reference
-        of the wrong dimension.
+        The sensor's edges are not read. The constructor raises FormationError on
+        ``law.gains`` for a gain list of neither 1 nor N entries and on
+        ``reference.leader`` for a reference of the wrong dimension.
         """
         spec, motion = problem.spec, problem.motion
-        gains = _gains(params.gains, spec.n, "law.gains")
-        got = np.shape(motion.reference(0.0))
-        if got != (spec.dim,):
-            raise FormationError(
-                f"expected {spec.dim} components, got {got}", field="reference.leader"
-            )
         targets = AgentReferences(motion.reference, virtual_leader_offsets(spec))
-        return cls(sensor, targets, gains, params.feedforward)
+        return cls(sensor, targets, params)

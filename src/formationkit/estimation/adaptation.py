@@ -12,6 +12,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from formationkit.errors import FormationError
 from formationkit.estimation.filters import LowPassFilter, parametric_model, regressor_signal
@@ -34,16 +35,31 @@ class ParameterEstimator(eqx.Module):
         lambda_filt of (4.8).
     theta_hat0:
         ``(N, m, m+1)`` initial estimates, row j = ``[alpha_hat_j, beta_hat_j^T]``
-        (checked: inside the projection set, beta_hat nonsingular).
+        (checked: one per agent, inside the projection set, beta_hat nonsingular).
+    checked:
+        The caller has checked ``filter_bandwidth`` and ``theta_hat0`` (a law that builds
+        them from its checked ``Params``): they are not checked again.
     """
 
     estimator: LeastSquares
     filt: LowPassFilter
     theta_hat0: jax.Array
 
-    def __init__(self, n_agents: int, order: int, estimator, filter_bandwidth, theta_hat0):
+    def __init__(
+        self,
+        n_agents: int,
+        order: int,
+        estimator,
+        filter_bandwidth,
+        theta_hat0,
+        *,
+        checked: bool = False,
+    ):
         self.estimator = estimator
-        self.filt = LowPassFilter(order, filter_bandwidth)
+        self.filt = LowPassFilter(order, filter_bandwidth, checked=checked)
+        if checked:
+            self.theta_hat0 = jnp.asarray(np.asarray(theta_hat0, dtype=float))
+            return
         theta, _ = estimator.init(theta_hat0)
         if theta.shape[0] != n_agents:
             raise FormationError(

@@ -38,6 +38,9 @@ class LowPassFilter(eqx.Module):
         ``r >= 1`` (static).
     bandwidth:
         ``lambda > 0`` (the thesis's lambda_filt; an array leaf, so it can be vmapped).
+    checked:
+        The caller has checked ``bandwidth`` (a law's ``Params`` or a localiser's settings
+        do): it is not checked again.
 
     Raises
     ------
@@ -48,11 +51,11 @@ class LowPassFilter(eqx.Module):
     bandwidth: jax.Array
     order: int = eqx.field(static=True)
 
-    def __init__(self, order: int, bandwidth):
+    def __init__(self, order: int, bandwidth, *, checked: bool = False):
         if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1:
             raise FormationError(f"must be an integer >= 1, got {order!r}", field="filter.order")
         lam = np.asarray(bandwidth, dtype=float)
-        if lam.shape != () or not np.isfinite(lam) or lam <= 0:
+        if not checked and (lam.shape != () or not np.isfinite(lam) or lam <= 0):
             raise FormationError(
                 f"must be a finite scalar > 0, got {bandwidth!r}",
                 field="filter.bandwidth",

@@ -30,7 +30,7 @@ import numpy as np
 
 from formationkit.errors import FormationError
 from formationkit.estimation import bound
-from formationkit.estimation.least_squares_settings import RESET_TARGETS, check_settings
+from formationkit.estimation.least_squares_settings import RESET_TARGETS, LeastSquaresSettings
 from formationkit.estimation.projection import (
     BallSet,
     BetaRowSet,
@@ -40,8 +40,9 @@ from formationkit.estimation.projection import (
     project_rows_rate,
 )
 from formationkit.linalg import small_inverse, symmetric_eigh, symmetric_eigvalsh
+from formationkit.settings import checked
 
-__all__ = ["RESET_TARGETS", "LeastSquares"]
+__all__ = ["RESET_TARGETS", "LeastSquares", "LeastSquaresSettings"]
 
 
 class LeastSquares(eqx.Module):
@@ -63,43 +64,34 @@ class LeastSquares(eqx.Module):
 
     Parameters
     ----------
-    mu:
-        Reset level ``mu > 0`` (the thesis gives no value in ch. 4; default 0.01);
-        ``rho_min`` of (5.16).
-    P0:
-        Initial covariance, a scalar ``> 0`` (meaning ``P0 I``) or an SPD
-        ``(m+1, m+1)`` matrix (default 10). With ``reset_to="P0"``,
-        ``lambda_min(P0) >= mu`` is required.
     projection:
         ``None``; a :class:`BoxSet`/:class:`BallSet` acting on each row
         ``theta_hat_j`` (a ball uses the P-weighted projection); or a
         :class:`BetaRowSet` acting on ``beta_hat = theta_hat[..., 1:]``
         (the set S of (4.10), keeping ``beta_hat`` nonsingular).
-    reset_to:
-        ``"mu"``, ``"P0"`` or ``"none"``.
-    normalised:
-        ``psi^2 = 1 + phi^T phi`` (True, (4.9)) or ``psi^2 = 1`` (False, (5.14)).
-    forgetting:
-        The forgetting factor ``beta >= 0`` of (5.15) (0: none, (4.9)).
-    rho_max:
-        Upper bound of (5.15) (default ``inf``: unbounded). The bound is a mode,
-        ``held``, passed to :meth:`rate` / :meth:`information_rate`: while held,
-        ``P' = 0``. It is entered where ``lambda_max(P)`` reaches ``rho_max`` and the
-        update would raise it, and left once the update would lower it
-        (:meth:`bound_hold` decides it after a fixed step, :meth:`bound_margin`
-        is the event function that locates both switches). This is the Filippov
-        solution of (5.15) as printed: on the boundary the only velocity between
-        the update (pointing out) and 0 that stays in the set is 0. "Raise" is read
-        on the whole top eigenspace (a repeated top eigenvalue is held while the
-        update would raise it in any direction of it). :meth:`reset` clips the
-        eigenvalues of ``P`` to ``rho_max`` after each step.
-    weighted_projection:
-        A :class:`BallSet` projects with the covariance ``P`` (True, [82]) or
-        orthogonally (False, the operator printed under (5.16)).
-    layout:
-        ``"alpha_beta"``: rows ``[alpha_hat_j, beta_hat_j^T]`` of chapter 4, with
-        ``beta_hat(0)`` checked nonsingular; ``"vector"``: rows are parameter
-        vectors (station positions ``p_i``, ``e_i`` of chapter 5).
+    settings:
+        A :class:`~formationkit.estimation.least_squares_settings.LeastSquaresSettings`,
+        checked already (built from a law's checked ``Params``): not checked again.
+    **values:
+        Or the settings by name (``mu``, ``P0``, ``reset_to``, ``normalised``, ``forgetting``,
+        ``rho_max``, ``weighted_projection``, ``layout``: the fields of
+        :class:`~formationkit.estimation.least_squares_settings.LeastSquaresSettings`, with
+        their meanings and defaults), checked here: FormationError on ``estimator.<name>``.
+
+    Notes
+    -----
+    Chapter 5's estimator (5.14)-(5.16) is ``normalised=False``, ``forgetting > 0``, a
+    finite ``rho_max``, ``reset_to="P0"`` and ``layout="vector"``.
+    The bound ``rho_max`` of (5.15) is a mode, ``held``, passed to :meth:`rate` /
+    :meth:`information_rate`: while held, ``P' = 0``. It is entered where
+    ``lambda_max(P)`` reaches ``rho_max`` and the update would raise it, and left once
+    the update would lower it (:meth:`bound_hold` decides it after a fixed step,
+    :meth:`bound_margin` is the event function that locates both switches): the Filippov
+    solution of (5.15) as printed (on the boundary the only velocity between the update,
+    pointing out, and 0 that stays in the set is 0). "Raise" is read on the whole top
+    eigenspace. :meth:`reset` clips the eigenvalues of ``P`` to ``rho_max`` after each step.
+    A :class:`BallSet` projects with the covariance ``P`` (``weighted_projection``, [82])
+    or orthogonally (the operator printed under (5.16)).
     """
 
     mu: jax.Array
@@ -115,31 +107,30 @@ class LeastSquares(eqx.Module):
     bounded: bool = eqx.field(static=True, default=False)
     """Static flags: ``forgetting > 0``; ``rho_max`` finite (the bounded update of (5.15))."""
 
-    def __init__(
-        self,
-        mu=0.01,
-        P0=10.0,
-        projection=None,
-        reset_to: str = "mu",
-        *,
-        normalised: bool = True,
-        forgetting=0.0,
-        rho_max=np.inf,
-        weighted_projection: bool = True,
-        layout: str = "alpha_beta",
-    ):
-        mu_a, p0, beta, top = check_settings(
-            mu, P0, projection, reset_to, forgetting, rho_max, layout
-        )
-        self.mu = jnp.asarray(mu_a)
-        self.P0 = jnp.asarray(p0)
+    def __init__(self, projection=None, *, settings: LeastSquaresSettings | None = None, **values):
+        if settings is None:
+            settings = checked(LeastSquaresSettings, values, "estimator")
+        elif values:
+            raise FormationError(
+                f"give the settings or their values, not both (got {sorted(values)})",
+                field="estimator",
+            )
+        if projection is not None and not isinstance(projection, (BoxSet, BallSet, BetaRowSet)):
+            raise FormationError(
+                f"must be None, BoxSet, BallSet or BetaRowSet, got {type(projection).__name__}",
+                field="estimator.projection",
+            )
+        top = np.asarray(settings.rho_max, dtype=float)
+        beta = np.asarray(settings.forgetting, dtype=float)
+        self.mu = jnp.asarray(np.asarray(settings.mu, dtype=float))
+        self.P0 = jnp.asarray(np.asarray(settings.P0, dtype=float))
         self.projection = projection
-        self.reset_to = reset_to
+        self.reset_to = settings.reset_to
         self.forgetting = jnp.asarray(beta)
         self.rho_max = jnp.asarray(top)
-        self.normalised = bool(normalised)
-        self.weighted_projection = bool(weighted_projection)
-        self.layout = layout
+        self.normalised = bool(settings.normalised)
+        self.weighted_projection = bool(settings.weighted_projection)
+        self.layout = settings.layout
         self.forgets = bool(beta > 0)
         self.bounded = bool(np.isfinite(top))
 
@@ -163,8 +154,8 @@ class LeastSquares(eqx.Module):
         Raises
         ------
         FormationError
-            ``estimator.theta_hat0`` of the wrong shape or not finite, outside the
-            projection set, or with a singular ``beta_hat(0)``.
+            ``estimator.theta_hat0`` of the wrong shape or not finite, and those of
+            :meth:`check_start`.
         """
         th = np.asarray(theta_hat0, dtype=float)
         vector = self.layout == "vector"
@@ -175,6 +166,15 @@ class LeastSquares(eqx.Module):
             )
         if not np.all(np.isfinite(th)):
             raise FormationError("must be finite", field="estimator.theta_hat0")
+        self.check_start(th)
+        theta = jnp.asarray(th)
+        return theta, self.initial_covariance(theta)
+
+    def check_start(self, theta_hat0) -> None:
+        """Refuse finite initial estimates of the right shape that lie outside the projection
+        set, or (``layout="alpha_beta"``) whose ``beta_hat(0)`` is singular, naming
+        ``estimator.theta_hat0``: what :meth:`init` checks of estimates known to be finite."""
+        th = np.asarray(theta_hat0, dtype=float)
         beta = th[..., 1:]
         proj = self.projection
         if proj is not None:
@@ -183,9 +183,8 @@ class LeastSquares(eqx.Module):
             if not np.all(inside):
                 where = describe_outside(proj, target, inside)
                 raise FormationError(f"{where}", field="estimator.theta_hat0")
-        if vector:
-            theta = jnp.asarray(th)
-            return theta, self.initial_covariance(theta)
+        if self.layout == "vector":
+            return
         sv = np.linalg.svd(beta, compute_uv=False)
         smin, smax = sv[..., -1], sv[..., 0]
         singular = smin <= 1e-12 * np.maximum(smax, 1.0)
@@ -196,8 +195,6 @@ class LeastSquares(eqx.Module):
                 f"smallest singular value {np.ravel(smin)[k]:.3g})",
                 field="estimator.theta_hat0",
             )
-        theta = jnp.asarray(th)
-        return theta, self.initial_covariance(theta)
 
     # ---------------------------------------------------------------- pieces
     def normaliser(self, phi):

@@ -35,12 +35,10 @@ import numpy as np
 from formationkit.errors import FormationError
 from formationkit.estimation.filters import LowPassFilter
 from formationkit.estimation.least_squares import LeastSquares
+from formationkit.estimation.localisation_settings import LocaliserSettings
 from formationkit.estimation.projection import BallSet
 from formationkit.linalg import symmetric_eigvalsh
-
-PARAMETRISATIONS = ("relative", "absolute")
-FILTER_STARTS = ("zero", "rest")
-FORMS = ("information", "covariance")
+from formationkit.settings import checked
 
 
 class RangeLocaliser(eqx.Module):
@@ -50,32 +48,18 @@ class RangeLocaliser(eqx.Module):
     ----------
     dim, n_stations:
         n (2 or 3) and M > n.
-    alpha:
-        The filter pole ``alpha > 0`` of (5.12)-(5.13) (the thesis gives none).
-    beta, rho0, rho_min, rho_max:
-        Forgetting factor and covariance bounds of (5.15)-(5.16):
-        ``0 < rho_min < rho0 <= rho_max``.
-    radius:
-        R of the projection ``||theta_hat_i|| <= R`` (Assumption 5.3.1).
-    eps_A:
-        The regularisation floor of (5.25).
-    parametrisation:
-        ``"relative"`` (e_i and p_N, (5.21), (5.24)) or ``"absolute"`` (every p_i, (5.14)).
-    filter_start:
-        ``"zero"``: the filter states start at 0 (the thesis's arbitrary choice,
-        so ``delta_i(0) != 0``); ``"rest"``: at rest on the first sample, so the
-        models are exact from ``t = 0`` (``delta_i = 0``).
-    form:
-        The estimator's state: ``"information"`` (``Q = P^-1``, ``r = Q theta_hat``;
-        stable at steps where the covariance form is not) or ``"covariance"``
-        (``theta_hat``, ``P`` as printed in (5.14)-(5.15)).
-    resetting:
-        The reset of (5.16) on (default) or off.
+    settings:
+        A :class:`~formationkit.estimation.localisation_settings.LocaliserSettings` checked
+        already (a scenario's ``station_keeping`` ``Params`` are one): not checked again.
+    **values:
+        Or the settings by name (``alpha``, ``beta``, ``rho_min``, ``rho_max``, ``rho0``,
+        ``R``, ``eps_A``, ``parametrisation``, ``filter_start``, ``form``, ``resetting``: the
+        fields of LocaliserSettings, with their meanings and defaults), checked here.
 
     Raises
     ------
     FormationError
-        Naming the field (``law.alpha``, ``law.beta``, ``law.rho0``, ...) and the value.
+        ``stations`` for M <= n; a setting, naming ``localiser.<name>`` and the value.
     """
 
     estimator: LeastSquares
@@ -88,73 +72,29 @@ class RangeLocaliser(eqx.Module):
     form: str = eqx.field(static=True, default="information")
 
     def __init__(
-        self,
-        dim: int,
-        n_stations: int,
-        *,
-        alpha=1.0,
-        beta=0.9,
-        rho0=10.0,
-        rho_min=0.001,
-        rho_max=100.0,
-        radius=5000.0,
-        eps_A=0.01,
-        parametrisation: str = "relative",
-        filter_start: str = "zero",
-        form: str = "information",
-        resetting: bool = True,
+        self, dim: int, n_stations: int, settings: LocaliserSettings | None = None, **values
     ):
-        def positive(name, value):
-            v = float(value)
-            if not np.isfinite(v) or v <= 0:
-                raise FormationError(
-                    f"must be a finite number > 0, got {value!r}", field=f"law.{name}"
-                )
-            return v
-
-        alpha, beta = positive("alpha", alpha), positive("beta", beta)
-        rho0, rho_min = positive("rho0", rho0), positive("rho_min", rho_min)
-        rho_max, radius = positive("rho_max", rho_max), positive("R", radius)
-        eps_A = positive("eps_A", eps_A)
-        if not rho_min < rho0 <= rho_max:
-            raise FormationError(
-                f"must lie in (rho_min, rho_max] = ({rho_min:g}, {rho_max:g}], got {rho0:g}",
-                field="law.rho0",
-            )
-        if parametrisation not in PARAMETRISATIONS:
-            raise FormationError(
-                f"must be one of {PARAMETRISATIONS}, got {parametrisation!r}",
-                field="law.parametrisation",
-            )
-        if filter_start not in FILTER_STARTS:
-            raise FormationError(
-                f"must be one of {FILTER_STARTS}, got {filter_start!r}",
-                field="law.filter_start",
-            )
-        if form not in FORMS:
-            raise FormationError(f"must be one of {FORMS}, got {form!r}", field="law.form")
         if n_stations <= dim:
             raise FormationError(
-                f"stations: {dim}D station keeping needs more than {dim} stations, got {n_stations}"
+                f"{dim}D station keeping needs more than {dim} stations, got {n_stations}",
+                field="stations",
             )
-        self.estimator = LeastSquares(
-            mu=rho_min,
-            P0=rho0,
-            projection=BallSet(np.zeros(dim), radius),
-            reset_to="P0" if resetting else "none",
-            normalised=False,  # (5.14): P (z - z_hat) phi, no normalisation
-            forgetting=beta,
-            rho_max=rho_max,
-            weighted_projection=False,  # the operator printed under (5.16)
-            layout="vector",
-        )
-        self.filt = LowPassFilter(1, alpha)
-        self.eps_A = jnp.asarray(eps_A)
+        if settings is None:
+            settings = checked(LocaliserSettings, values, "localiser")
+        elif values:
+            raise FormationError(
+                f"give the settings or their values, not both (got {sorted(values)})",
+                field="localiser",
+            )
+        projection = BallSet(np.zeros(dim), settings.R, checked=True)
+        self.estimator = LeastSquares(projection, settings=settings.least_squares())
+        self.filt = LowPassFilter(1, settings.alpha, checked=True)
+        self.eps_A = jnp.asarray(float(settings.eps_A))
         self.dim = int(dim)
         self.n_stations = int(n_stations)
-        self.parametrisation = parametrisation
-        self.filter_start = filter_start
-        self.form = form
+        self.parametrisation = settings.parametrisation
+        self.filter_start = settings.filter_start
+        self.form = settings.form
 
     # ------------------------------------------------------------------ signals
     def signals(self, p, ranges):

@@ -69,19 +69,21 @@ def _gain(values, name: str, r: int | None = None) -> np.ndarray:
     return arr
 
 
-def _poles(values, name: str) -> np.ndarray:
+def _poles(values, name: str, checked: bool = False) -> np.ndarray:
+    """The real coefficients of the monic polynomial with roots ``values`` (descending);
+    unless ``checked``, refused unless the roots are finite, Re < 0, in conjugate pairs."""
     try:
         arr = np.atleast_1d(np.asarray(values, dtype=complex))
     except (TypeError, ValueError):
         raise FormationError(f"expected a list of poles, got {values!r}", field=name) from None
-    if arr.ndim != 1 or arr.size < 1 or not np.all(np.isfinite(arr)):
+    if not checked and (arr.ndim != 1 or arr.size < 1 or not np.all(np.isfinite(arr))):
         raise FormationError(
             f"expected a non-empty list of finite poles, got {values!r}", field=name
         )
-    if not np.all(arr.real < 0):
+    if not checked and not np.all(arr.real < 0):
         raise FormationError(f"every pole must have Re < 0, got {arr.tolist()}", field=name)
     coefficients = np.poly(arr)
-    if np.max(np.abs(coefficients.imag)) > 1e-9 * np.max(np.abs(coefficients)):
+    if not checked and np.max(np.abs(coefficients.imag)) > 1e-9 * np.max(np.abs(coefficients)):
         raise FormationError(
             f"complex poles must come in conjugate pairs, got {values!r}", field=name
         )
@@ -96,6 +98,35 @@ def controller_gain_from_poles(poles) -> np.ndarray:
 def observer_gain_from_poles(poles) -> np.ndarray:
     """``h = [h_{r-1}, ..., h_0]`` of (4.19) (thesis order) whose ``Delta_h(s)`` has these roots."""
     return _poles(poles, "observer_poles")[1:].copy()
+
+
+def _delta(c) -> np.ndarray:
+    """The descending coefficients of ``Delta(s) = s^r + c_{r-1} s^{r-1} + ... + c_0``."""
+    return np.concatenate([[1.0], np.asarray(c, dtype=float)[::-1]])
+
+
+def controller_poles(c) -> np.ndarray:
+    """The roots of ``Delta(s) = s^r + c_{r-1} s^{r-1} + ... + c_0`` of (4.15)."""
+    return np.roots(_delta(c))
+
+
+def not_hurwitz(name: str, descending, equation: str) -> str | None:
+    """Why the monic polynomial ``name`` with ``descending`` coefficients is not Hurwitz (its
+    rightmost root), or ``None`` when every root has Re < 0."""
+    roots = np.roots(descending)
+    if np.all(roots.real < 0):
+        return None
+    worst = roots[np.argmax(roots.real)]
+    return f"{name} = {_poly_text(descending)} is not Hurwitz (root {worst:.6g}) (eq. {equation})"
+
+
+def hurwitz_gain(c):
+    """``c`` as it is if ``Delta(s)`` of (4.15) is Hurwitz, else ValueError saying why: the
+    check of :class:`TrackingObserver`'s ``c``, as a pydantic validator for a law's ``Params``."""
+    why = not_hurwitz("Delta(s)", _delta(c), "(4.15)")
+    if why:
+        raise ValueError(why)
+    return c
 
 
 def companion(r: int) -> np.ndarray:
@@ -118,6 +149,16 @@ class TrackingObserver(eqx.Module):
         The thesis asks for observer poles faster than the controller's. By default a
         ``h`` whose slowest pole is not faster (max Re of the roots of ``Delta_h`` >= max Re
         of the roots of ``Delta``) is a :class:`FormationError`; ``True`` accepts it.
+    checked:
+        The caller has checked ``c`` and ``h`` (a law whose ``Params`` check ``c`` with
+        :func:`hurwitz_gain` and take observer poles faster than the controller's): they
+        are not checked again.
+
+    Raises
+    ------
+    FormationError
+        On ``c`` or ``h``: not a 1-D array of finite gains (``h`` of r of them), not
+        Hurwitz, or observer poles not faster than the controller's.
 
     Notes
     -----
@@ -129,49 +170,50 @@ class TrackingObserver(eqx.Module):
     h: jax.Array
     order: int = eqx.field(static=True)
 
-    def __init__(self, c, h=None, *, allow_slow_observer: bool = False):
-        c = _gain(c, "c")
-        r = c.size
-        delta = np.concatenate([[1.0], c[::-1]])
-        roots_c = np.roots(delta)
-        if not np.all(roots_c.real < 0):
-            worst = roots_c[np.argmax(roots_c.real)]
-            raise FormationError(
-                f"c: Delta(s) = {_poly_text(delta)} is not Hurwitz (root {worst:.6g}) (eq. (4.15))"
-            )
+    def __init__(self, c, h=None, *, allow_slow_observer: bool = False, checked: bool = False):
+        c = np.asarray(c, dtype=float) if checked else _gain(c, "c")
+        roots_c = controller_poles(c)
+        if not checked:
+            why = not_hurwitz("Delta(s)", _delta(c), "(4.15)")
+            if why:
+                raise FormationError(why, field="c")
         if h is None:
-            h = observer_gain_from_poles(DEFAULT_OBSERVER_SPEEDUP * roots_c)
-        h = _gain(h, "h", r)
-        delta_h = np.concatenate([[1.0], h])
-        roots_h = np.roots(delta_h)
-        if not np.all(roots_h.real < 0):
-            worst = roots_h[np.argmax(roots_h.real)]
-            raise FormationError(
-                f"h: Delta_h(s) = {_poly_text(delta_h)} is not Hurwitz (root {worst:.6g}) "
-                f"(eq. (4.19))"
-            )
-        slow_h, slow_c = float(np.max(roots_h.real)), float(np.max(roots_c.real))
-        if slow_h >= slow_c and not allow_slow_observer:
-            raise FormationError(
-                f"h: observer poles are not faster than the controller's: max Re = {slow_h:.6g} "
-                f">= {slow_c:.6g} (eq. (4.19)); pass allow_slow_observer=True to accept"
-            )
+            h = _poles(DEFAULT_OBSERVER_SPEEDUP * roots_c, "observer_poles", checked)[1:].copy()
+        h = np.asarray(h, dtype=float) if checked else _gain(h, "h", c.size)
+        if not checked:
+            delta_h = np.concatenate([[1.0], h])
+            why = not_hurwitz("Delta_h(s)", delta_h, "(4.19)")
+            if why:
+                raise FormationError(why, field="h")
+            slow_h, slow_c = float(np.max(np.roots(delta_h).real)), float(np.max(roots_c.real))
+            if slow_h >= slow_c and not allow_slow_observer:
+                raise FormationError(
+                    f"observer poles are not faster than the controller's: max Re = "
+                    f"{slow_h:.6g} >= {slow_c:.6g} (eq. (4.19)); pass allow_slow_observer=True "
+                    "to accept",
+                    field="h",
+                )
         self.c = jnp.asarray(c)
         self.h = jnp.asarray(h)
-        self.order = int(r)
+        self.order = int(c.size)
 
     @classmethod
-    def from_poles(cls, controller_poles, observer_poles=None, **kwargs) -> TrackingObserver:
-        """Gains from the roots of ``Delta`` and ``Delta_h`` (default observer: 5x the poles)."""
-        c = controller_gain_from_poles(controller_poles)
+    def from_poles(
+        cls, controller_poles, observer_poles=None, *, checked: bool = False, **kwargs
+    ) -> TrackingObserver:
+        """Gains from the roots of ``Delta`` and ``Delta_h`` (default observer: 5x the poles);
+        ``checked``: the caller has checked the poles (Re < 0, in conjugate pairs, as many
+        of each, the observer's faster), and the gains are not checked again."""
+        c = _poles(controller_poles, "controller_poles", checked)[1:][::-1].copy()
         if observer_poles is None:
             observer_poles = DEFAULT_OBSERVER_SPEEDUP * np.atleast_1d(controller_poles)
-        h = observer_gain_from_poles(observer_poles)
-        if h.size != c.size:
+        h = _poles(observer_poles, "observer_poles", checked)[1:].copy()
+        if not checked and h.size != c.size:
             raise FormationError(
-                f"observer_poles: expected {c.size} poles (order r = {c.size}), got {h.size}"
+                f"expected {c.size} poles (order r = {c.size}), got {h.size}",
+                field="observer_poles",
             )
-        return cls(c, h, **kwargs)
+        return cls(c, h, checked=checked, **kwargs)
 
     def nu(self, E_hat, p_star_r):
         """Linear tracking input ``nu`` of (4.15)."""
@@ -198,8 +240,7 @@ class TrackingObserver(eqx.Module):
 
     def poles(self) -> tuple[np.ndarray, np.ndarray]:
         """Roots of ``Delta`` (controller) and ``Delta_h`` (observer)."""
-        c, h = np.asarray(self.c), np.asarray(self.h)
-        return np.roots(np.concatenate([[1.0], c[::-1]])), np.roots(np.concatenate([[1.0], h]))
+        return controller_poles(self.c), np.roots(np.concatenate([[1.0], np.asarray(self.h)]))
 
 
 __all__ = [
@@ -207,5 +248,8 @@ __all__ = [
     "TrackingObserver",
     "companion",
     "controller_gain_from_poles",
+    "controller_poles",
+    "hurwitz_gain",
+    "not_hurwitz",
     "observer_gain_from_poles",
 ]

@@ -106,6 +106,8 @@ class BallSet(eqx.Module):
     ``P = I`` the orthogonal removal of the outward component, with the LS
     covariance ``P`` the standard projection of [82] that keeps the LS properties.
 
+    ``checked=True``: the caller has checked both (a localiser from its checked settings).
+
     Raises
     ------
     FormationError
@@ -115,11 +117,12 @@ class BallSet(eqx.Module):
     centre: jax.Array
     radius: jax.Array
 
-    def __init__(self, centre, radius):
-        c = _finite_array("ball.centre", centre, ndim_min=1)
-        r = np.asarray(radius, dtype=float)
-        if not np.all(np.isfinite(r)) or np.any(r <= 0):
-            raise FormationError(f"must be finite and > 0, got {radius!r}", field="ball.radius")
+    def __init__(self, centre, radius, *, checked: bool = False):
+        c, r = np.asarray(centre, dtype=float), np.asarray(radius, dtype=float)
+        if not checked:
+            c = _finite_array("ball.centre", centre, ndim_min=1)
+            if not np.all(np.isfinite(r)) or np.any(r <= 0):
+                raise FormationError(f"must be finite and > 0, got {radius!r}", field="ball.radius")
         self.centre = jnp.asarray(c)
         self.radius = jnp.asarray(r)
 
@@ -176,29 +179,37 @@ class BetaRowSet(eqx.Module):
         Known signs of the diagonal entries, ``(..., m)`` of +-1.
     M1, M2:
         Bounds ``M_{j,1} > 0``, ``M_{j,2} >= 0``, broadcastable to ``signs``.
+    checked:
+        The caller has checked each value (signs +-1, finite bounds ``M1 > 0``, ``M2 >= 0``:
+        a law's ``Params`` do): only how they fit together is checked.
 
     Raises
     ------
     FormationError
         ``beta_set.signs`` not +-1, ``beta_set.M1`` not > 0, ``beta_set.M2`` < 0,
-        or "beta_set.M2: projection bounds contradict each other: ..." when
-        ``(m - 1) M_{j,2} >= M_{j,1}`` for some row (then S holds singular matrices).
+        ``beta_set.M1`` whose shape does not fit the rows, or "beta_set.M2: projection
+        bounds contradict each other: ..." when ``(m - 1) M_{j,2} >= M_{j,1}`` for some
+        row (then S holds singular matrices).
     """
 
     signs: jax.Array
     M1: jax.Array
     M2: jax.Array
 
-    def __init__(self, signs, M1, M2):
-        s = _finite_array("beta_set.signs", signs, ndim_min=1)
-        if not np.all(np.abs(s) == 1):
-            raise FormationError(f"entries must be +1 or -1, got {signs!r}", field="beta_set.signs")
-        m1 = _finite_array("beta_set.M1", M1)
-        m2 = _finite_array("beta_set.M2", M2)
-        if np.any(m1 <= 0):
-            raise FormationError(f"must be > 0, got {M1!r}", field="beta_set.M1")
-        if np.any(m2 < 0):
-            raise FormationError(f"must be >= 0, got {M2!r}", field="beta_set.M2")
+    def __init__(self, signs, M1, M2, *, checked: bool = False):
+        s, m1, m2 = (np.asarray(v, dtype=float) for v in (signs, M1, M2))
+        if not checked:
+            s = _finite_array("beta_set.signs", signs, ndim_min=1)
+            if not np.all(np.abs(s) == 1):
+                raise FormationError(
+                    f"entries must be +1 or -1, got {signs!r}", field="beta_set.signs"
+                )
+            m1 = _finite_array("beta_set.M1", M1)
+            m2 = _finite_array("beta_set.M2", M2)
+            if np.any(m1 <= 0):
+                raise FormationError(f"must be > 0, got {M1!r}", field="beta_set.M1")
+            if np.any(m2 < 0):
+                raise FormationError(f"must be >= 0, got {M2!r}", field="beta_set.M2")
         try:
             s, m1, m2 = np.broadcast_arrays(s, m1, m2)
         except ValueError:

@@ -73,6 +73,7 @@ def error_message(err: dict) -> str:
 
 def _plain(loc: tuple) -> tuple:
     """``loc`` without the parts pydantic adds for unions and validators."""
+
     def tag(part) -> bool:
         return isinstance(part, str) and (
             "[" in part or part in _TAGS or part.startswith("constrained-")

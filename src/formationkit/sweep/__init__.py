@@ -4,7 +4,9 @@
 file into runs, groups runs of equal shapes, runs each group in vmapped chunks
 (one compile per group), and writes ``DIR/sweep.zarr`` (read it with
 :func:`open_sweep`) and ``DIR/summary.csv``. A killed sweep started again with
-the same command resumes where it stopped.
+the same command resumes where it stopped, trusting only the rows whose files are
+as recorded when they were written (:mod:`formationkit.sweep.checks`); a sweep too
+big for this machine is refused before it is planned (:mod:`formationkit.sweep.sizing`).
 """
 
 from formationkit.sweep.plan import Plan, make_plan

@@ -41,6 +41,14 @@ METRICS = (
 )
 """Float metrics of every run (NaN where a run has no such error or blew up)."""
 
+FAILURES = {
+    "failed": ("bool", False),
+    "fail_time": ("float64", np.nan),
+    "fail_variable": (str, ""),
+    "fail_agent": ("int32", 0),
+}
+"""How a run failed: name -> (store dtype, fill value, the value of a run that did not fail)."""
+
 
 @dataclass
 class ChunkTask:

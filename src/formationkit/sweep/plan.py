@@ -18,7 +18,6 @@ same order, the same groups and the same chunks.
 
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +28,10 @@ import numpy as np
 from formationkit.errors import FormationError, ScenarioError
 from formationkit.scenarios import resolve
 from formationkit.scenarios.schema import apply_overrides, parse_toml, set_field, validate
-from formationkit.sweep.spec import Axis, SweepFile, sweep_hash
+from formationkit.sweep.points import base_value, plain
+from formationkit.sweep.points import points as expand
+from formationkit.sweep.sizing import available_memory, check_plan, estimate, human
+from formationkit.sweep.spec import SEED_MAX, SweepFile, sweep_hash
 
 START_KEYS = ("initial.positions", "initial.velocities")
 """Fields that set a run's initial state without rebuilding its loop."""
@@ -61,132 +63,89 @@ class Plan:
     base_text: str
     digest: str
     coords: dict[str, np.ndarray]  # varied key (and "seed") -> values per run, in run order
-    labels: list[str]  # one-line description of each run's values
     groups: list[Group]
     chunks: list[tuple[int, int, int]]  # (group, first run, end run), runs in store order
     chunk_size: int
     transient: float
     base_scenario: object = None
+    run_record_bytes: int = 0  # one run's records in memory, the largest of the groups'
     extra: dict = field(default_factory=dict)
 
     @property
     def n_runs(self) -> int:
-        return len(self.labels)
+        return len(self.coords["seed"])
+
+    def label(self, run: int) -> str:
+        """A one-line description of run ``run``'s values and seed."""
+        values = {k: v[run] for k, v in self.coords.items() if k != "seed"}
+        return _label(values, int(self.coords["seed"][run]))
 
 
-def _base_value(key: str, data: dict, scenario, built):
-    """The base scenario's value of ``key``: from the file, the law's defaults, or the build."""
-    node = data
-    for part in key.split("."):
-        if isinstance(node, dict) and part in node:
-            node = node[part]
-        else:
-            node = None
-            break
-    if node is not None:
-        return node
-    if key == "initial.positions":
-        return np.asarray(built.state0[0]["position"])
-    if key == "initial.velocities" and "velocity" in built.state0[0]:
-        return np.asarray(built.state0[0]["velocity"])
-    head, _, rest = key.partition(".")
-    if head == "law" and rest and "." not in rest:
-        from formationkit.scenarios.build import law_params
-
-        params = law_params(scenario)[1].model_dump()
-        if rest in params:
-            return params[rest]
-    dumped = scenario.model_dump()
-    for part in key.split("."):
-        if not isinstance(dumped, dict) or part not in dumped:
-            return None
-        dumped = dumped[part]
-    return dumped
-
-
-def _draw(axis: Axis, base, rng, count: int, key: str, source: str) -> list:
-    """``count`` random values of a random axis."""
-    if axis.kind == "perturb":
-        if base is None:
-            raise ScenarioError(
-                "perturb needs a base value, and the base scenario has none",
-                source=source,
-                field=f"vary.{key}",
-            )
-        try:
-            center = np.asarray(base, dtype=float)
-        except (TypeError, ValueError):
-            raise ScenarioError(
-                f"perturb needs a numeric base value, got {base!r}",
-                source=source,
-                field=f"vary.{key}",
-            ) from None
-        return [center + rng.normal(0.0, axis.perturb, center.shape) for _ in range(count)]
-    shape = (
-        tuple(axis.shape) if axis.shape is not None else np.shape(base) if base is not None else ()
-    )
-    if axis.kind == "uniform":
-        return [rng.uniform(*axis.uniform, size=shape) for _ in range(count)]
-    return [rng.normal(*axis.normal, size=shape) for _ in range(count)]
-
-
-def _grid(axis: Axis) -> list:
-    if axis.kind == "values":
-        return list(axis.values)
-    low, high = axis.range
-    return list(np.geomspace(low, high, axis.num) if axis.log else np.linspace(low, high, axis.num))
-
-
-def _sample_one(axis: Axis, base, rng, key: str, source: str):
-    if axis.kind == "values":
-        return axis.values[int(rng.integers(len(axis.values)))]
-    if axis.kind == "range":
-        low, high = axis.range
-        if axis.log:
-            return float(np.exp(rng.uniform(np.log(low), np.log(high))))
-        return float(rng.uniform(low, high))
-    return _draw(axis, base, rng, 1, key, source)[0]
-
-
-def _points(sweep: SweepFile, bases: dict, source: str) -> list[dict]:
-    """The varied values of every point (a run before seeds), in the sweep's order."""
-    keys = list(sweep.vary)
-    rngs = [np.random.default_rng([sweep.seed, k]) for k in range(len(keys))]
-    if sweep.mode == "sample":
-        return [
-            {
-                key: _sample_one(sweep.vary[key], bases[key], rngs[k], key, source)
-                for k, key in enumerate(keys)
-            }
-            for _ in range(sweep.samples)
-        ]
-    columns = []
-    for k, key in enumerate(keys):
-        axis = sweep.vary[key]
-        if axis.random:
-            columns.append(_draw(axis, bases[key], rngs[k], axis.draws or 1, key, source))
-        else:
-            columns.append(_grid(axis))
-    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*columns)]
-
-
-def _plain(value):
-    """A value as plain Python (lists, floats, ints, strings, bools) for the scenario dict."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+def _brief(value, limit: int = 60) -> str:
+    """``value`` as JSON, cut to about ``limit`` characters with its count of numbers."""
+    text = json.dumps(plain(value))
+    if len(text) <= limit:
+        return text
+    return f"{text[: limit - 20]}... ({np.size(np.asarray(value, dtype=object))} entries)"
 
 
 def _label(values: dict, seed: int) -> str:
-    parts = [f"{k}={json.dumps(_plain(v))}" for k, v in values.items()]
+    parts = [f"{k}={_brief(v)}" for k, v in values.items()]
     return ", ".join([*parts, f"seed={seed}"])
+
+
+def _seeds(sweep: SweepFile, scenario, source: str) -> list[int]:
+    if sweep.seeds is None:
+        if scenario.seed > SEED_MAX:
+            raise ScenarioError(
+                f"the base scenario's seed {scenario.seed} is past {SEED_MAX}; give seeds",
+                source=source,
+                field="seeds",
+            )
+        return [scenario.seed]
+    if isinstance(sweep.seeds, int):
+        return list(range(sweep.seeds))
+    return list(sweep.seeds)
+
+
+def _build_point(point: dict, loop_keys: list, base_data: dict, base_source: str, source: str):
+    """The built scenario of one point's loop values; refusals name the point's values."""
+    from formationkit.scenarios.build import build
+
+    data = base_data
+    for k in loop_keys:
+        data = set_field(data, k, plain(point[k]), base_source)
+    values = ", ".join(f"{k}={_brief(point[k])}" for k in loop_keys)
+    try:
+        built = build(validate(data, base_source), base_source)
+    except ScenarioError as err:
+        detail = str(err) if len(str(err)) <= 400 else f"{str(err)[:400]}..."
+        raise ScenarioError(f"values {values}: {detail}", source=source) from None
+    except MemoryError:
+        biggest = max(loop_keys, key=lambda k: np.size(np.asarray(point[k], dtype=object)))
+        raise ScenarioError(
+            f"building the scenario of values {values} ran out of memory "
+            f"({human(available_memory())} available)",
+            source=source,
+            field=f"vary.{biggest}",
+        ) from None
+    if not built.run_kwargs["solver"].batches:
+        raise ScenarioError(
+            "sweeps run fixed steps in batches: use 'rk4' or 'euler', got "
+            f"{built.run_kwargs['solver'].name!r}",
+            source=source,
+            field="simulation.method",
+        )
+    return built
 
 
 def _coordinate(key: str, column: list, source: str) -> np.ndarray:
     try:
-        arr = np.asarray([_plain(v) for v in column])
+        same = column and all(isinstance(v, np.ndarray) for v in column)
+        if same and len({(v.shape, v.dtype) for v in column}) == 1:
+            arr = np.stack(column)  # draws: no detour through Python lists
+        else:
+            arr = np.asarray([plain(v) for v in column])
     except ValueError:
         arr = None
     if arr is None or arr.dtype == object:
@@ -221,69 +180,59 @@ def make_plan(sweep: SweepFile, source: str, folder: Path | None = None) -> Plan
         base_built = build(scenario, base_source)
     except ScenarioError as err:
         raise ScenarioError(f"base: {err}", source=source) from None
-    bases = {key: _base_value(key, base_data, scenario, base_built) for key in sweep.vary}
-    points = _points(sweep, bases, source)
-    if sweep.seeds is None:
-        seeds = [scenario.seed]
-    elif isinstance(sweep.seeds, int):
-        seeds = list(range(sweep.seeds))
-    else:
-        seeds = list(sweep.seeds)
+    except MemoryError:
+        raise ScenarioError(
+            f"building the base scenario ran out of memory ({human(available_memory())} available)",
+            source=source,
+            field="base",
+        ) from None
+    bases = {key: base_value(key, base_data, scenario, base_built) for key in sweep.vary}
+    seeds = _seeds(sweep, scenario, source)
+    loop_keys = [k for k in sweep.vary if k not in START_KEYS]
+    size = estimate(sweep, bases, len(seeds), base_built, loop_keys)
+    check_plan(size, source)  # before a single run is expanded
+    points = expand(sweep, bases, source)
 
     # one scenario per distinct combination of the values that change the loop
-    loop_keys = [k for k in sweep.vary if k not in START_KEYS]
     built_of: dict[str, int] = {}
     builds: list = []
     point_build = []
     for point in points:
-        ident = json.dumps([[k, _plain(point[k])] for k in loop_keys])
+        ident = json.dumps([[k, plain(point[k])] for k in loop_keys])
         if ident not in built_of:
-            data = base_data
-            for k in loop_keys:
-                data = set_field(data, k, _plain(point[k]), base_source)
-            try:
-                sc = validate(data, base_source)
-                built = build(sc, base_source)
-            except ScenarioError as err:
-                values = ", ".join(f"{k}={json.dumps(_plain(point[k]))}" for k in loop_keys)
-                raise ScenarioError(f"values {values}: {err}", source=source) from None
-            if not built.run_kwargs["solver"].batches:
-                raise ScenarioError(
-                    "sweeps run fixed steps in batches: use 'rk4' or 'euler', got "
-                    f"{built.run_kwargs['solver'].name!r}",
-                    source=source,
-                    field="simulation.method",
-                )
             built_of[ident] = len(builds)
-            builds.append(built)
+            builds.append(_build_point(point, loop_keys, base_data, base_source, source))
         point_build.append(built_of[ident])
 
-    # runs grouped by what they compile to; seeds fastest within a point
+    # points grouped by what they compile to; each point runs with every seed, seeds fastest
+    signatures = [_signature(b) for b in builds]
     signature_of: dict = {}
-    members: list[list[tuple[int, int]]] = []
+    members: list[list[int]] = []
     for p, b in enumerate(point_build):
-        sig = _signature(builds[b])
-        if sig not in signature_of:
-            signature_of[sig] = len(members)
+        if signatures[b] not in signature_of:
+            signature_of[signatures[b]] = len(members)
             members.append([])
-        members[signature_of[sig]].extend((p, s) for s in range(len(seeds)))
+        members[signature_of[signatures[b]]].append(p)
 
-    order = [run for group in members for run in group]
-    columns = {key: [points[p][key] for p, _ in order] for key in sweep.vary}
-    coords = {key: _coordinate(key, col, source) for key, col in columns.items()}
-    coords["seed"] = np.asarray([seeds[s] for _, s in order], dtype=np.int64)
-    labels = [_label(points[p], seeds[s]) for p, s in order]
+    n_seeds = len(seeds)
+    order = [p for group in members for p in group]
+    coords = {
+        key: np.repeat(_coordinate(key, [points[p][key] for p in order], source), n_seeds, axis=0)
+        for key in sweep.vary
+    }
+    coords["seed"] = np.tile(np.asarray(seeds, dtype=np.int64), len(order))
 
     groups, start = [], 0
     for group in members:
-        used = sorted({point_build[p] for p, _ in group})
+        used = sorted({point_build[p] for p in group})
         local = {b: k for k, b in enumerate(used)}
-        runs = range(start, start + len(group))
+        runs = range(start, start + len(group) * n_seeds)
+        loop_of = np.asarray([local[point_build[p]] for p in group], dtype=np.int64)
         g = Group(
             runs=runs,
             loops=[builds[b].loop for b in used],
             states0=[builds[b].state0 for b in used],
-            loop_of=np.asarray([local[point_build[p]] for p, _ in group], dtype=np.int64),
+            loop_of=np.repeat(loop_of, n_seeds),
             run_kwargs=dict(builds[used[0]].run_kwargs),
         )
         starts = {k: coords[k][runs.start : runs.stop] for k in START_KEYS if k in sweep.vary}
@@ -294,7 +243,7 @@ def make_plan(sweep: SweepFile, source: str, folder: Path | None = None) -> Plan
         start = runs.stop
 
     transient = scenario.outputs.transient if sweep.transient is None else sweep.transient
-    chunk_size = _chunk_size(sweep.chunk_size, groups)
+    chunk_size, run_record_bytes = _chunk_size(sweep.chunk_size, groups)
     chunks = []
     for k, g in enumerate(groups):
         for a in range(g.runs.start, g.runs.stop, chunk_size):
@@ -306,12 +255,13 @@ def make_plan(sweep: SweepFile, source: str, folder: Path | None = None) -> Plan
         base_text=base_text,
         digest=sweep_hash(sweep, base_text),
         coords=coords,
-        labels=labels,
         groups=groups,
         chunks=chunks,
         chunk_size=chunk_size,
         transient=float(transient),
         base_scenario=scenario,
+        run_record_bytes=run_record_bytes,
+        extra={"estimate": size},
     )
 
 
@@ -361,8 +311,9 @@ def _check_initial_state(group: Group, source: str) -> dict:
     return group.states0[0][0]
 
 
-def _chunk_size(asked: int, groups: list[Group]) -> int:
-    """``asked``, cut so that one chunk's records fit in :data:`MAX_CHUNK_BYTES`."""
+def _chunk_size(asked: int, groups: list[Group]) -> tuple[int, int]:
+    """``asked``, cut so that one chunk's records fit in :data:`MAX_CHUNK_BYTES`, and the
+    bytes of one run's records (the largest of the groups')."""
     from formationkit.sim.integrate import time_grid
 
     worst = 1
@@ -376,4 +327,4 @@ def _chunk_size(asked: int, groups: list[Group]) -> int:
             continue
         per_record = sum(int(np.prod(x.shape, dtype=int)) for x in jax.tree_util.tree_leaves(rec))
         worst = max(worst, 8 * per_record * (n_save + 1))
-    return max(1, min(asked, MAX_CHUNK_BYTES // worst))
+    return max(1, min(asked, MAX_CHUNK_BYTES // worst)), worst

@@ -13,7 +13,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -23,13 +23,15 @@ import numpy as np
 from formationkit.errors import ScenarioError
 from formationkit.sweep.execute import ChunkResult, ChunkTask, make_task, run_chunk
 from formationkit.sweep.plan import Plan, make_plan
+from formationkit.sweep.sizing import check_run
 from formationkit.sweep.spec import load_sweep
 from formationkit.sweep.store import (
-    committed,
     create_store,
+    identify,
     open_store,
     open_sweep,
     per_run_table,
+    prepare,
     write_chunk,
     write_summary,
 )
@@ -49,6 +51,7 @@ class SweepOutcome:
     chunks_run: int
     chunks_skipped: int
     seconds: float
+    damaged: list = field(default_factory=list)  # what a resume found damaged and recomputed
 
 
 def trajectory_layouts(plan: Plan) -> tuple[dict, int]:
@@ -190,38 +193,75 @@ def run_sweep(
     """
     started = time.perf_counter()
     sweep, text, folder = load_sweep(path)
+    if workers is not None and workers < 0:
+        raise ScenarioError(f"must be >= 0, got {workers}", field="--workers")
+    if scheduler is not None and not scheduler.strip():
+        raise ScenarioError(
+            "give the address of a Dask scheduler (such as tcp://10.0.0.5:8786), got an empty "
+            "one; leave --scheduler out to run on local workers",
+            field="--scheduler",
+        )
     plan = make_plan(sweep, str(path), folder)
     plan.extra["text"] = text
     layouts, stride = trajectory_layouts(plan)
     if workers is None:
         workers = os.cpu_count() or 1
-    if workers < 0:
-        raise ScenarioError(f"must be >= 0, got {workers}", field="--workers")
+    exists = identify(out, plan)  # a store of another sweep is refused before all else
+    sizes = check_run(plan, layouts, 1 if scheduler else workers, out, new_store=not exists)
     client = connect(scheduler) if scheduler else None  # before anything is written
-    root = open_store(out, plan)
-    if root is None:
+    store = open_store(out, plan, layouts)  # a damaged layout is repaired from the plan
+    console = _console(quiet)
+    console.print(sizes.line(sweep.name), highlight=False)  # before the store is made
+    if store is None:
         create_store(out, plan, layouts)
-        root = open_store(out, plan)
-    done = committed(root)
+        store = open_store(out, plan, layouts)
+    done, damaged = prepare(store, plan)  # a damaged store loses its summary.csv first
     todo = [c for c in range(len(plan.chunks)) if not done[c]]
     runs_total = plan.n_runs
     runs_done = sum(b - a for (_, a, b), ok in zip(plan.chunks, done, strict=True) if ok)
+    if damaged:
+        console.print(_damage_note(store.path, damaged, len(todo)), highlight=False)
     tasks = (make_task(plan, c, tuple(layouts), stride) for c in todo)
     local_workers = min(workers, len(todo))  # no process starts for chunks there are not
     results = _dask(tasks, client) if client is not None else _local(tasks, local_workers)
     report = progress or _rich_progress(runs_total, runs_done, quiet)
     for result in results:
-        write_chunk(root, result)
+        write_chunk(store, result)
         runs_done += result.count
         report(runs_done, runs_total)
     if progress is None:
         report(None, None)
-    ds = per_run_table(open_sweep(out, load=False))
+    store.files.save()
+    ds = _table(out, store.path, plan)
     summary = write_summary(out, ds)
     return SweepOutcome(
         plan, ds, Path(out) / "sweep.zarr", summary, len(todo), len(plan.chunks) - len(todo),
-        time.perf_counter() - started,
+        time.perf_counter() - started, damaged,
     )  # fmt: skip
+
+
+def _console(quiet: bool):
+    from rich.console import Console
+
+    return Console(stderr=True, quiet=quiet, soft_wrap=True)
+
+
+def _damage_note(path: Path, damaged: list[str], chunks: int) -> str:
+    shown = ", ".join(damaged[:4]) + (f" and {len(damaged) - 4} more" if len(damaged) > 4 else "")
+    redo = f"recomputing {chunks} chunk{'s' * (chunks != 1)}" if chunks else "nothing to recompute"
+    return f"formationkit: {path}: found {shown}; {redo}"
+
+
+def _table(out, path: Path, plan: Plan):
+    """The per-run table of the finished store; a store that cannot be read is one line."""
+    try:
+        return per_run_table(open_sweep(out, load=False))
+    except Exception as err:  # zarr and xarray raise many kinds on a damaged store
+        detail = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ScenarioError(
+            f"{path} cannot be read after the sweep ({detail}); remove it and run again",
+            source=plan.source,
+        ) from None
 
 
 def _rich_progress(total: int, done: int, quiet: bool):

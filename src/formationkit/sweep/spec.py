@@ -23,13 +23,20 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from formationkit.errors import ScenarioError
 from formationkit.scenarios.schema import check_key, error_message, field_path, read_text
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Count = Annotated[int, Field(ge=1)]
+
+SEED_MAX = 2**63 - 1
+"""The largest noise seed: seeds are stored as int64 and key JAX's generator."""
+SEEDS = (
+    "give a count n >= 1 (the seeds 0..n-1) or a list of distinct integers in "
+    f"0..{SEED_MAX} (2^63 - 1)"
+)
 
 DISTRIBUTIONS = ("values", "range", "uniform", "normal", "perturb")
 """The ways an axis gives its values; each axis uses exactly one."""
@@ -110,7 +117,7 @@ class SweepFile(BaseModel):
     base: str = Field(min_length=1)
     set: list[str] = []
     vary: dict[str, Axis] = {}
-    seeds: Count | list[Annotated[int, Field(ge=0)]] | None = None
+    seeds: int | list[int] | None = None
     mode: Literal["product", "sample"] = "product"
     samples: Count | None = None
     seed: int = Field(default=0, ge=0)
@@ -119,15 +126,37 @@ class SweepFile(BaseModel):
     transient: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
     record: Record = Record()
 
+    @field_validator("seeds", mode="before")
+    @classmethod
+    def _seeds(cls, value):
+        if value is None:
+            return value
+        if isinstance(value, list):
+            if not value:
+                raise ValueError(f"{SEEDS}; got an empty list")
+            for k, seed in enumerate(value):
+                if not _integer(seed) or not 0 <= seed <= SEED_MAX:
+                    raise ValueError(f"{SEEDS}; seeds[{k}] is {seed!r}")
+            if len(set(value)) != len(value):
+                seen: set = set()
+                again = next(x for x in value if x in seen or seen.add(x))
+                raise ValueError(f"seeds must not repeat; {again} is given twice")
+            return value
+        if not _integer(value) or not 1 <= value <= SEED_MAX:
+            raise ValueError(f"{SEEDS}; got {value!r}")
+        return value
+
     @model_validator(mode="after")
     def _mode(self) -> SweepFile:
         if self.mode == "sample" and self.samples is None:
             raise ValueError("a sample sweep needs samples, the number of points drawn")
         if self.mode == "product" and self.samples is not None:
             raise ValueError("samples belongs to mode = 'sample'")
-        if isinstance(self.seeds, list) and len(set(self.seeds)) != len(self.seeds):
-            raise ValueError(f"seeds must not repeat, got {self.seeds}")
         return self
+
+
+def _integer(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def _where(err: dict) -> str:

@@ -1,12 +1,15 @@
 """The sweep's Zarr store: one ``run`` dimension, written chunk by chunk, committed once.
 
 ``DIR/sweep.zarr`` is created whole (every array, its coordinates and the
-sweep's attributes) under a temporary name and renamed into place, so it
-exists complete or not at all. A chunk's runs are written into their rows of
-every array, then the chunk's flag in ``chunk_committed`` (one Zarr chunk per
-flag) is set: a flag is set only once its rows are on disk, and a resumed
-sweep recomputes every chunk whose flag is not set. Only one process, the
-sweep's parent, writes; each Zarr chunk file is written atomically by Zarr.
+sweep's attributes, and in the group ``checks`` the size and checksum of each of
+those files) under a temporary name and renamed into place, so it exists
+complete or not at all. A chunk's runs are written into their rows of every
+array, then the sidecars of the tiles it touched (:mod:`formationkit.sweep.checks`),
+then the chunk's flag in ``chunk_committed`` (one Zarr chunk per flag). A
+resumed sweep repairs a damaged layout from the plan, and recomputes every chunk
+whose flag is not set or whose rows are not exactly as recorded. Only one
+process, the sweep's parent, writes; each Zarr chunk file is written atomically
+by Zarr.
 
 Read a store with :func:`open_sweep` (xarray): coordinates ``run``, ``seed``
 and one per varied field, named by its key (``law.gains``).
@@ -14,23 +17,31 @@ and one per varied field, named by its key (``law.gains``).
 
 from __future__ import annotations
 
-import csv
-import io
+import json
+import os
 import shutil
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import xarray as xr
 import zarr
 
-from formationkit.atomic import write_text
 from formationkit.errors import ScenarioError
-from formationkit.sweep.execute import METRICS
+from formationkit.sweep import checks
+from formationkit.sweep.execute import FAILURES, METRICS
+from formationkit.sweep.summary import (  # noqa: F401  (where they were)
+    open_sweep,
+    per_run_table,
+    summary_csv,
+    write_summary,
+)
 
 STORE = "sweep.zarr"
-FORMAT = 1
-"""Version of the store layout, in the attribute ``formationkit_sweep``."""
+FORMAT = 2
+"""Version of the store layout, in the attribute ``formationkit_sweep`` (2: with checks)."""
+TRAJECTORY_CHUNK_BYTES = 64 << 20
+"""A trajectory array's Zarr chunks hold at most this many bytes (but one run at least)."""
 
 METRIC_UNITS = {
     "final_shape_error": "m",
@@ -92,7 +103,9 @@ def create_store(out: str | Path, plan, trajectories: dict) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{STORE}.tmp-", dir=out))
     try:
         _write_layout(tmp, plan, trajectories)
+        files = checks.write_layout(tmp, _identity(plan))
         tmp.rename(out / STORE)
+        files.save()  # renaming the folder keeps its files' stats: the cache holds
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -126,23 +139,15 @@ def _write_layout(path: Path, plan, trajectories: dict) -> None:
     for name in METRICS:
         attrs = {"coordinates": coords_attr, "units": METRIC_UNITS.get(name, "")}
         _create_array(root, name, (n,), (size,), "float64", ("run",), np.nan, attrs)
-    failures = {
-        "failed": ("bool", False),
-        "fail_time": ("float64", np.nan),
-        "fail_variable": (str, ""),
-        "fail_agent": ("int32", 0),
-    }
-    for name, (dtype, fill) in failures.items():
+    for name, (dtype, fill) in FAILURES.items():
         attrs = {"coordinates": coords_attr}
         if name in METRIC_UNITS:
             attrs["units"] = METRIC_UNITS[name]
         _create_array(root, name, (n,), (size,), dtype, ("run",), fill, attrs)
     for name, layout in trajectories.items():
         shape = (n, *layout["shape"])
-        per_run = int(np.prod(layout["shape"], dtype=int)) * 8
-        runs_per_chunk = max(1, min(size, (64 << 20) // max(per_run, 1)))
         _create_array(
-            root, name, shape, (runs_per_chunk, *layout["shape"]), "float64",
+            root, name, shape, (trajectory_runs(size, layout), *layout["shape"]), "float64",
             ("run", *layout["dims"]), np.nan, {"coordinates": coords_attr},
         )  # fmt: skip
         for dim, labels in layout["coords"].items():
@@ -160,6 +165,7 @@ def _write_layout(path: Path, plan, trajectories: dict) -> None:
     )
     c[...] = chunks
     _create_array(root, "chunk_committed", (len(plan.chunks),), (1,), "uint8", ("chunk",), 0)
+    root.create_group(checks.CHECKS)
     root.attrs.update(
         {
             "formationkit_sweep": FORMAT,
@@ -171,6 +177,7 @@ def _write_layout(path: Path, plan, trajectories: dict) -> None:
             "base_source": plan.base_source,
             "base_scenario": plan.base_text,
             "mode": plan.sweep.mode,
+            "varied": list(plan.sweep.vary),
             "n_runs": n,
             "n_chunks": len(plan.chunks),
             "chunk_size": size,
@@ -180,44 +187,192 @@ def _write_layout(path: Path, plan, trajectories: dict) -> None:
     )
 
 
+def trajectory_runs(size: int, layout: dict) -> int:
+    """Runs per Zarr chunk of a trajectory: the most that fit :data:`TRAJECTORY_CHUNK_BYTES`,
+    a divisor of the sweep's chunk size ``size`` so that sweep chunks share no file."""
+    per_run = max(1, int(np.prod(layout["shape"], dtype=int)) * 8)
+    fit = max(1, min(size, TRAJECTORY_CHUNK_BYTES // per_run))
+    return next(r for r in range(fit, 0, -1) if size % r == 0)
+
+
+def tiles(plan, layouts: dict) -> dict[int, dict[str, int]]:
+    """The data arrays by runs per Zarr chunk: R -> {name: ndim} (:mod:`.checks`)."""
+    out: dict[int, dict[str, int]] = {plan.chunk_size: {n: 1 for n in (*METRICS, *FAILURES)}}
+    for name, layout in layouts.items():
+        r = trajectory_runs(plan.chunk_size, layout)
+        out.setdefault(r, {})[name] = 1 + len(layout["shape"])
+    return out
+
+
+def _identity(plan) -> dict:
+    return {"formationkit_sweep": FORMAT, "sweep_hash": plan.digest, "sweep_source": plan.source}
+
+
 def _version() -> str:
     from formationkit import __version__
 
     return __version__
 
 
-def open_store(out: str | Path, plan):
-    """The existing store of ``out`` for ``plan``, or ``None``; refuses another sweep's store."""
+def open_store(out: str | Path, plan, layouts: dict):
+    """The existing store of ``out`` for ``plan`` (an :class:`Opened`), or ``None``.
+
+    Refuses, in one line, a store of another sweep, of another format, or one too damaged
+    to tell which sweep it is; rewrites from the plan every layout file that differs from
+    the layout record in ``checks`` (``Opened.repaired`` names them).
+    """
     path = store_path(out)
     if not path.exists():
         return None
+    for stale in Path(out).glob(f".{STORE}.tmp-*"):  # left by a sweep killed while repairing
+        shutil.rmtree(stale, ignore_errors=True)
+    layout = checks.read_layout(path)
+    root_ok = _identify(path, plan, layout)
+    files = checks.Files(path)
+    checks.clean_temporaries(path)
+    repaired = _repair_layout(Path(out), path, plan, layouts, layout, root_ok, files)
+    root = zarr.open_group(str(path), mode="r+", zarr_format=3)
+    return Opened(root, path, tiles(plan, layouts), files, repaired)
+
+
+def identify(out: str | Path, plan) -> bool:
+    """Whether ``out`` holds a store, refused in one line if it is not this sweep's (nothing
+    is changed unless it is too damaged to match, when its summary.csv goes)."""
+    path = store_path(out)
+    if path.exists():
+        _identify(path, plan, checks.read_layout(path))
+    return path.exists()
+
+
+def _identify(path: Path, plan, layout: dict | None) -> bool:
+    """Whether ``path`` is this sweep's store, refused if not; True if its zarr.json is sound."""
     try:
-        root = zarr.open_group(str(path), mode="r+", zarr_format=3)
-        digest = root.attrs.get("sweep_hash")
-    except Exception:  # not a Zarr group at all
-        digest = None
+        attrs = json.loads((path / "zarr.json").read_text())["attributes"]
+        attrs = attrs if isinstance(attrs, dict) else None
+    except (OSError, ValueError, KeyError, TypeError):
+        attrs = None
+    digest = (attrs or {}).get("sweep_hash") or (layout or {}).get("sweep_hash")
+    started = (attrs or {}).get("sweep_source") or (layout or {}).get("sweep_source")
     if digest is None:
+        if attrs is None and ((path / "zarr.json").exists() or (path / checks.CHECKS).exists()):
+            had = (path.parent / "summary.csv").exists()
+            gone = ", and its summary.csv is removed" if had else ""
+            drop_summary(path.parent)  # it can no longer be checked against the store
+            raise ScenarioError(
+                f"{path} is damaged: its zarr.json and {checks.LAYOUT} are unreadable, so it "
+                f"cannot be matched to this sweep{gone}; remove it or choose another --out",
+                source=plan.source,
+            )
         raise ScenarioError(
             f"{path} exists and is not a formationkit sweep store; choose another --out",
             source=plan.source,
         )
     if digest != plan.digest:
-        started = root.attrs.get("sweep_source", "another sweep")
         raise ScenarioError(
-            f"{path} was started by a different sweep ({started}, or its base scenario has "
-            "changed since); choose another --out or remove it",
+            f"{path} was started by a different sweep ({started or 'another sweep'}, or its "
+            "base scenario has changed since); choose another --out or remove it",
             source=plan.source,
         )
-    return root
+    made = (attrs if attrs and "sweep_hash" in attrs else layout).get("formationkit_sweep")
+    if made != FORMAT:
+        raise ScenarioError(
+            f"{path} has store format {made} (this formationkit writes {FORMAT}, with chunk "
+            "checks) and cannot be resumed; remove it or choose another --out",
+            source=plan.source,
+        )
+    return attrs is not None and attrs.get("sweep_hash") == plan.digest
 
 
-def committed(root) -> np.ndarray:
-    """Per chunk, True once its rows are written."""
-    return np.asarray(root["chunk_committed"][...]).astype(bool)
+def _repair_layout(out, path, plan, layouts, layout, root_ok, files) -> list[str]:
+    """Rewrite from the plan every layout file that is not as recorded; the files rewritten."""
+    want = layout["files"] if layout else None
+    bad = [r for r, w in want.items() if tuple(w) != files.state(r)] if want is not None else []
+    if want is not None and not bad:
+        return []
+    drop_summary(out)
+    fresh = Path(tempfile.mkdtemp(prefix=f".{STORE}.tmp-", dir=out))
+    try:
+        _write_layout(fresh, plan, layouts)
+        made = checks.Files(fresh, cached=False)
+        new = {r: list(made.state(r)) for r in checks.all_files(fresh) if r != checks.LAYOUT}
+        if want is None:
+            bad = [r for r, w in new.items() if tuple(w) != files.state(r)]
+        if root_ok and "zarr.json" in bad:  # its attributes are sound: keep them
+            bad.remove("zarr.json")
+        for rel in bad:
+            target = path / rel
+            if target.is_dir():
+                shutil.rmtree(target)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(fresh / rel, target.with_name(target.name + ".partial"))
+            os.replace(target.with_name(target.name + ".partial"), target)
+        new["zarr.json"] = list(files.state("zarr.json"))
+        checks.write_record(path / checks.LAYOUT, {**_identity(plan), "files": new})
+    finally:
+        shutil.rmtree(fresh, ignore_errors=True)
+    lost = [f"{checks.LAYOUT} (missing or unreadable: rewritten)"] if want is None else []
+    return [*lost, *(f"{rel} (damaged or missing: rewritten)" for rel in bad)]
 
 
-def write_chunk(root, result) -> None:
-    """Write a chunk's rows, then set its commit flag."""
+def drop_summary(out) -> None:
+    """Remove ``out/summary.csv`` before its store changes: it may hold rows to be redone."""
+    (Path(out) / "summary.csv").unlink(missing_ok=True)
+
+
+@dataclass
+class Opened:
+    """An open store with what checking it needs."""
+
+    root: zarr.Group
+    path: Path
+    tiles: dict
+    files: checks.Files
+    repaired: list = field(default_factory=list)
+    trust: checks.Trust | None = None
+
+
+def read_flags(store: Opened, n_chunks: int) -> np.ndarray:
+    """Per chunk, whether its commit flag is set (an unreadable flag is not set)."""
+    flags = store.root["chunk_committed"]
+    try:
+        return np.asarray(flags[...]).astype(bool)
+    except Exception:  # a damaged flag file (Zarr raises many kinds): read them one by one
+        out = np.zeros(n_chunks, dtype=bool)
+        for k in range(n_chunks):
+            try:
+                out[k] = bool(flags[k])
+            except Exception:
+                store.repaired.append(f"chunk_committed/c/{k} (unreadable)")
+        return out
+
+
+def prepare(store: Opened, plan) -> tuple[np.ndarray, list[str]]:
+    """Check a store's rows: ``(done, damaged)``, the chunks to trust and what was wrong.
+
+    Chunks that cannot be trusted lose their flag, and the files of damaged tiles are
+    removed, before anything is recomputed.
+    """
+    flags = read_flags(store, len(plan.chunks))
+    bounds = [(a, b) for _, a, b in plan.chunks]
+    trust = checks.verify(store.path, bounds, plan.n_runs, store.tiles, flags, store.files)
+    if trust.recompute or trust.remove or store.repaired:
+        drop_summary(store.path.parent)
+    for k in sorted(trust.recompute):
+        store.root["chunk_committed"][k] = 0
+        flags[k] = False
+    for rel in trust.remove:
+        target = store.path / rel
+        if target.is_dir():  # a folder where a chunk file belongs
+            shutil.rmtree(target)
+        else:
+            target.unlink(missing_ok=True)
+    store.trust = trust
+    return flags, [*store.repaired, *trust.damaged]
+
+
+def write_chunk(store: Opened, result) -> None:
+    """Write a chunk's rows, then the sidecars of the tiles it touched, then its commit flag."""
+    root = store.root
     rows = slice(result.first, result.first + result.count)
     for name, values in result.metrics.items():
         root[name][rows] = values
@@ -225,59 +380,8 @@ def write_chunk(root, result) -> None:
         root[name][rows] = values.astype(str) if values.dtype == object else values
     for name, values in result.trajectories.items():
         root[name][rows] = values
+    checks.record(
+        store.path, store.tiles, result.chunk, result.first, result.count, store.trust,
+        store.files,
+    )  # fmt: skip
     root["chunk_committed"][result.chunk] = 1
-
-
-def open_sweep(path: str | Path, load: bool = True) -> xr.Dataset:
-    """A sweep store (``DIR`` or ``DIR/sweep.zarr``) as an xarray Dataset.
-
-    ``load=True`` reads it into memory; ``load=False`` leaves every variable on
-    disk until used (a store with trajectories may be larger than memory).
-    """
-    path = Path(path)
-    if path.name != STORE and (path / STORE).exists():
-        path = path / STORE
-    ds = xr.open_zarr(str(path), consolidated=False, zarr_format=3, chunks=None)
-    return ds.load() if load else ds
-
-
-def per_run_table(ds: xr.Dataset) -> xr.Dataset:
-    """The coordinates, metrics and failures of every run, in memory (no trajectories)."""
-    names = [*METRICS, "failed", "fail_time", "fail_variable", "fail_agent"]
-    coords = {name: ds[name] for name in ds.coords if "run" in ds[name].dims}
-    return ds[names].assign_coords(coords).load()
-
-
-def summary_csv(ds: xr.Dataset) -> str:
-    """One row per run: the run, its seed and swept values, its metrics and failure."""
-    columns: dict[str, np.ndarray] = {"run": ds["run"].values}
-    names = ["seed", *(n for n in ds.coords if n not in ("run", "seed") and "run" in ds[n].dims)]
-    for name in names:
-        values = ds[name].values
-        if values.ndim == 1:
-            columns[name] = values
-        else:
-            flat = values.reshape(values.shape[0], -1)
-            for j, index in enumerate(np.ndindex(values.shape[1:])):
-                columns[f"{name}[{','.join(map(str, index))}]"] = flat[:, j]
-    for name in (*METRICS, "failed", "fail_time", "fail_variable", "fail_agent"):
-        columns[name] = ds[name].values
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(columns)
-    for row in zip(*columns.values(), strict=True):
-        writer.writerow([_cell(v) for v in row])
-    return buf.getvalue()
-
-
-def _cell(value) -> str:
-    if isinstance(value, (bool, np.bool_)):
-        return "true" if value else "false"
-    if isinstance(value, (float, np.floating)):
-        return repr(float(value))
-    return str(value)
-
-
-def write_summary(out: str | Path, ds: xr.Dataset) -> Path:
-    """``out/summary.csv`` from :func:`per_run_table`, written atomically."""
-    return write_text(Path(out) / "summary.csv", summary_csv(ds))
