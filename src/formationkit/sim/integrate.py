@@ -29,6 +29,11 @@ from formationkit.sim.trajectory import Trajectory
 
 __all__ = ["simulate", "simulate_batch"]
 
+CHECKED_RECORDS = 1000
+"""Runs of this many records or more are checked to fit in memory before they start (a
+shorter run's records would need over a million numbers each to fill half of this machine's
+memory); a scenario's run is always checked when it is built."""
+
 
 def simulate(
     loop: ClosedLoop,
@@ -70,7 +75,8 @@ def simulate(
     solver = as_solver(solver)
     n_save, steps_per_save = time_grid(float(t0), float(t1), float(dt), save_dt)
     solver.check(loop)
-    check_records_fit(loop, state0, n_save)
+    if n_save >= CHECKED_RECORDS:  # a short run's records are far below any memory
+        check_records_fit(loop, state0, n_save)
     if key is None and loop.sensor.noisy:  # a noise-free run needs no key
         key = jax.random.PRNGKey(int(seed))
     times, recs, meta = solver.run(
@@ -110,8 +116,9 @@ def simulate_batch(
     solver = as_solver(solver, batches=True)
     n_save, steps_per_save = time_grid(float(t0), float(t1), float(dt), save_dt)
     batch = jax.tree_util.tree_leaves(states0)[0].shape[0]
-    one = jax.tree_util.tree_map(lambda a: a[0], states0)
-    check_records_fit(_select_run(loop, loop_axes, 0), one, n_save, runs=batch)
+    if n_save * batch >= CHECKED_RECORDS:
+        one = jax.tree_util.tree_map(lambda a: a[0], states0)
+        check_records_fit(_select_run(loop, loop_axes, 0), one, n_save, runs=batch)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(batch)) if keys is None else keys
 
     packed, _, bad_save = run_batch(

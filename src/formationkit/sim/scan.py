@@ -305,7 +305,7 @@ _WIDTHS: dict = {}
 
 def _signature(tree) -> tuple:
     leaves, treedef = jax.tree_util.tree_flatten(tree)
-    return treedef, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
+    return treedef, tuple(getattr(x, "shape", None) for x in leaves)
 
 
 def record_width(loop, state0) -> int:
