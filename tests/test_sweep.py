@@ -508,6 +508,9 @@ BAD_SWEEPS = [
      {"disk": 1000}, ["record.variables:", "store of 1 run needs about"]),
     ('name = "x"\nbase = "fig3.6"\nseeds = 256\n', ["--workers", "0"], {"memory": 40 << 20},
      ["chunk_size:", "1 chunk of 256 runs at once record about", "of memory is available"]),
+    # a sweep file nested thousands deep
+    ('name = "x"\nbase = "fig3.6"\n[vary]\n"law.gains" = { values = ' + "[" * 3000 + "]" * 3000
+     + " }\n", [], {}, ["invalid TOML", "nested too deeply"]),
     # an empty scheduler address is not "no scheduler"
     ('name = "x"\nbase = "fig3.6"\n', ["--scheduler", ""], {},
      ["--scheduler:", "give the address of a Dask scheduler", "got an empty one"]),

@@ -19,14 +19,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from formationkit.errors import ScenarioError
-from formationkit.scenarios.schema import check_key, error_message, field_path, read_text
+from formationkit.scenarios.schema import (
+    check_key,
+    error_message,
+    field_path,
+    parse_toml,
+    read_text,
+)
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Count = Annotated[int, Field(ge=1)]
@@ -169,10 +174,7 @@ def _where(err: dict) -> str:
 
 def parse_sweep(text: str, source: str = "<sweep>") -> SweepFile:
     """Parse and validate a sweep file's text; ScenarioError names the file and the field."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"invalid TOML: {exc}", source=source) from None
+    data = parse_toml(text, source)  # a syntax error or deep nesting named with the file
     try:
         sweep = SweepFile.model_validate(data)
     except ValidationError as exc:
