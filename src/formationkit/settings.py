@@ -9,13 +9,18 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ValidationError
 
+from formationkit.errors import FormationError
+
 
 def checked(model: type[BaseModel], values: dict, prefix: str) -> BaseModel:
-    """``model`` of ``values``, or a FormationError on ``prefix.<field>`` naming the value
-    (the scenario format's wording, :func:`formationkit.scenarios.validation.validation_error`)."""
-    from formationkit.scenarios.validation import validation_error
+    """``model`` of ``values``, or a FormationError on ``prefix.<field>`` naming the value."""
+    from formationkit.scenarios.validation import error_message  # the format's wording
 
     try:
         return model.model_validate(values)
     except ValidationError as exc:
-        raise validation_error(exc, model, tuple(prefix.split("."))) from None
+        err = exc.errors()[0]
+        name, *rest = err["loc"] or ("",)
+        index = "".join(f"[{k}]" for k in rest if isinstance(k, int))  # not a union's tag
+        field = f"{prefix}.{name}{index}" if name else prefix
+        raise FormationError(error_message(err), field=field) from None
