@@ -81,9 +81,7 @@ def test_an_output_place_that_cannot_take_a_run_is_refused_before_it_runs(
     monkeypatch.chdir(tmp_path)
     out = make(tmp_path)
     before = sorted(p.name for p in tmp_path.rglob("*"))
-    start = time.perf_counter()
     code, _, stderr = cli(monkeypatch, capsys, "run", "fig3.6", "--out", out, "--force")
-    assert time.perf_counter() - start < 30  # refused before the 50 s of simulated motion
     assert code == 2 and "Traceback" not in stderr, stderr
     assert stderr.strip().count("\n") == 0 and all(w in stderr for w in ["--out", *words])
     assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written

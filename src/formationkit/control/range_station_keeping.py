@@ -133,11 +133,8 @@ class RangeStationKeepingLaw(Law):
         ``(V, M)`` to their targets, whose true ``p_A*(t)`` is for :meth:`tracking` only."""
         self.d_star = jnp.asarray(d_star)
         self.n_agents = int(self.d_star.shape[0])
-        self.vbar = jnp.asarray(params.vbar)
-        self.eps_d = jnp.asarray(params.eps_d)
-        self.eps_theta = jnp.asarray(params.eps_theta)
-        self.gamma = jnp.asarray(params.gamma)
-        self.alpha = jnp.asarray(params.alpha)
+        for name, value in params.arrays().items():
+            setattr(self, name, value)
         self.true_targets = true_targets
         self.norm = params.norm
 

@@ -85,6 +85,10 @@ class CaptureGains(BaseModel):
         "alpha d_AT, whose output z stands for the range rate; thesis (6.22): 20.",
     )
 
+    def arrays(self) -> dict:
+        """The shared gains as the laws hold them: name -> a JAX scalar."""
+        return {name: jnp.asarray(getattr(self, name)) for name in CaptureGains.model_fields}
+
 
 class TargetCaptureParams(CaptureGains):
     """The ``target_capture`` law (6.5)-(6.8), (6.15)-(6.16); defaults: the thesis's (6.22)."""
@@ -157,11 +161,8 @@ class TargetCaptureLaw(Law):
         """The law of the checked ``params`` for the vehicles whose target T's true position
         ``true_targets`` (``(V, 2)``, for :meth:`tracking` only) gives V."""
         self.n_agents = int(true_targets.targets.shape[0])
-        self.vbar = jnp.asarray(params.vbar)
-        self.eps_d = jnp.asarray(params.eps_d)
-        self.eps_theta = jnp.asarray(params.eps_theta)
-        self.gamma = jnp.asarray(params.gamma)
-        self.alpha = jnp.asarray(params.alpha)
+        for name, value in params.arrays().items():
+            setattr(self, name, value)
         self.true_targets = true_targets
         self.range_rate = params.range_rate
         self.sample_period = params.sample_period

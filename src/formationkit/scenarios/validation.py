@@ -38,6 +38,15 @@ def field_path(loc: tuple) -> str:
     return out
 
 
+_BOUNDS = {
+    "greater_than": (">", "gt"),
+    "less_than": ("<", "lt"),
+    "greater_than_equal": (">=", "ge"),
+    "less_than_equal": ("<=", "le"),
+}
+"""pydantic's bound errors: the sign and the key of the bound in the error's context."""
+
+
 def error_message(err: dict) -> str:
     """One pydantic error as the scenario format words it, naming the value."""
     kind = err.get("type", "")
@@ -46,14 +55,9 @@ def error_message(err: dict) -> str:
         return "unknown field"
     if kind == "missing":
         return "required field is missing"
-    if kind == "greater_than":
-        return f"must be > {err['ctx']['gt']:g}, got {got}"
-    if kind == "less_than":
-        return f"must be < {err['ctx']['lt']:g}, got {got}"
-    if kind == "greater_than_equal":
-        return f"must be >= {err['ctx']['ge']:g}, got {got}"
-    if kind == "less_than_equal":
-        return f"must be <= {err['ctx']['le']:g}, got {got}"
+    if kind in _BOUNDS:
+        sign, key = _BOUNDS[kind]
+        return f"must be {sign} {err['ctx'][key]:g}, got {got}"
     if kind == "finite_number":
         return f"must be a finite number, got {got}"
     if kind == "literal_error":
