@@ -224,11 +224,23 @@ class Scenario(_Strict):
 
     def to_toml(self) -> str:
         """The scenario as the text of a scenario file: :func:`load_scenario` reads it back
-        equal. A scenario built in Python (``Scenario.model_validate(dict)`` or by
-        ``model_copy(update=...)``) is so written without building TOML strings by hand."""
+        equal. A scenario made in Python (:meth:`with_changes`, or
+        ``Scenario.model_validate(dict)``) is so written without building TOML by hand."""
         import tomli_w
 
         return tomli_w.dumps(self.model_dump(exclude_none=True))
+
+    def with_changes(self, changes: dict, source: str = "<scenario>") -> Scenario:
+        """This scenario with ``changes`` merged in, validated as a file is.
+
+        ``changes`` is shaped like the file: ``{"law": {"gains": 3.0}, "formation": {...}}``
+        replaces those fields and keeps the rest of each table; a value that is not a table (a
+        list, a number) replaces the old value, and a table whose ``name`` changes (another
+        law or plant: its fields are not the old one's) replaces the old table whole.
+        The result is checked with the file's strict types, so a mistake is one ScenarioError
+        naming the field (``model_copy(update=...)`` would skip the checks).
+        """
+        return validate(merged(self.model_dump(exclude_none=True), changes), source)
 
     @field_validator("name")
     @classmethod
@@ -236,6 +248,22 @@ class Scenario(_Strict):
         if any(c in value for c in "/\\\n"):
             raise ValueError(f"must not contain '/', '\\' or a newline, got {value!r}")
         return value
+
+
+def merged(base: dict, changes: dict) -> dict:
+    """``base`` with ``changes`` merged in, table by table (see :meth:`Scenario.with_changes`)."""
+    out = dict(base)
+    for key, value in changes.items():
+        old = out.get(key)
+        if (
+            isinstance(value, dict)
+            and isinstance(old, dict)
+            and value.get("name", old.get("name")) == old.get("name")
+        ):
+            out[key] = merged(old, value)
+        else:
+            out[key] = value
+    return out
 
 
 def validate(data: dict, source: str = "<scenario>") -> Scenario:
