@@ -4,3 +4,8 @@
 compiled once, NumPy in and out) and :class:`AgentController` (agent i's share alone, fed only
 what agent i measures).
 """
+
+from formationkit.deploy.agent import AgentController
+from formationkit.deploy.controller import Controller
+
+__all__ = ["AgentController", "Controller"]
