@@ -33,7 +33,21 @@ from formationkit.registry import (  # noqa: E402
 
 __version__ = "0.1.0"
 
+_LAZY = {"Controller": "formationkit.deploy", "AgentController": "formationkit.deploy"}
+"""Names re-exported here whose modules import JAX: imported when first asked for."""
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'formationkit' has no attribute {name!r}")
+
+
 __all__ = [
+    "AgentController",
+    "Controller",
     "FormationError",
     "GraphError",
     "ScenarioError",
