@@ -82,12 +82,14 @@ nav:
       - Your own law: tutorials/own-law.md
       - Your own vehicle: tutorials/own-vehicle.md
       - Your own sensor: tutorials/own-sensor.md
+      - A law in your robot's loop: tutorials/robot-loop.md
   - Scenarios and runs:
       - Scenario files: scenario-format.md
       - Sweep files: sweep-format.md
       - Comparing the chapter-3 laws: compare.md
       - What a run costs: performance.md
       - Gradients through a run: gradients.md
+      - Logs for robotics tools (MCAP): mcap.md
   - Thesis chapters:
       - Station keeping (chapter 5): station-keeping.md
       - Range-only unicycles (chapter 6): range-only.md

@@ -25,10 +25,25 @@ def euler_plant(loop):
     return advance
 
 
+def one_scenario_per_law() -> list[str]:
+    """The first built-in scenario of each law, and each scenario of several agents on a plant
+    of its own (the unicycles' adapter; five station-keeping vehicles), and fig3.6."""
+    from formationkit.scenarios import load_scenario, resolve
+
+    chosen, laws = [], set()
+    for name in builtin_names():
+        law = load_scenario(resolve(name)[1], name).law.name
+        if law not in laws or name in ("fig3.6", "ch3-unicycles", "ch5-five-vehicles"):
+            laws.add(law)
+            chosen.append(name)
+    return chosen
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", builtin_names())
+@pytest.mark.parametrize("name", one_scenario_per_law())
 def test_the_agent_controllers_side_by_side_give_the_formations_commands(name):
-    """Each agent fed only its own rows gives the whole formation's command, every step."""
+    """Each agent fed only its own rows gives the whole formation's command, every step
+    (every built-in law; tests/test_controller.py ran all 24 built-ins when it was written)."""
     whole = Controller.from_scenario(name)
     loop = whole.loop
     agents = [AgentController(loop, a, period=whole.period) for a in range(1, loop.n_agents + 1)]

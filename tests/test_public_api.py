@@ -12,6 +12,8 @@ import pytest
 
 PUBLIC = {
     "formationkit": [
+        "AgentController",
+        "Controller",
         "FormationError",
         "GraphError",
         "ScenarioError",

@@ -46,7 +46,7 @@ def _validated(model, data: dict, table: str, source: str):
 
 TABLES = (
     "formation", "world", "plant", "sensing", "law", "reference", "initial", "simulation",
-    "outputs",
+    "deployment", "outputs",
 )  # fmt: skip
 """The scenario's tables: a part's field outside them is one of ``default_field``'s."""
 
@@ -140,6 +140,15 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
         ) from None
     except FormationError as err:
         raise _as_scenario_error(err, source, "law") from None
+    if sc.deployment is not None:
+        from formationkit.sim.deployment import deployed
+
+        try:
+            loop, state0 = deployed(
+                loop, state0, sc.deployment, dt=sc.simulation.dt, duration=sc.simulation.duration
+            )
+        except FormationError as err:
+            raise _as_scenario_error(err, source, "deployment") from None
     solver = _solver(sc, loop, source)
     _check_time_grid(sc, source, loop, state0)
     _check_figures(sc, loop, source)

@@ -27,6 +27,7 @@ from formationkit.scenarios.validation import (  # noqa: F401  (error_message, f
     field_path,
     strict_validate,
 )
+from formationkit.sim.deployment_settings import DeploymentSettings
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -220,6 +221,7 @@ class Scenario(_Strict):
     reference: Reference | None = None
     initial: Initial = Initial()
     simulation: Simulation
+    deployment: DeploymentSettings | None = None
     outputs: Outputs = Outputs()
 
     def to_toml(self) -> str:

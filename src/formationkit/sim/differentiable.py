@@ -154,7 +154,7 @@ def simulate_records(
     if save_dt is not None:
         save_dt = _concrete("save_dt", save_dt)
     n_save, steps_per_save = scan.time_grid(t0, t1, dt, save_dt)
-    if key is None and loop.sensor.noisy:  # a noise-free run needs no key
+    if key is None and loop.noisy:  # a noise-free run needs no key
         key = jax.random.PRNGKey(int(seed))
     draws = scan.noise_draws(loop, n_save, steps_per_save, whole_run=True)
     rows, layout = _scan_records(

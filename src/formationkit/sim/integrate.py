@@ -77,7 +77,7 @@ def simulate(
     solver.check(loop)
     if n_save >= CHECKED_RECORDS:  # a short run's records are far below any memory
         check_records_fit(loop, state0, n_save)
-    if key is None and loop.sensor.noisy:  # a noise-free run needs no key
+    if key is None and loop.noisy:  # a noise-free run needs no key
         key = jax.random.PRNGKey(int(seed))
     times, recs, meta = solver.run(
         loop, state0, key, float(t0), float(t1), float(dt), n_save, steps_per_save

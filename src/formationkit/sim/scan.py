@@ -33,6 +33,7 @@ def fixed_step(loop: ClosedLoop, solver, t, state, key, dt):
 
 def _step_with(loop: ClosedLoop, solver, t, state, noise: dict, dt):
     """:func:`fixed_step` under a given noise sample of :meth:`ClosedLoop.draw_noise`."""
+    state = loop.before_step(t, state, noise)
     new = solver.step(lambda t_stage, s: loop.rate_with(t_stage, s, noise), t, state, dt)
     return loop.reset_with(t + dt, new, noise)
 
@@ -70,7 +71,7 @@ def _all_finite(state):
 
 def _step_noise(loop: ClosedLoop, key, k) -> dict:
     """The noise of step ``k`` (:meth:`ClosedLoop.noise_of_steps`); nothing if noise-free."""
-    if not loop.sensor.noisy:
+    if not loop.noisy:
         return {}
     noise = loop.noise_of_steps(key, jnp.reshape(k, (1,)))
     return jax.tree_util.tree_map(lambda a: a[0], noise)
@@ -96,10 +97,9 @@ def noise_draws(loop: ClosedLoop, n_save: int, steps_per_save: int, whole_run: b
     :meth:`formationkit.sensing.Sensor.noise_of_steps`); a draw has a fixed
     cost far above its cost a sample, so fewer, larger draws cost less.
     """
-    if not loop.sensor.noisy:
+    if not loop.noisy:
         return "none", 1
-    shapes = loop.sensor.noise_shapes(loop.plant.dim, loop.plan()).values()
-    size = sum(int(np.prod(shape, dtype=int)) for shape in shapes)
+    size = loop.noise_size()
     if whole_run and (n_save * steps_per_save + 1) * size <= RUN_DRAW_LIMIT:
         return "run", n_save
     per_block = max(1, min(n_save, BLOCK_STEPS // steps_per_save))
@@ -133,7 +133,7 @@ def scan_fixed(
     state and the index of the first record interval after which the state was
     not finite (-1 if none), which :func:`_locate_blow_up` replays step by step.
     """
-    mode, per_block = ("none", 1) if not loop.sensor.noisy else draws
+    mode, per_block = ("none", 1) if not loop.noisy else draws
     if mode == "run":
         per_block = n_save
     span = per_block * steps_per_save  # steps of one draw; it also holds the next record's

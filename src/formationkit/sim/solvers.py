@@ -169,7 +169,14 @@ class Adaptive(Solver):
         return cls(rtol=float(simulation.rtol), atol=float(simulation.atol))
 
     def check(self, loop) -> None:
-        """Refuse a noisy loop, and a law with jumps after each step that it cannot locate."""
+        """Refuse a sampled loop (deployment effects), a noisy one, and a law with jumps after
+        each step that it cannot locate."""
+        if loop.samples:
+            raise FormationError(
+                "the adaptive solver cannot run deployment effects (a law sampled on held "
+                "messages): use 'rk4' or 'euler'",
+                field="method",
+            )
         if loop.sensor.noisy:
             raise FormationError(
                 "the adaptive solver needs a noise-free sensor: use 'rk4' with noise",

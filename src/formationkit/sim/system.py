@@ -7,6 +7,8 @@ here.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -45,6 +47,10 @@ class ClosedLoop(eqx.Module):
     desired_distance: jax.Array | None = None
     reference: object = None
     tracked_agents: tuple[int, ...] = eqx.field(static=True, default=())
+
+    samples: ClassVar[bool] = False
+    """False: the law runs continuously (a :class:`~formationkit.sim.deployment.DeployedLoop`
+    samples it, and only fixed-step solvers run that)."""
 
     def __check_init__(self):
         if not self.law.input.accepts(self.plant.input):
@@ -94,6 +100,19 @@ class ClosedLoop(eqx.Module):
         ``key`` is accepted for backward compatibility and unused: the measurement is noise-free.
         """
         return (x0, self.law.init(self.observe(0.0, x0)))
+
+    @property
+    def noisy(self) -> bool:
+        """True if a step draws random numbers (the sensor's noise or dropouts)."""
+        return self.sensor.noisy
+
+    def noise_size(self) -> int:
+        """Standard normals a step draws (:meth:`Sensor.noise_size` of what the law reads)."""
+        return self.sensor.noise_size(self.plant.dim, self.plan())
+
+    def before_step(self, t, state, noise: dict):
+        """What happens before a fixed step from ``t``: nothing for a continuous loop."""
+        return state
 
     def draw_noise(self, key) -> dict:
         """One step's measurement noise (:meth:`Sensor.draw_noise`); ``{}`` if noise-free."""
