@@ -30,6 +30,23 @@ FILL = 1.0
 outputs do not depend on them); one keeps norms and ranges away from zero."""
 
 
+def measured_rows(loop, agent: int) -> tuple[dict[str, np.ndarray], tuple[tuple[str, int], ...]]:
+    """What agent ``agent`` (1-based) measures of what ``loop``'s law reads.
+
+    Returns ``({kind: positions in the reading plan's layout}, links)``: ``links`` are
+    ``(kind, sensor row)`` of each row, in the order the positions stack them (kinds in plan
+    order); kinds of which the agent makes no row are left out.
+    """
+    positions, links = {}, []
+    for kind, rows in loop.plan():
+        mine = np.nonzero(loop.sensor.measurers(kind, rows) == agent - 1)[0]
+        if mine.size:
+            positions[kind] = mine
+            sensor_rows = mine if rows is None else np.asarray(rows)[mine]
+            links += [(kind, int(r)) for r in sensor_rows]
+    return positions, tuple(links)
+
+
 class AgentController(SampledLaw):
     """Agent ``agent``'s share of a loop's law, compiled once, NumPy in and out.
 
@@ -60,20 +77,12 @@ class AgentController(SampledLaw):
         if not 1 <= agent <= n:
             raise FormationError(f"must be one of 1..{n}, got {agent}", field="agent")
         self.agent = int(agent)
-        i = self.agent - 1
         sensor = loop.sensor
-        self._full_shapes = {}
-        self._positions = {}  # kind -> positions in the plan layout that agent i makes
-        links = []
-        for kind, rows in self.plan:
-            count = sensor.rows(kind) if rows is None else len(rows)
-            self._full_shapes[kind] = self.kind_shape(kind, count)
-            mine = np.nonzero(sensor.measurers(kind, rows) == i)[0]
-            if mine.size:
-                self._positions[kind] = mine
-                global_rows = mine if rows is None else np.asarray(rows)[mine]
-                links += [(kind, int(r)) for r in global_rows]
-        self.links = tuple(links)
+        self._full_shapes = {
+            kind: self.kind_shape(kind, sensor.rows(kind) if rows is None else len(rows))
+            for kind, rows in self.plan
+        }
+        self._positions, self.links = measured_rows(loop, self.agent)
         self.layout = {k: self.kind_shape(k, len(p)) for k, p in self._positions.items()}
         self._partial = tuple((kind, rows) for kind, rows in self.plan if rows is not None)
         # the constant state the others' rows hold: the law's start on constant measurements

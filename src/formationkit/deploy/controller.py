@@ -240,13 +240,13 @@ class Controller(SampledLaw):
             raise FormationError(f"{what}; the plant's state has {list(self._x0)}", field="state")
         return {k: as_float64(state[k], f"state.{k}", np.shape(v)) for k, v in self._x0.items()}
 
-    def _count_uint32(self):
-        return np.uint32(self._count % (1 << 32))
-
-    def measure(self, t: float, state: dict) -> dict:
-        """What the scenario's sensor measures of plant ``state`` at ``t``, in :attr:`layout`:
-        with the noise and dropouts of the simulator's step k, k the steps since :meth:`reset`."""
-        values = self._sense_program(np.float64(t), self.state_of(state), self._count_uint32())
+    def measure(self, t: float, state: dict, step: int | None = None) -> dict:
+        """What the scenario's sensor measures of plant ``state`` at ``t``, in :attr:`layout`,
+        with the noise and dropouts of the simulator's step ``step`` of this seed (default:
+        the number of steps since :meth:`reset`)."""
+        k = self._count if step is None else int(step)
+        k = np.uint32(k % (1 << 32))
+        values = self._sense_program(np.float64(t), self.state_of(state), k)
         return dict(zip(self.layout, (np.asarray(v) for v in values), strict=True))
 
     def step_state(self, t: float, state: dict, dt: float | None = None) -> np.ndarray:
@@ -256,7 +256,7 @@ class Controller(SampledLaw):
         x = self.state_of(state)
         dt = self.period if dt is None else dt
         u, self._z = self._vehicle_program(
-            np.float64(t), np.float64(dt), x, self._count_uint32(), self._z
+            np.float64(t), np.float64(dt), x, np.uint32(self._count % (1 << 32)), self._z
         )
         self._count += 1
         return np.asarray(u)
