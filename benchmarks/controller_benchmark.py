@@ -5,7 +5,7 @@ For each case, a step of the :class:`~formationkit.deploy.Controller` (or
 and a Python float time, as a robot's loop calls it; the table gives the median and the
 99th percentile, and splits the time into its parts, each timed alone in the same process:
 
-* ``program``: the compiled XLA program called with arguments already converted;
+* ``program``: the compiled XLA program called with arguments already converted, to its end;
 * ``inputs``: checking and converting the measurements (:meth:`SampledLaw.values`);
 * ``filter_jit``: the baseline, ``eqx.filter_jit(law.step)`` called the way one would without
   formationkit.deploy (what a step cost before it).
@@ -75,7 +75,13 @@ def cases(steps: int) -> list[tuple[str, float, float]]:
         values = ctl.values(y)
         t, d = np.float64(0.0), np.float64(dt)
         z = ctl._z
-        rows.append(row(f"{label}: program alone", timed(lambda k: ctl._step(t, d, values, z), steps)))
+        program = ctl._step  # the compiled program, called with converted arguments
+        rows.append(
+            row(
+                f"{label}: program alone",
+                timed(lambda k: jax.block_until_ready(program(t, d, values, z)), steps),
+            )
+        )
         rows.append(row(f"{label}: inputs alone", timed(lambda k: ctl.values(y), steps)))
         law, meas, state = ctl.law, ctl.measurements(values), ctl.state
         bare = eqx.filter_jit(lambda tt, yy, zz: law.step(tt, yy, zz, dt))
@@ -83,7 +89,9 @@ def cases(steps: int) -> list[tuple[str, float, float]]:
         rows.append(
             row(
                 f"{label}: baseline eqx.filter_jit(law.step)",
-                timed(lambda k: jax.block_until_ready(bare(np.float64(k * dt), meas, state)), steps),
+                timed(
+                    lambda k: jax.block_until_ready(bare(np.float64(k * dt), meas, state)), steps
+                ),
             )
         )
         return ctl, y

@@ -61,13 +61,14 @@ def test_the_agent_controllers_side_by_side_give_the_formations_commands(name):
         assert np.all(np.isfinite(u))
         np.testing.assert_allclose(mine, u, rtol=1e-12, atol=1e-12, err_msg=f"step {k}")
         x = advance(t, x, u, whole.period)
-    # and each agent's state is its rows of the formation's
+    # and each agent's state is its rows of the formation's (the others' leaves whole)
+    whole_leaves = jax.tree_util.tree_leaves(whole.state)
     for agent in agents:
-        own = [a for a, o in zip(agent._z, agent._own, strict=True) if o]
-        flags = zip(whole._z, agent._own, strict=True)
-        rows = [np.asarray(a)[agent.agent - 1] for a, o in flags if o]
-        for a, b in zip(own, rows, strict=True):
-            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        mine = jax.tree_util.tree_leaves(agent.state)
+        for a, b, own in zip(mine, whole_leaves, agent._own, strict=True):
+            expected = b[agent.agent - 1] if own else b
+            if own or loop.n_agents == 1:
+                np.testing.assert_allclose(a, expected, rtol=1e-12, atol=1e-12)
 
 
 def test_an_agent_is_fed_the_rows_it_measures_and_no_other():

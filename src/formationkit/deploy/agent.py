@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from formationkit.deploy.controller import SampledLaw, built_scenario
+from formationkit.deploy.controller import Packing, SampledLaw, built_scenario
 from formationkit.errors import FormationError
 from formationkit.measurements import Measurements
 
@@ -98,9 +98,10 @@ class AgentController(SampledLaw):
             )
         self._z_fill = leaves
         self._own = [jnp.ndim(a) >= 1 and jnp.shape(a)[0] == n for a in leaves]
+        self._packing = Packing(self._mine(leaves))
         t = jax.ShapeDtypeStruct((), jnp.float64)
         y = tuple(jax.ShapeDtypeStruct(s, jnp.float64) for s in self.layout.values())
-        z = [jax.ShapeDtypeStruct(jnp.shape(a), jnp.result_type(a)) for a in self._mine(leaves)]
+        z = self._packing.spec()
         self._step = self.traced(self._agent_step).lower(t, t, y, z).compile()
         self._init = self.traced(self._agent_init).lower(y).compile()
         self._z = None  # until reset() gives agent i's first measurement
@@ -141,14 +142,16 @@ class AgentController(SampledLaw):
             full[kind] = full[kind].at[positions].set(value)
         return Measurements(full, self._partial)
 
-    def _agent_step(self, t, dt, values, z_mine):
+    def _agent_step(self, t, dt, values, z_packed):
+        z_mine = self._packing.unpack(z_packed)
         z = jax.tree_util.tree_unflatten(self._z_tree, self._whole(z_mine))
         u, z_next = self.law.step(t, self._measurements(values), z, dt)
-        return u[self.agent - 1], self._mine(jax.tree_util.tree_leaves(z_next))
+        mine = self._mine(jax.tree_util.tree_leaves(z_next))
+        return u[self.agent - 1], self._packing.pack(mine)
 
     def _agent_init(self, values):
         z = self.law.init(self._measurements(values))
-        return self._mine(jax.tree_util.tree_leaves(z))
+        return self._packing.pack(self._mine(jax.tree_util.tree_leaves(z)))
 
     def step(self, t: float, measurements: dict, dt: float | None = None) -> np.ndarray:
         """Agent i's command ``(m,)`` to hold from ``t`` (after :meth:`reset`); see

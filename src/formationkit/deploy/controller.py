@@ -53,6 +53,35 @@ def built_scenario(name_or_file: str, overrides: list[str] | None):
     return scenario, build(scenario, source)
 
 
+class Packing:
+    """The leaves of a law's state as one float64 vector, and back.
+
+    A compiled call costs about a microsecond an argument: a state of nine leaves passed one by
+    one made fig5.4's step 2.5 times slower than the same state packed into one vector.
+    """
+
+    def __init__(self, leaves):
+        self.specs = [(tuple(np.shape(a)), np.dtype(jnp.result_type(a))) for a in leaves]
+        self.sizes = [int(np.prod(shape, dtype=int)) for shape, _ in self.specs]
+
+    def pack(self, leaves):
+        """One float64 vector of ``leaves`` (traceable)."""
+        if not leaves:
+            return jnp.zeros(0)
+        return jnp.concatenate([jnp.ravel(a).astype(jnp.float64) for a in leaves])
+
+    def unpack(self, vector, xp=jnp) -> list:
+        """The leaves of ``vector``, in their shapes and dtypes (``xp``: jnp or np)."""
+        out, offset = [], 0
+        for (shape, dtype), size in zip(self.specs, self.sizes, strict=True):
+            out.append(xp.reshape(vector[offset : offset + size], shape).astype(dtype))
+            offset += size
+        return out
+
+    def spec(self) -> jax.ShapeDtypeStruct:
+        return jax.ShapeDtypeStruct((sum(self.sizes),), jnp.float64)
+
+
 class SampledLaw(abc.ABC):
     """What both controllers share: a layout of measurements, a law state, a compiled step.
 
@@ -112,7 +141,8 @@ class SampledLaw(abc.ABC):
     @property
     def state(self):
         """The law's internal state now (a pytree of NumPy arrays)."""
-        return jax.tree_util.tree_unflatten(self._z_tree, [np.asarray(a) for a in self._z])
+        leaves = self._packing.unpack(np.asarray(self._z), xp=np)
+        return jax.tree_util.tree_unflatten(self._z_tree, leaves)
 
     def step(self, t: float, measurements: dict, dt: float | None = None) -> np.ndarray:
         """The command to hold from time ``t``; the law's state advances by ``dt``.
@@ -167,10 +197,11 @@ class Controller(SampledLaw):
         self._x0 = state0[0]
         self._key = jax.random.PRNGKey(seed)
         z_leaves, self._z_tree = jax.tree_util.tree_flatten(state0[1])
+        self._packing = Packing(z_leaves)
         t = jax.ShapeDtypeStruct((), jnp.float64)
         k = jax.ShapeDtypeStruct((), jnp.uint32)
         y = tuple(jax.ShapeDtypeStruct(s, jnp.float64) for s in self.layout.values())
-        z = [jax.ShapeDtypeStruct(jnp.shape(a), jnp.result_type(a)) for a in z_leaves]
+        z = self._packing.spec()
         x = {n: jax.ShapeDtypeStruct(jnp.shape(a), jnp.float64) for n, a in self._x0.items()}
         self._step = self.traced(self._law_step).lower(t, t, y, z).compile()
         self._sense_program = self.traced(self._sense).lower(t, x, k).compile()
@@ -200,10 +231,10 @@ class Controller(SampledLaw):
         partial = tuple((kind, rows) for kind, rows in self.plan if rows is not None)
         return Measurements(dict(zip(self.layout, values, strict=True)), partial)
 
-    def _law_step(self, t, dt, values, z_leaves):
-        z = jax.tree_util.tree_unflatten(self._z_tree, z_leaves)
+    def _law_step(self, t, dt, values, z_packed):
+        z = jax.tree_util.tree_unflatten(self._z_tree, self._packing.unpack(z_packed))
         u, z_next = self.law.step(t, self.measurements(values), z, dt)
-        return u, jax.tree_util.tree_leaves(z_next)
+        return u, self._packing.pack(jax.tree_util.tree_leaves(z_next))
 
     def _sense(self, t, x, k) -> tuple:
         noise = {}
@@ -213,8 +244,8 @@ class Controller(SampledLaw):
         y = self.loop.observe(t, x, noise)
         return tuple(y.values[kind] for kind in self.layout)
 
-    def _vehicle_step(self, t, dt, x, k, z_leaves):
-        u, z_next = self._law_step(t, dt, self._sense(t, x, k), z_leaves)
+    def _vehicle_step(self, t, dt, x, k, z_packed):
+        u, z_next = self._law_step(t, dt, self._sense(t, x, k), z_packed)
         if isinstance(self.loop.plant, AdaptedPlant):
             u = self.loop.plant.wrapped_command(x, u)
         return u, z_next
@@ -227,7 +258,7 @@ class Controller(SampledLaw):
             y0 = self.loop.observe(t0, self._x0)
         else:
             y0 = self.measurements(self.values(measurements))
-        self._z = jax.tree_util.tree_leaves(self.law.init(y0))
+        self._z = self._packing.pack(jax.tree_util.tree_leaves(self.law.init(y0)))
 
     def state_of(self, state: dict) -> dict:
         """A plant state dict of the initial state's entries and shapes, as float64."""
