@@ -1,12 +1,13 @@
-"""The formationkit CLI: list, run, graph, compare, sweep, reproduce, report, show, animate, export.
+"""The formationkit CLI: list, run, graph, compare, sweep, reproduce, report, show, animate, ...
 
 A user's mistake (a malformed scenario, an unknown ``--set`` key, a graph a law
 cannot use, an output place that cannot be written) prints one line on stderr and exits
 with status 2; a run that blows up exits with status 1. Neither prints a traceback or
 leaves a file. The commands live in :mod:`formationkit.cli.inspect` (list, graph, show),
 :mod:`formationkit.cli.runs` (run, sweep, reproduce, report, animate),
-:mod:`formationkit.cli.compare` and :mod:`formationkit.cli.export` (export); each imports what
-it computes with only when it runs, so ``--help`` answers at once.
+:mod:`formationkit.cli.compare`, :mod:`formationkit.cli.export` (export) and
+:mod:`formationkit.cli.deploy` (deploy); each imports what it computes with only when it runs,
+so ``--help`` answers at once.
 """
 
 from __future__ import annotations
@@ -15,7 +16,13 @@ import sys
 
 import typer
 
-from formationkit.cli import compare, export, inspect, runs  # noqa: F401  (each registers its commands)
+from formationkit.cli import (  # noqa: F401  (each registers its commands)
+    compare,
+    deploy,
+    export,
+    inspect,
+    runs,
+)
 from formationkit.cli.app import app
 from formationkit.errors import FormationError, SimulationError
 

@@ -1,0 +1,148 @@
+"""``formationkit deploy``: scenarios as a world process and one process per agent over zenoh."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import psutil
+import pytest
+import xarray as xr
+
+from formationkit.deploy.scenario_sides import ScenarioWorld, deployable, scenario_agent
+from formationkit.deploy.session import deploy_scenario, faults_from
+from formationkit.runner import run_scenario
+
+pytestmark = pytest.mark.slow  # each deployment starts a JAX process per agent
+
+
+def agent_processes() -> list[psutil.Process]:
+    """Live agent processes anywhere on the machine."""
+    found = []
+    for proc in psutil.process_iter(["cmdline", "status"]):
+        if "formationkit.deploy.agent_process" in " ".join(proc.info["cmdline"] or ()):
+            if proc.info["status"] != psutil.STATUS_ZOMBIE:
+                found.append(proc)
+    return found
+
+
+def assert_none_left(within: float = 5.0) -> None:
+    deadline = time.monotonic() + within
+    while agent_processes() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not agent_processes()
+
+
+def sampled(name: str, period: float, duration: float):
+    """The engine's [deployment] period run of the same scenario, recorded every period."""
+    sets = [f"deployment.period={period}", f"simulation.duration={duration}"]
+    return run_scenario(name, overrides=[*sets, f"simulation.save_dt={period}"]).dataset
+
+
+@pytest.mark.parametrize("name, period, duration", [("fig3.6", 0.05, 2.0), ("fig5.4", 0.004, 0.4)])
+def test_lockstep_deployment_equals_the_engines_sampled_data_run(tmp_path, name, period, duration):
+    done = deploy_scenario(
+        name, tmp_path / "out", overrides=[f"simulation.duration={duration}"], period=period
+    )
+    reference = sampled(name, period, duration)
+    for variable in ("position", "control"):
+        np.testing.assert_allclose(
+            done.dataset[variable].values, reference[variable].values, rtol=0, atol=1e-9
+        )
+    saved = xr.open_dataset(tmp_path / "out" / "result.nc")
+    assert saved.attrs["deployment_mode"] == "lockstep" and int(saved.attrs["lost_messages"]) == 0
+    assert done.run.received.all() and not done.run.failures
+    assert_none_left()
+
+
+def test_an_agent_killed_mid_run_is_failed_and_the_others_go_on(tmp_path):
+    """SIGKILL of agent 3's process at step 10 of fig3.6: it is failed, its command zeroed,
+    the other four go on; the result says when."""
+    name, period = "fig3.6", 0.05
+    scenario, loop, state0, period = deployable(name, ["simulation.duration=1.5"], period)
+
+    class KillingWorld(ScenarioWorld):
+        def record(self, t, commands, lost):
+            super().record(t, commands, lost)
+            if len(self.times) == 10:
+                [victim] = [p for p in agent_processes() if '"agent": 3' in " ".join(p.cmdline())]
+                os.kill(victim.pid, signal.SIGKILL)
+
+    from formationkit.deploy.runtime import run_deployment
+
+    world = KillingWorld(loop, state0, period=period, dt=scenario.simulation.dt)
+    spec = {
+        "factory": "formationkit.deploy.scenario_sides:scenario_agent",
+        "args": {"scenario": name, "overrides": ["simulation.duration=1.5"], "period": period},
+    }
+    run = run_deployment(world, spec, 30)
+    [failure] = run.failures
+    assert failure.agent == 3 and failure.reason == "killed by SIGKILL" and failure.step >= 10
+    k = failure.step
+    np.testing.assert_array_equal(run.commands[k:, 2], 0.0)
+    assert run.received[:, [0, 1, 3, 4]].all()
+    assert_none_left()
+
+
+def test_the_agent_factory_is_the_agents_share_of_the_scenario():
+    side = scenario_agent(agent=2, scenario="fig3.6", period=0.05)
+    assert side.controller.agent == 2 and side.controller.period == 0.05
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "formationkit.cli", *args], capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+
+
+def test_the_cli_deploys_and_writes_the_result_and_its_log(tmp_path):
+    out, log = tmp_path / "run", tmp_path / "run.mcap"
+    done = cli(
+        "deploy", "fig3.6", "--out", str(out), "--set", "simulation.duration=1", "--period",
+        "0.05", "--loss", "0.2", "--mcap", str(log),
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "lockstep: 20 steps of 0.05 s, 5 agent processes" in done.stdout
+    assert (out / "result.nc").is_file() and log.is_file()
+    # the messages lost are the seeded model's (seed 0) on the run's links
+    saved = xr.open_dataset(out / "result.nc")
+    links = int(saved.attrs["links"])
+    faults = faults_from(period=0.05, loss=0.2)
+    scenario, loop, _, _ = deployable("fig3.6", ["simulation.duration=1"], 0.05)
+    from formationkit.deploy.agent import measured_rows
+
+    table = [(a, k, r) for a in range(1, 6) for k, r in measured_rows(loop, a)[1]]
+    lost, _ = faults.sample(table, 20)
+    assert len(table) == links and int(saved.attrs["lost_messages"]) == int(lost.sum()) > 0
+    assert_none_left()
+
+
+def test_cli_mistakes_are_one_line_and_leave_nothing(tmp_path):
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    port = listener.getsockname()[1]
+    cases = [
+        (["--port", str(port)], f"port: port {port} is already in use"),
+        (["--mode", "fast"], "--mode: must be one of lockstep, realtime"),
+        (["--loss", "2"], "--loss: must be a probability"),
+        (["--delay", "0.003"], "--delay: must be a whole number of periods"),
+        (["--set", "simulation.method=adaptive"], "simulation.method: a deployment steps"),
+        (["--set", "deployment.loss=0.1"], "deployment.loss: a deployment runs the law as it is"),
+        (["--burst", "x"], "--burst: must be ENTER,LEAVE"),
+    ]
+    for extra, message in cases:
+        out = tmp_path / "out"
+        short = ["--set", "simulation.duration=0.1"]
+        done = cli("deploy", "fig3.6", "--out", str(out), *short, *extra)
+        assert done.returncode == 2, (extra, done.stderr)
+        assert message in done.stderr and done.stderr.count("\n") == 1, done.stderr
+        assert not out.exists()
+    listener.close()
+    assert_none_left()
