@@ -22,6 +22,7 @@ load on top).
 
     .venv/bin/python benchmarks/deploy_benchmark.py                # N = 6 and 50, 4 s each
     .venv/bin/python benchmarks/deploy_benchmark.py --seconds 2 --agents 6
+    .venv/bin/python benchmarks/deploy_benchmark.py --law regulation   # compiled JAX agents
 """
 
 from __future__ import annotations
@@ -102,12 +103,62 @@ def plain_step_time(n: int, steps: int) -> float:
     return (time.perf_counter() - start) / steps
 
 
-def measure(n: int, seconds: float) -> dict:
-    """One real-time deployment of ``n`` agents for ``seconds``."""
+def regulation_scenario(n: int, folder: Path) -> Path:
+    """fig3.6's regulation law (3.24) on a random acyclic MPF of ``n`` agents, as a file."""
+    from formationkit.graphs.henneberg import henneberg_mpf
+    from formationkit.scenarios import load_scenario, resolve
+
+    mpf = henneberg_mpf(n, seed=1)
+    base = load_scenario(*reversed(resolve("fig3.6")))
+    mine = base.with_changes(
+        {
+            "name": f"mpf{n}",
+            "formation": {"edges": [list(e) for e in mpf.edges], "shape": mpf.positions.tolist()},
+            "law": {"gains": 4.0},
+            "simulation": {"dt": PERIOD / 4},
+        }
+    )
+    path = folder / f"mpf{n}.toml"
+    path.write_text(mine.to_toml())
+    return path
+
+
+class SampledScenario:
+    """A scenario's world that reads its agents' private memory at the step ``at``."""
+
+    def __new__(cls, loop, state0, at: int, dt: float):
+        from formationkit.deploy.scenario_sides import ScenarioWorld
+
+        class World(ScenarioWorld):
+            uss: list[float] = []
+
+            def record(self, t, commands, lost):
+                super().record(t, commands, lost)
+                if len(self.times) == at:
+                    children = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children")
+                    self.uss = [private_mib(int(pid)) for pid in children.read_text().split()]
+
+        return World(loop, state0, period=PERIOD, dt=dt)
+
+
+def measure(n: int, seconds: float, law: str = "toy") -> dict:
+    """One real-time deployment of ``n`` agents for ``seconds`` (the toy, or ``regulation``:
+    compiled AgentControllers of the regulation law on an MPF of ``n`` agents)."""
     steps = int(round(seconds / PERIOD))
-    spec = {"factory": "deploy_toys:make_agent", "args": {"n_agents": n}}
-    world = Sampled(n_agents=n, period=PERIOD)
-    world.at = steps - 5
+    if law == "toy":
+        spec = {"factory": "deploy_toys:make_agent", "args": {"n_agents": n}}
+        world = Sampled(n_agents=n, period=PERIOD)
+        world.at = steps - 5
+    else:
+        import tempfile
+
+        from formationkit.deploy.scenario_sides import deployable
+
+        path = regulation_scenario(n, Path(tempfile.mkdtemp()))
+        scenario, loop, state0, _ = deployable(str(path), None, PERIOD)
+        world = SampledScenario(loop, state0, steps - 5, scenario.simulation.dt)
+        args = {"scenario": str(path), "period": PERIOD}
+        spec = {"factory": "formationkit.deploy.scenario_sides:scenario_agent", "args": args}
     start = time.perf_counter()
     result = run_deployment(world, spec, steps, mode="realtime", pythonpath=[TESTS])
     total = time.perf_counter() - start
@@ -129,17 +180,18 @@ def measure(n: int, seconds: float) -> dict:
         "rss_max": float(rss.max()),
         "world_rss": (result.world_rss or 0) / 2**20,
         "uss_median": float(np.median(world.uss)),
-        "plain": plain_step_time(n, steps),
+        "plain": plain_step_time(n, steps) if law == "toy" else float("nan"),
         "total": total,
         "wall": result.wall_time,
     }
 
 
-def table(rows: list[dict], floors: dict[str, float], seconds: float) -> str:
+def table(rows: list[dict], floors: dict[str, float], seconds: float, law: str = "toy") -> str:
     """The Markdown table of the results."""
     ms = 1e3
     lines = [
-        f"## formationkit deploy runtime: real time at {1 / PERIOD:.0f} Hz, {seconds:g} s per N",
+        f"## formationkit deploy runtime: real time at {1 / PERIOD:.0f} Hz, {seconds:g} s per N"
+        f" ({law})",
         "",
         f"Machine: {machine()}.",
         "",
@@ -177,10 +229,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, nargs="+", default=[6, 50])
     parser.add_argument("--seconds", type=float, default=4.0)
+    parser.add_argument(
+        "--law",
+        choices=["toy", "regulation"],
+        default="toy",
+        help="toy: NumPy agents; regulation: compiled AgentControllers of (3.24) on an MPF",
+    )
     args = parser.parse_args()
-    rows = [measure(n, args.seconds) for n in args.agents]
+    rows = [measure(n, args.seconds, args.law) for n in args.agents]
     floors = {name: floor_rss(code) for name, code in FLOORS.items()}
-    print(table(rows, floors, args.seconds))
+    print(table(rows, floors, args.seconds, args.law))
 
 
 if __name__ == "__main__":
