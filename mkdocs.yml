@@ -89,6 +89,7 @@ nav:
       - Comparing the chapter-3 laws: compare.md
       - What a run costs: performance.md
       - Gradients through a run: gradients.md
+      - One process per agent (deploy): deploy.md
       - Logs for robotics tools (MCAP): mcap.md
   - Thesis chapters:
       - Station keeping (chapter 5): station-keeping.md

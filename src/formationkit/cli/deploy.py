@@ -49,6 +49,14 @@ def deploy(
     port: int | None = typer.Option(
         None, "--port", help="Port the world listens on at 127.0.0.1 (default: a free one)."
     ),
+    endpoint: str | None = typer.Option(
+        None,
+        "--endpoint",
+        help="The world's zenoh endpoint, tcp/HOST:PORT (default: tcp/127.0.0.1:--port).",
+    ),
+    allow_remote: bool = typer.Option(
+        False, "--allow-remote", help="Let --endpoint be off the loopback interface, on purpose."
+    ),
     mcap: str | None = typer.Option(None, "--mcap", help="Also write the run as FILE.mcap."),
     set_: list[str] = typer.Option([], "--set", help="Override a field: key=value (TOML value)."),
     force: bool = typer.Option(False, "--force", help="Replace OUT (and the --mcap file)."),
@@ -79,6 +87,8 @@ def deploy(
         duration=duration,
         faults=faults,
         port=port,
+        endpoint=endpoint,
+        allow_remote=allow_remote,
         mcap=mcap,
         force=force,
         plugins=tuple(str(p) for p in plugin),
