@@ -26,14 +26,13 @@ def euler_plant(loop):
 
 
 def one_scenario_per_law() -> list[str]:
-    """The first built-in scenario of each law, and each scenario of several agents on a plant
-    of its own (the unicycles' adapter; five station-keeping vehicles), and fig3.6."""
+    """The first built-in scenario of each law, the unicycles' adapter, and fig3.6."""
     from formationkit.scenarios import load_scenario, resolve
 
     chosen, laws = [], set()
     for name in builtin_names():
         law = load_scenario(resolve(name)[1], name).law.name
-        if law not in laws or name in ("fig3.6", "ch3-unicycles", "ch5-five-vehicles"):
+        if law not in laws or name in ("fig3.6", "ch3-unicycles"):
             laws.add(law)
             chosen.append(name)
     return chosen

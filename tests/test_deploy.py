@@ -123,26 +123,41 @@ def test_the_cli_deploys_and_writes_the_result_and_its_log(tmp_path):
     assert_none_left()
 
 
-def test_cli_mistakes_are_one_line_and_leave_nothing(tmp_path):
+def test_a_port_in_use_is_one_line_and_leaves_nothing(tmp_path):
     listener = socket.socket()
     listener.bind(("127.0.0.1", 0))
     listener.listen()
     port = listener.getsockname()[1]
-    cases = [
-        (["--port", str(port)], f"port: port {port} is already in use"),
-        (["--mode", "fast"], "--mode: must be one of lockstep, realtime"),
-        (["--loss", "2"], "--loss: must be a probability"),
-        (["--delay", "0.003"], "--delay: must be a whole number of periods"),
-        (["--set", "simulation.method=adaptive"], "simulation.method: a deployment steps"),
-        (["--set", "deployment.loss=0.1"], "deployment.loss: a deployment runs the law as it is"),
-        (["--burst", "x"], "--burst: must be ENTER,LEAVE"),
-    ]
-    for extra, message in cases:
-        out = tmp_path / "out"
-        short = ["--set", "simulation.duration=0.1"]
-        done = cli("deploy", "fig3.6", "--out", str(out), *short, *extra)
-        assert done.returncode == 2, (extra, done.stderr)
-        assert message in done.stderr and done.stderr.count("\n") == 1, done.stderr
-        assert not out.exists()
+    out = tmp_path / "out"
+    short = ["--set", "simulation.duration=0.1"]
+    done = cli("deploy", "fig3.6", "--out", str(out), *short, "--port", str(port))
     listener.close()
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert f"port: port {port} is already in use" in done.stderr and not out.exists()
     assert_none_left()
+
+
+MISTAKES = [
+    (["--mode", "fast"], "--mode: must be one of lockstep, realtime"),
+    (["--loss", "2"], "--loss: must be a probability"),
+    (["--delay", "0.003"], "--delay: must be a whole number of periods"),
+    (["--set", "simulation.method=adaptive"], "simulation.method: a deployment steps"),
+    (["--set", "deployment.loss=0.1"], "deployment.loss: a deployment runs the law as it is"),
+    (["--burst", "x"], "--burst: must be ENTER,LEAVE"),
+    (["--endpoint", "tcp/192.0.2.1:7447"], "is not on loopback"),
+]
+
+
+@pytest.mark.parametrize("extra, message", MISTAKES, ids=[m for _, m in MISTAKES])
+def test_cli_mistakes_are_one_line_and_start_nothing(tmp_path, capsys, monkeypatch, extra, message):
+    """Refused before any process starts (in this process: no agent could have been made)."""
+    from formationkit.cli import main
+
+    out = tmp_path / "out"
+    argv = ["formationkit", "deploy", "fig3.6", "--out", str(out), *extra]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as exit_:
+        main()
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and message in err and err.count("\n") == 1, err
+    assert not out.exists() and not agent_processes()
