@@ -86,6 +86,7 @@ nav:
   - Scenarios and runs:
       - Scenario files: scenario-format.md
       - Sweep files: sweep-format.md
+      - Deployment effects and experiments: deployment.md
       - Comparing the chapter-3 laws: compare.md
       - What a run costs: performance.md
       - Gradients through a run: gradients.md

@@ -24,6 +24,7 @@ import hashlib
 import importlib.util
 import inspect
 import sys
+import threading
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -50,17 +51,20 @@ class Registry:
         self._base_path = base
         self._classes: dict[str, type] = {}
         self._pending: dict[str, object] | None = None  # entry points not yet imported
+        self._lock = threading.RLock()  # threads may look parts up for the first time at once
 
     def _base(self) -> type:
         module, _, name = self._base_path.partition(":")
         return getattr(importlib.import_module(module), name)
 
     def _entry_points(self) -> dict[str, object]:
-        if self._pending is None:
-            self._pending = {}
-            for ep in entry_points(group=self.group):
-                self._pending.setdefault(ep.name, ep)
-        return self._pending
+        with self._lock:
+            if self._pending is None:
+                pending = {}
+                for ep in entry_points(group=self.group):
+                    pending.setdefault(ep.name, ep)
+                self._pending = pending
+            return self._pending
 
     def register(self, cls: type) -> type:
         """Register ``cls`` under its ``name`` class variable; returns ``cls`` (a decorator).
@@ -68,6 +72,10 @@ class Registry:
         Raises FormationError if ``cls`` is not a concrete subclass of the role's base,
         has no ``name``, or its name is taken by another class.
         """
+        with self._lock:
+            return self._register(cls)
+
+    def _register(self, cls: type) -> type:
         base = self._base()
         if not (isinstance(cls, type) and issubclass(cls, base)):
             raise FormationError(
@@ -110,6 +118,10 @@ class Registry:
 
         Raises FormationError naming the known names when there is none.
         """
+        with self._lock:
+            return self._get(name)
+
+    def _get(self, name: str) -> type:
         if name not in self._classes:
             ep = self._entry_points().get(name)
             if ep is not None:

@@ -16,6 +16,7 @@ from pathlib import Path
 from formationkit.analysis import check_claims
 from formationkit.analysis.experiments_ch5 import drift, false_minima
 from formationkit.analysis.experiments_ch6 import capture_times
+from formationkit.analysis.experiments_deploy import failure, faults, loss, margins
 from formationkit.atomic import write_text
 from formationkit.report import Section, thesis_order, write_manifest, write_report, write_section
 from formationkit.report.sections import ANIMATION_STEM, scenario_section, section_key
@@ -73,6 +74,59 @@ EXPERIMENTS = (
         equations=["(6.12)", "(6.15)-(6.16)"],
         choices=["The thesis gives no initial heading: 72 headings 5 degrees apart are swept."],
         order=(6, (6, 3)),
+    ),
+    Experiment(
+        "ch3-margins",
+        margins,
+        "Beyond the thesis: the delay margin and the largest sampling period of the regulation "
+        "law (3.24) on fig3.6, measured on [deployment] runs beside the exact margins of (3.27), "
+        "and those of the virtual-leader (3.2), CFSFC (3.5) and hierarchical (3.6)-(3.7) laws",
+        equations=["(3.24)", "(3.27)", "(3.2)", "(3.5)", "(3.6)-(3.7)"],
+        choices=[
+            "Each margin starts from the one-step bracket a full bisection found and checks both "
+            "ends (2 runs); an end that fails widens the bracket and the search bisects.",
+            "Stable: the gap of two runs from two starts decays (linear loops), the distance "
+            "error decays from 0.01 m off the shape (CFSFC), the formation comes to rest "
+            "(hierarchical, whose dead zone stops it in finite time).",
+            "Steps of 1 ms (fig3.6), 15 ms (virtual leader), 2 and 5 ms (CFSFC), 2 ms "
+            "(hierarchical): 0.6-2 % of each margin; a delay runs with the law sampled every step.",
+        ],
+        order=(3, (99,)),
+    ),
+    Experiment(
+        "ch3-loss",
+        loss,
+        "Beyond the thesis: the rms distance error of the regulation, virtual-leader, CFSFC and "
+        "hierarchical laws against independent message loss and against the mean burst length "
+        "of Gilbert-Elliott loss at a stationary loss of 0.3",
+        equations=["(3.24)", "(3.2)", "(3.5)", "(3.6)-(3.7)"],
+        choices=[
+            "Every law sampled every 10 ms (dt 10 ms); a lost message is held. The sweeps "
+            "scenarios/sweeps/ch3-loss-*.toml (4 seeds) and ch3-burst-*.toml (3 seeds).",
+        ],
+        order=(3, (99,)),
+    ),
+    Experiment(
+        "ch3-failure",
+        failure,
+        "Beyond the thesis: agent 3 of fig3.6 failing at t = 10 s (stop, freeze, vanish): what "
+        "its followers 4 and 5 and the rest of the formation do under (3.24)",
+        equations=["(3.24)", "(3.17)"],
+        choices=["(3.24) sampled every 10 ms, 30 s; Remark 3.5.1's switch to A_{i-2} is not run."],
+        order=(3, (99,)),
+    ),
+    Experiment(
+        "ch5-ch6-faults",
+        faults,
+        "Beyond the thesis: station keeping (fig5.4) and range-only target capture (fig6.4) "
+        "against range dropouts and outliers",
+        equations=["(5.33)-(5.35)", "(6.15)-(6.16)"],
+        choices=[
+            "fig5.4 for 30 s at a 2-ms period (rms error over 15-30 s, 2 seeds); fig6.4 for 60 s "
+            "at 10 ms (capture time, 3 seeds). The sweeps scenarios/sweeps/ch5-faults-*.toml and "
+            "ch6-faults-*.toml.",
+        ],
+        order=(5, (99,)),
     ),
 )
 """Experiments beyond the built-in scenarios, run after them."""
