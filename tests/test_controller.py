@@ -26,10 +26,11 @@ def euler_plant(loop):
 
 
 def one_scenario_per_law() -> list[str]:
-    """The first built-in scenario of each law, the unicycles' adapter, and fig3.6."""
+    """The first built-in scenario of each law, the unicycles' adapter, and fig3.6; fig5.4 for
+    station keeping (the first, ch5-3d, compiles twice as long)."""
     from formationkit.scenarios import load_scenario, resolve
 
-    chosen, laws = [], set()
+    chosen, laws = ["fig5.4"], {"station_keeping"}
     for name in builtin_names():
         law = load_scenario(resolve(name)[1], name).law.name
         if law not in laws or name in ("fig3.6", "ch3-unicycles"):

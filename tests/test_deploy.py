@@ -15,7 +15,7 @@ import pytest
 import xarray as xr
 
 from formationkit.deploy.scenario_sides import ScenarioWorld, deployable, scenario_agent
-from formationkit.deploy.session import deploy_scenario, faults_from
+from formationkit.deploy.session import deploy_scenario
 from formationkit.runner import run_scenario
 
 pytestmark = pytest.mark.slow  # each deployment starts a JAX process per agent
@@ -44,8 +44,9 @@ def sampled(name: str, period: float, duration: float):
     return run_scenario(name, overrides=[*sets, f"simulation.save_dt={period}"]).dataset
 
 
-@pytest.mark.parametrize("name, period, duration", [("fig3.6", 0.05, 2.0), ("fig5.4", 0.004, 0.4)])
-def test_lockstep_deployment_equals_the_engines_sampled_data_run(tmp_path, name, period, duration):
+def test_lockstep_deployment_equals_the_engines_sampled_data_run(tmp_path):
+    """fig5.4 (one vehicle) here; fig3.6 through the command line below."""
+    name, period, duration = "fig5.4", 0.004, 0.4
     done = deploy_scenario(
         name, tmp_path / "out", overrides=[f"simulation.duration={duration}"], period=period
     )
@@ -101,25 +102,21 @@ def cli(*args: str) -> subprocess.CompletedProcess:
     )  # fmt: skip
 
 
-def test_the_cli_deploys_and_writes_the_result_and_its_log(tmp_path):
+def test_the_cli_deploys_fig36_as_the_engine_runs_it_and_writes_its_log(tmp_path):
+    """``formationkit deploy`` lockstep at 0.05 s equals the engine's [deployment] period run
+    to 1e-9 (the seeded losses are tests/test_deploy_runtime.py's)."""
     out, log = tmp_path / "run", tmp_path / "run.mcap"
-    done = cli(
-        "deploy", "fig3.6", "--out", str(out), "--set", "simulation.duration=1", "--period",
-        "0.05", "--loss", "0.2", "--mcap", str(log),
-    )  # fmt: skip
+    sets = ["--set", "simulation.duration=1", "--period", "0.05"]
+    done = cli("deploy", "fig3.6", "--out", str(out), *sets, "--mcap", str(log))
     assert done.returncode == 0, done.stderr
     assert "lockstep: 20 steps of 0.05 s, 5 agent processes" in done.stdout
-    assert (out / "result.nc").is_file() and log.is_file()
-    # the messages lost are the seeded model's (seed 0) on the run's links
+    assert log.is_file() and "0 messages lost" in done.stdout
     saved = xr.open_dataset(out / "result.nc")
-    links = int(saved.attrs["links"])
-    faults = faults_from(period=0.05, loss=0.2)
-    scenario, loop, _, _ = deployable("fig3.6", ["simulation.duration=1"], 0.05)
-    from formationkit.deploy.agent import measured_rows
-
-    table = [(a, k, r) for a in range(1, 6) for k, r in measured_rows(loop, a)[1]]
-    lost, _ = faults.sample(table, 20)
-    assert len(table) == links and int(saved.attrs["lost_messages"]) == int(lost.sum()) > 0
+    reference = sampled("fig3.6", 0.05, 1.0)
+    for variable in ("position", "control"):
+        np.testing.assert_allclose(
+            saved[variable].values, reference[variable].values, rtol=0, atol=1e-9
+        )
     assert_none_left()
 
 

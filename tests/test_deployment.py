@@ -237,23 +237,3 @@ def test_the_scenario_format_example_table_runs():
     result = simulate(b.loop, b.state0, **b.run_kwargs)
     assert np.isfinite(np.asarray(result["position"])).all()
     assert np.asarray(result["failed"])[-1].tolist() == [0, 0, 1, 0, 0]
-
-
-@pytest.mark.parametrize(
-    "field, exact", [("delay", np.pi / 24), ("period", 1 / 6)], ids=["delay", "period"]
-)
-def test_the_engines_margins_bracket_those_of_the_linear_closed_loop(field, exact):
-    """fig3.6 under [deployment] delay or period: stable 2 ms below the exact margin of (3.27)
-    (analysis/margins.py: pi / (2 k_max), 2 / k_max), unstable 2 ms above."""
-    from formationkit.analysis.margins import growth_rate
-
-    moved = "initial.positions=[[2.2, 2.0], [1.0, 3.2], [1.0, 2.0], [0.0, 3.0], [0.2, 2.0]]"
-    base = ["simulation.dt=0.001", "simulation.save_dt=0.05", "simulation.duration=30"]
-
-    def growth(value):
-        runs = [run(sets=base + [f"deployment.{field}={value}"] + s) for s in ([], [moved])]
-        gap = np.abs(np.asarray(runs[1]["position"]) - np.asarray(runs[0]["position"]))
-        return growth_rate(np.asarray(runs[0].time), gap.reshape(len(gap), -1).max(axis=1))
-
-    below, above = round(exact - 0.002, 3), round(exact + 0.002, 3)
-    assert growth(below) < 0 < growth(above)

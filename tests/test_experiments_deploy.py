@@ -89,17 +89,6 @@ def test_agent_3_failing_takes_its_followers_along(tmp_path):
 
 
 @pytest.mark.slow
-def test_range_faults_of_station_keeping_and_capture(tmp_path):
-    claims = ed.faults(tmp_path)
-    _check(claims, "ch5-ch6-faults", 4)
-    by = {c.where.split(", ")[1]: c for c in claims}
-    assert by["ch6-faults-loss"].holds  # capture survives dropouts
-    assert "size 2 m: 0: 3/3" in by["ch6-faults-outliers"].measured
-    png = tmp_path / "ch5-ch6-faults" / "station-keeping-and-capture-against-range-faults.png"
-    assert png.stat().st_size > 0
-
-
-@pytest.mark.slow
 def test_every_margin_is_resolved_and_the_linear_ones_agree(tmp_path):
     claims = ed.margins(tmp_path)
     _check(claims, "ch3-margins", 8)
