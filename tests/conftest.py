@@ -21,3 +21,12 @@ def registries_as_they_were():
     for registry, classes in zip(registries, saved, strict=True):
         registry._classes.clear()
         registry._classes.update(classes)
+
+
+def pytest_collection_modifyitems(items):
+    """Modules with slow tests first, each module's tests kept together (its module fixtures
+    made once): two workers then finish together instead of one waiting on a long test
+    collected last (make test runs them all in about 15 minutes on 2 cores)."""
+    slow = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
+    order = {id(item): k for k, item in enumerate(items)}
+    items.sort(key=lambda item: (item.module.__name__ not in slow, order[id(item)]))
