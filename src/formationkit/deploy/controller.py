@@ -86,7 +86,8 @@ class SampledLaw(abc.ABC):
     """What both controllers share: a layout of measurements, a law state, a compiled step.
 
     A final subclass sets :attr:`layout` (``{kind: shape}`` of the measurements a step
-    takes), the law state's leaves, and compiles its step program with :meth:`traced`.
+    takes), the law state's packing, compiles its step program with :meth:`traced`, and
+    gives :meth:`reset`.
     """
 
     layout: dict[str, tuple[int, ...]]
@@ -137,6 +138,10 @@ class SampledLaw(abc.ABC):
         return tuple(
             as_float64(measurements[k], f"measurements.{k}", s) for k, s in self.layout.items()
         )
+
+    @abc.abstractmethod
+    def reset(self, measurements: dict) -> None:
+        """Start again from a first measurement (the law's ``init``)."""
 
     @property
     def state(self):
