@@ -7,26 +7,27 @@ the tutorial registering the same name from its own copy of the file is refused.
 
 from __future__ import annotations
 
+import sys
+
 import pytest
 
-from formationkit.registry import LAWS, MEASUREMENTS, PLANTS, SOLVERS
+from formationkit import registry
 
 
 @pytest.fixture(autouse=True, scope="module")
 def registries_as_they_were():
-    """Restore every registry after the module to what it held before it."""
-    registries = (LAWS, PLANTS, MEASUREMENTS, SOLVERS)
+    """After the module, every registry holds what it held before it; the plugin files it
+    loaded are forgotten (unimported, and off the list that worker processes load again),
+    so that a later module loading the same file imports and registers it afresh."""
+    registries = (registry.LAWS, registry.PLANTS, registry.MEASUREMENTS, registry.SOLVERS)
     saved = [dict(r._classes) for r in registries]
+    loaded = list(registry._LOADED)
+    modules = set(sys.modules)
     yield
-    for registry, classes in zip(registries, saved, strict=True):
-        registry._classes.clear()
-        registry._classes.update(classes)
-
-
-def pytest_collection_modifyitems(items):
-    """Modules with slow tests first, each module's tests kept together (its module fixtures
-    made once): two workers then finish together instead of one waiting on a long test
-    collected last (make test runs them all in about 15 minutes on 2 cores)."""
-    slow = {item.module.__name__ for item in items if item.get_closest_marker("slow")}
-    order = {id(item): k for k, item in enumerate(items)}
-    items.sort(key=lambda item: (item.module.__name__ not in slow, order[id(item)]))
+    for parts, classes in zip(registries, saved, strict=True):
+        parts._classes.clear()
+        parts._classes.update(classes)
+    registry._LOADED[:] = loaded
+    for name in set(sys.modules) - modules:
+        if name.startswith("formationkit_plugin_"):
+            del sys.modules[name]

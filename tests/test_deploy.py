@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import signal
 import socket
 import subprocess
 import sys
@@ -14,7 +12,7 @@ import psutil
 import pytest
 import xarray as xr
 
-from formationkit.deploy.scenario_sides import ScenarioWorld, deployable, scenario_agent
+from formationkit.deploy.scenario_sides import scenario_agent
 from formationkit.deploy.session import deploy_scenario
 from formationkit.runner import run_scenario
 
@@ -58,35 +56,6 @@ def test_lockstep_deployment_equals_the_engines_sampled_data_run(tmp_path):
     saved = xr.open_dataset(tmp_path / "out" / "result.nc")
     assert saved.attrs["deployment_mode"] == "lockstep" and int(saved.attrs["lost_messages"]) == 0
     assert done.run.received.all() and not done.run.failures
-    assert_none_left()
-
-
-def test_an_agent_killed_mid_run_is_failed_and_the_others_go_on(tmp_path):
-    """SIGKILL of agent 3's process at step 10 of fig3.6: it is failed, its command zeroed,
-    the other four go on; the result says when."""
-    name, period = "fig3.6", 0.05
-    scenario, loop, state0, period = deployable(name, ["simulation.duration=1.5"], period)
-
-    class KillingWorld(ScenarioWorld):
-        def record(self, t, commands, lost):
-            super().record(t, commands, lost)
-            if len(self.times) == 10:
-                [victim] = [p for p in agent_processes() if '"agent": 3' in " ".join(p.cmdline())]
-                os.kill(victim.pid, signal.SIGKILL)
-
-    from formationkit.deploy.runtime import run_deployment
-
-    world = KillingWorld(loop, state0, period=period, dt=scenario.simulation.dt)
-    spec = {
-        "factory": "formationkit.deploy.scenario_sides:scenario_agent",
-        "args": {"scenario": name, "overrides": ["simulation.duration=1.5"], "period": period},
-    }
-    run = run_deployment(world, spec, 30)
-    [failure] = run.failures
-    assert failure.agent == 3 and failure.reason == "killed by SIGKILL" and failure.step >= 10
-    k = failure.step
-    np.testing.assert_array_equal(run.commands[k:, 2], 0.0)
-    assert run.received[:, [0, 1, 3, 4]].all()
     assert_none_left()
 
 

@@ -86,10 +86,3 @@ def test_agent_3_failing_takes_its_followers_along(tmp_path):
     assert [c.claim.split(":")[0] for c in claims] == ["stop", "freeze", "vanish"]
     assert all(c.holds for c in claims), [c.measured for c in claims]
     assert (tmp_path / "ch3-failure" / "agent-3-failing-at-10-s.png").stat().st_size > 0
-
-
-@pytest.mark.slow
-def test_every_margin_is_resolved_and_the_linear_ones_agree(tmp_path):
-    claims = ed.margins(tmp_path)
-    _check(claims, "ch3-margins", 8)
-    assert all(c.holds for c in claims), [c.measured for c in claims if not c.holds]

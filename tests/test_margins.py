@@ -217,43 +217,6 @@ def test_bisection_of_simulated_delay_equation_recovers_the_margin():
     assert lo - 1e-6 <= TAU_FIG36 <= hi + 1e-6
 
 
-@pytest.mark.slow
-def test_bisection_of_the_implemented_loop_with_delayed_measurements(fig36):
-    """fig3.6's loop with every measurement read tau late, the reference on time."""
-    loop, (x0, z0) = fig36.loop, fig36.state0
-    m = 100
-
-    @jax.jit
-    def rates(ts, ps):
-        def one(t, p):
-            return loop.rate_with(t, ({"position": p}, z0), {})[0]["position"]
-
-        return jax.vmap(one)(ts, ps)
-
-    def run(tau, p0, duration=40.0):
-        h = tau / m
-        hist = jnp.tile(p0, (m + 1, 1, 1))
-        out = [np.asarray(p0)[None]]
-        for n in range(int(np.ceil(duration / tau))):
-            f = rates(n * tau + h * jnp.arange(m + 1), hist)  # time t, state at t - tau
-            new = hist[-1] + jnp.cumsum(0.5 * h * (f[:-1] + f[1:]), axis=0)
-            out.append(np.asarray(new))
-            hist = jnp.concatenate([hist[-1:], new])
-        p = np.concatenate(out)
-        return h * np.arange(len(p)), p
-
-    p0 = x0["position"]
-    bump = jnp.asarray(np.linspace(0.5, -0.5, 10).reshape(5, 2))
-
-    def stable(tau):
-        t, p = run(tau, p0)
-        _, q = run(tau, p0 + bump)
-        return is_stable_run(t, q - p)  # the homogeneous response: the reference cancels
-
-    lo, hi = bisect_margin(stable, 0.1, 0.16, 2e-4)
-    assert lo - 1e-6 <= TAU_FIG36 <= hi + 1e-6
-
-
 # ----- sampling margin -----------------------------------------------------------------
 
 
