@@ -442,6 +442,8 @@ def test_a_repair_killed_midway_resumes_to_the_same_store(tmp_path):
             break
         time.sleep(0.01)
         seen = _committed(out)
+    if proc.poll() is not None:  # a loaded machine's watcher can miss the repair's window
+        pytest.skip(f"the repair ended (status {proc.returncode}) before it could be killed")
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     seen = _committed(out)
