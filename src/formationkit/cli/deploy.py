@@ -66,7 +66,6 @@ def deploy(
     127.0.0.1 (nothing leaves the loopback interface); write OUT/result.nc."""
     load_plugins(plugin)
     from formationkit.deploy.runtime import MODES
-    from formationkit.deploy.scenario_sides import deployable
     from formationkit.deploy.session import deploy_scenario, faults_from
 
     if mode not in MODES:
@@ -74,10 +73,13 @@ def deploy(
     if not 0.0 <= loss <= 1.0:
         raise FormationError(f"must be a probability in [0, 1], got {loss:g}", field="--loss")
 
-    _, _, _, used_period = deployable(scenario, set_, period)
-    faults = faults_from(
-        period=used_period, delay=delay, jitter=jitter, loss=loss, burst=_burst(burst), seed=seed
-    )
+    chain = _burst(burst)
+
+    def faults(used_period: float):
+        return faults_from(
+            period=used_period, delay=delay, jitter=jitter, loss=loss, burst=chain, seed=seed
+        )
+
     done = deploy_scenario(
         scenario,
         out,
@@ -94,6 +96,7 @@ def deploy(
         plugins=tuple(str(p) for p in plugin),
     )
     run = done.run
+    used_period = float(done.dataset.attrs["deployment_period"])
     failures = "; ".join(f"agent {f.agent} at {f.t:g} s ({f.reason})" for f in run.failures)
     typer.echo(
         f"{run.mode}: {len(run.times)} steps of {used_period:g} s, {run.commands.shape[1]} agent "

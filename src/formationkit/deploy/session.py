@@ -74,7 +74,9 @@ def deploy_scenario(
     """Deploy a scenario: its world here, one process per agent; write ``out/result.nc``.
 
     ``period`` defaults to the scenario's ``deployment.period`` or ``simulation.dt``,
-    ``duration`` to its ``simulation.duration`` (a whole number of periods). ``plugins``
+    ``duration`` to its ``simulation.duration`` (a whole number of periods). ``faults`` is a
+    :class:`~formationkit.deploy.runtime.Faults`, or a function of the period that makes one
+    (as the command line's seconds need the period to become steps). ``plugins``
     are the ``--plugin`` files the agent processes import too. Every agent process has ended
     when this returns or raises.
     """
@@ -84,6 +86,8 @@ def deploy_scenario(
 
     overrides = list(overrides or [])
     scenario, loop, state0, period = deployable(name_or_file, overrides, period)
+    if callable(faults):
+        faults = faults(period)
     duration = scenario.simulation.duration if duration is None else float(duration)
     steps = round(duration / period)
     if steps < 1 or abs(steps * period - duration) > 1e-9 * duration:
@@ -171,7 +175,10 @@ def deployment_dataset(scenario, loop, world, run, source: str, overrides: list[
         coords["tracked_agent"] = list(loop.tracked)
     if plant.input.names:
         coords["input"] = list(plant.input.names)
-        variables["control"] = Variable(("agent", "input"), *_unit_name(variables["control"]))
+        control = variables["control"]
+        variables["control"] = Variable(
+            ("agent", "input"), control.units, control.long_name, control.error
+        )
     attrs = {
         "formationkit_version": __version__,
         "scenario": resolve(source)[1],
@@ -188,7 +195,3 @@ def deployment_dataset(scenario, loop, world, run, source: str, overrides: list[
     }
     dims = {name: variables[name].dims for name in data}
     return Trajectory(times, data, dims, coords, attrs, variables).to_dataset()
-
-
-def _unit_name(v: Variable) -> tuple[str, str, bool]:
-    return v.units, v.long_name, v.error
