@@ -21,7 +21,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[test,dev,docs]"
+	$(BIN)/python -m pip install --quiet -e ".[test,dev,docs,quad]"
 	touch $(STAMP)
 
 reproduce: $(STAMP)

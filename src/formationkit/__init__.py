@@ -4,7 +4,9 @@ Importing the package turns on 64-bit floats in JAX: the thesis's claims are
 checked to tolerances that 32-bit arithmetic cannot meet. It does so without importing
 JAX (which takes about a second), so that commands that do not compute start at once:
 if JAX is imported already its flag is set, otherwise ``JAX_ENABLE_X64`` is set for the
-import to come (and for the processes this one starts).
+import to come (and for the processes this one starts). For the same reason, before SciPy
+is imported it sets ``SCIPY_ARRAY_API=1``, SciPy's switch for arrays of other libraries
+than NumPy, which the ``crazyflie`` plant needs (:mod:`formationkit.dynamics.crazyflie`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ if "jax" in sys.modules:
     sys.modules["jax"].config.update("jax_enable_x64", True)
 else:
     os.environ["JAX_ENABLE_X64"] = "True"
+if "scipy" not in sys.modules:
+    # The crazyflie plant (the quad extra, crazyflow) runs SciPy's rotations on JAX arrays,
+    # which SciPy allows only when SCIPY_ARRAY_API=1 was set before SciPy was first imported.
+    os.environ.setdefault("SCIPY_ARRAY_API", "1")
 
 from formationkit.errors import (  # noqa: E402
     FormationError,

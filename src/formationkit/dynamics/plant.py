@@ -9,6 +9,7 @@ the variables it records. :func:`formationkit.register_plant` makes it usable by
 
 import abc
 from dataclasses import dataclass
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -39,10 +40,16 @@ class Input:
     kind: str
     order: int | None = None
     names: tuple[str, ...] = ()
+    label: str = ""
+    """Words for messages when the kind is neither ``derivative`` nor ``unicycle``."""
+    unit: str = ""
+    """SI units when the kind is neither ``derivative`` nor ``unicycle``."""
 
     @property
     def units(self) -> str:
         """SI units of the input, one per component when they differ."""
+        if self.unit:
+            return self.unit
         if self.kind == "unicycle":
             return "m/s, rad/s"
         if self.order is None:
@@ -57,6 +64,8 @@ class Input:
 
     def describe(self) -> str:
         """Words for messages: ``velocity``, ``acceleration``, ``unicycle (v, omega)``..."""
+        if self.label:
+            return self.label
         if self.kind == "unicycle":
             return "unicycle (v, omega)"
         return {1: "velocity", 2: "acceleration", None: "r-th derivative"}.get(
@@ -99,6 +108,11 @@ class Plant(eqx.Module):
     n_agents: eqx.AbstractVar[int]
     dim: eqx.AbstractVar[int]
 
+    discrete: ClassVar[bool] = False
+    """True: the plant steps itself by :meth:`advance`, once per engine step, under the law's
+    command at the step's start (a vehicle with an onboard controller and its own integrator);
+    its :meth:`rate` is zero and only fixed-step solvers run it."""
+
     @classmethod
     @abc.abstractmethod
     def build(cls, params: BaseModel, n_agents: int, dim: int) -> "Plant":
@@ -124,6 +138,21 @@ class Plant(eqx.Module):
     @abc.abstractmethod
     def variables(self) -> dict[str, Variable]:
         """The recorded state entries other than ``position``, as :class:`Variable` data."""
+
+    def advance(self, t, x: dict, u, dt: float) -> dict:
+        """A :attr:`discrete` plant's state at ``t + dt`` from ``x`` at ``t`` under input ``u``.
+
+        ``dt`` is the engine's step, a Python float. A continuous plant has no such step.
+        """
+        raise FormationError(f"plant {self.name!r} is continuous: its rate is integrated")
+
+    def check_step(self, dt: float) -> None:
+        """Refuse an engine step ``dt`` the plant cannot take, FormationError on
+        ``simulation.dt`` (default: any step)."""
+
+    def state_records(self, x: dict) -> dict:
+        """The state entries recorded besides ``position`` and ``velocity`` (default: all)."""
+        return {k: v for k, v in x.items() if k not in ("position", "velocity")}
 
     @property
     def input_dim(self) -> int:
@@ -201,6 +230,16 @@ class AdaptedPlant(Plant):
         """The wrapped plant's rate under :meth:`wrapped_command` of ``u``."""
         return self.plant.rate(t, x, self.wrapped_command(x, u))
 
+    def advance(self, t, x: dict, u, dt: float) -> dict:
+        """The wrapped discrete plant's step under :meth:`wrapped_command` of ``u``."""
+        return self.plant.advance(t, x, self.wrapped_command(x, u), dt)
+
+    def state_records(self, x: dict) -> dict:
+        return self.plant.state_records(x)
+
+    def check_step(self, dt: float) -> None:
+        self.plant.check_step(dt)
+
     def input_gain(self):
         return None
 
@@ -219,7 +258,7 @@ class AdaptedPlant(Plant):
 
     def coords(self) -> dict[str, list]:
         names = self.plant.input.names
-        return {"input": list(names)} if names else {}
+        return {**self.plant.coords(), **({"input": list(names)} if names else {})}
 
 
 def positive_scalar(name: str, value) -> jnp.ndarray:

@@ -323,6 +323,7 @@ def _check_time_grid(sc: Scenario, source: str, loop=None, state0=None) -> None:
     try:
         n_save, _ = time_grid(0.0, sim.duration, sim.dt, sim.save_dt)
         if loop is not None:
+            loop.plant.check_step(sim.dt)
             check_records_fit(loop, state0, n_save)
     except FormationError as err:
         field = _GRID_FIELDS.get(err.field or "", "simulation")

@@ -35,6 +35,7 @@ import numpy as np
 from jax.scipy.special import ndtr
 
 from formationkit.dynamics.plant import AdaptedPlant
+from formationkit.errors import FormationError
 from formationkit.measurements import Measurements, measurement_kind
 from formationkit.noise import standard_normals
 from formationkit.sim.deployment_settings import DeploymentSettings
@@ -298,6 +299,15 @@ class DeployedLoop(eqx.Module):
     def rate(self, t, state, key):
         return self.rate_with(t, state, self.draw_noise(key))
 
+    def step_plant(self, t, before, after, noise: dict, dt: float):
+        """A :attr:`~formationkit.dynamics.Plant.discrete` plant's step under the held command
+        (a failed agent's is zero or its last, as in :meth:`rate_with`); else ``after``."""
+        plant = self.loop.plant
+        if not plant.discrete:
+            return after
+        x, (_, d) = before
+        return (plant.advance(t, x, d["u"], dt), after[1])
+
     def reset_with(self, t, state, noise: dict):
         return state  # the law's jumps are part of its sample
 
@@ -337,6 +347,12 @@ def deployed(loop: ClosedLoop, state0, settings: DeploymentSettings, *, dt: floa
     burst = settings.burst
     outliers = settings.outliers
     saturation = settings.saturation
+    if saturation is not None and loop.plant.discrete:
+        raise FormationError(
+            f"plant {loop.plant.name!r} steps itself under its onboard controller, whose "
+            "input is not saturated here: bound the law's command instead",
+            field="deployment.saturation",
+        )
     limit = 0.0 if saturation is None else (saturation.norm or saturation.axis)
     failures = settings.failures
     out = DeployedLoop(

@@ -35,6 +35,7 @@ def _step_with(loop: ClosedLoop, solver, t, state, noise: dict, dt):
     """:func:`fixed_step` under a given noise sample of :meth:`ClosedLoop.draw_noise`."""
     state = loop.before_step(t, state, noise)
     new = solver.step(lambda t_stage, s: loop.rate_with(t_stage, s, noise), t, state, dt)
+    new = loop.step_plant(t, state, new, noise, dt)
     return loop.reset_with(t + dt, new, noise)
 
 

@@ -171,6 +171,12 @@ class Adaptive(Solver):
     def check(self, loop) -> None:
         """Refuse a sampled loop (deployment effects), a noisy one, and a law with jumps after
         each step that it cannot locate."""
+        if loop.plant.discrete:
+            raise FormationError(
+                f"plant {loop.plant.name!r} steps itself (an onboard controller at fixed "
+                "rates): use 'rk4' or 'euler' at a step its rates divide",
+                field="method",
+            )
         if loop.samples:
             raise FormationError(
                 "the adaptive solver cannot run deployment effects (a law sampled on held "

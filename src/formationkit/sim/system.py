@@ -114,6 +114,21 @@ class ClosedLoop(eqx.Module):
         """What happens before a fixed step from ``t``: nothing for a continuous loop."""
         return state
 
+    def step_plant(self, t, before, after, noise: dict, dt: float):
+        """``after`` with a :attr:`~formationkit.dynamics.Plant.discrete` plant stepped.
+
+        ``before`` is the state at ``t``, ``after`` the solver's at ``t + dt`` (whose plant
+        state, of zero rate, is ``before``'s): the plant :meth:`~formationkit.dynamics.Plant.
+        advance` s over the step under the law's command at ``t`` (held), while the law's
+        state integrated over it with the measurement of ``t``. A continuous plant's
+        ``after`` is returned as it is.
+        """
+        if not self.plant.discrete:
+            return after
+        x, z = before
+        u = self.law.command(t, self.observe(t, x, noise), z)
+        return (self.plant.advance(t, x, u, dt), after[1])
+
     def draw_noise(self, key) -> dict:
         """One step's measurement noise (:meth:`Sensor.draw_noise`); ``{}`` if noise-free."""
         return self.sensor.draw_noise(key, self.plant.dim, self.plan())
@@ -171,9 +186,7 @@ class ClosedLoop(eqx.Module):
         velocity = self.plant.velocity(x)
         if velocity is not None:
             out["velocity"] = velocity
-        for name, value in x.items():
-            if name not in ("position", "velocity"):
-                out[name] = value
+        out.update(self.plant.state_records(x))
         if self.constraint_edges:
             p = self.plant.position(x)
             i = jnp.array([a - 1 for a, _ in self.constraint_edges])
