@@ -6,6 +6,11 @@ became registered parts composed by the scenario. Each built-in is run again wit
 current code and every variable recorded then must be recorded now, with the same dims
 and shape, equal at 12 records spread over the run and in its sum of abs over all
 records, to 1e-12.
+
+The chapter-5 records were written again at that commit under jax 0.10.1 when the project
+left jax 0.10.2 (a CPU miscompilation): the two XLAs round the least-squares estimator's
+sums differently, which its stiff transient amplifies to 2e-7; every other record was equal
+to 1e-12 under both.
 """
 
 from __future__ import annotations

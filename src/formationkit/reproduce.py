@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,6 +18,7 @@ from formationkit.analysis import check_claims
 from formationkit.analysis.experiments_ch5 import drift, false_minima
 from formationkit.analysis.experiments_ch6 import capture_times
 from formationkit.analysis.experiments_deploy import failure, faults, loss, margins
+from formationkit.analysis.experiments_quad import regulation_gains
 from formationkit.atomic import write_text
 from formationkit.report import Section, thesis_order, write_manifest, write_report, write_section
 from formationkit.report.sections import ANIMATION_STEM, scenario_section, section_key
@@ -38,6 +40,9 @@ class Experiment:
     equations: list[str] = field(default_factory=list)
     choices: list[str] = field(default_factory=list)
     order: tuple = ()
+    plants: tuple[str, ...] = ()
+    """The registered plants it flies besides the integrators (it is skipped where one is
+    :meth:`~formationkit.dynamics.Plant.unavailable`)."""
 
 
 EXPERIMENTS = (
@@ -128,6 +133,23 @@ EXPERIMENTS = (
         ],
         order=(5, (99,)),
     ),
+    Experiment(
+        "ch3-quadrotor-gains",
+        regulation_gains,
+        "Beyond the thesis: fig3.6's regulation law (3.24) on single integrators and on "
+        "Crazyflie quadrotors (crazyflow's physics and firmware) over a common scale of the "
+        "thesis's gains, and the Crazyflies' gains tuned by gradient through the physics",
+        equations=["(3.24)-(3.26)"],
+        choices=[
+            "Gains s k for 12 scales s from 0.05 to 1 (k the thesis's), one vmapped batch a "
+            "plant; 50 s, rms distance error after 10 s; a Crazyflie below 0.2 m has crashed.",
+            "Tuning: J = integral of ||zeta||^2 over 10 s, effort E = integral of ||u||^2 at "
+            "most the grid's best's, 5 steps of formationkit.analysis.tuning from the grid's "
+            "best (least J among the scales that fly).",
+        ],
+        order=(3, (99,)),
+        plants=("crazyflie",),
+    ),
 )
 """Experiments beyond the built-in scenarios, run after them."""
 
@@ -206,18 +228,46 @@ def reproduce_all(
     def animate(name: str) -> bool:
         return animation if isinstance(animation, bool) else name in animation
 
+    chosen = names or thesis_ordered(builtin_names())
+    skipped = {n: why for n in chosen if (why := unavailable(scenario_plants(n)))}
     jobs = [
         (n, lambda n=n: reproduce_scenario(n, out, (overrides or {}).get(n), animate(n)))
-        for n in names or thesis_ordered(builtin_names())
+        for n in chosen
+        if n not in skipped
     ]
     if names is None:
-        jobs += [(e.name, lambda e=e: reproduce_experiment(e, out)) for e in EXPERIMENTS]
+        for e in EXPERIMENTS:
+            if why := unavailable(e.plants):
+                skipped[e.name] = why
+            else:
+                jobs.append((e.name, lambda e=e: reproduce_experiment(e, out)))
+    if progress:
+        for name, why in skipped.items():
+            print(f"  {name:<22} skipped: {why}", file=sys.stderr)
     sections = _run_jobs(jobs, progress)
     write_manifest(out, time.perf_counter() - start)
     page = write_report(out)
     if progress:
         _print_summary(sections, page)
     return page
+
+
+def scenario_plants(name: str) -> tuple[str, ...]:
+    """The plant built-in scenario ``name`` flies (its ``[plant] model``)."""
+    from formationkit.scenarios import load_scenario, resolve
+
+    sc = load_scenario(resolve(name)[1], name)
+    return () if sc.plant is None else (sc.plant.model,)
+
+
+def unavailable(plants) -> str | None:
+    """Why one of the registered ``plants`` cannot be built here, or None."""
+    from formationkit.registry import PLANTS
+
+    for plant in plants:
+        if why := PLANTS.get(plant).unavailable():
+            return f"plant {plant!r}: {why}"
+    return None
 
 
 def thesis_ordered(names: list[str]) -> list[str]:

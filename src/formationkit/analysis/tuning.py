@@ -17,11 +17,11 @@ Method: gradient descent on theta = log k (so every gain stays > 0) with a backt
 (Armijo) line search, the gradients of log J and of E from ``jax.jacrev`` through
 :func:`formationkit.sim.simulate_records`. The bound is handled by *projection*, not by a
 penalty: E grows with a common scale of the gains, so any gains with E > E_max are brought
-back onto the bound by multiplying them all by one factor s < 1 (bisection on log s). While
+back onto the bound by multiplying them all by one factor s < 1 (Illinois on log s). While
 the bound is active (on it, and descent on J would raise E) the iterates stay on the surface
 E = E_max: each step follows the reduced gradient grad log J - (sum grad log J / sum grad E)
 grad E, the gradient of log J composed with that common-scale retraction, and is retracted
-onto the surface again. Every iterate satisfies E <= E_max (to the bisection's last bit on
+onto the surface again. Every iterate satisfies E <= E_max (to 1e-12 relatively, on
 the feasible side); the first iterate is the starting gains, projected if they exceed it.
 
 ``examples/tune_regulation_gains.py`` prints a table of the iterations for fig3.6; the
@@ -84,31 +84,53 @@ def make_objective(loop, state0, run: dict, transient: float = 0.0):
 
 
 def scale_to_bound(theta, bound: float, cost_effort, down_only: bool, iters: int = 50):
-    """theta + c with the common log-scale c that puts E on the bound (bisection on c).
+    """theta + c with the common log-scale c that puts E on the bound.
 
     With ``down_only`` a feasible theta (E <= bound) is returned unchanged: the projection
     of an infeasible one onto the bound. Otherwise E is brought to the bound from either
-    side (the retraction onto the surface E = bound). The result is feasible: E <= bound.
+    side (the retraction onto the surface E = bound). The result is feasible: E <= bound,
+    within 1e-12 of it relatively (or after ``iters`` steps). E grows with c: a bracket is
+    doubled out from c = 0, then narrowed by the Illinois method (regula falsi that halves a
+    stale end's value), a few runs where bisection takes some fifty.
     """
     effort = float(cost_effort(theta)[1])
     if effort == bound or (down_only and effort <= bound):
         return theta
-    # bracket [lo, hi]: E(theta + lo) <= bound < E(theta + hi); E grows with the common scale c
-    lo, hi = (-1.0, 0.0) if effort > bound else (0.0, 1.0)
-    while float(cost_effort(theta + lo)[1]) > bound:
-        lo, hi = 2 * lo, lo
-        if lo < -50:
-            raise ValueError(f"effort_bound: no common gain scale reaches {bound}")
-    while float(cost_effort(theta + hi)[1]) <= bound:
-        lo, hi = hi, 2 * hi
-        if hi > 50:
-            raise ValueError(f"effort_bound: {bound} is more than any common gain scale reaches")
+
+    def excess(c: float) -> float:
+        return float(cost_effort(theta + c)[1]) - bound
+
+    # bracket [lo, hi]: E(theta + lo) <= bound < E(theta + hi)
+    if effort > bound:
+        lo, hi, f_hi = -0.125, 0.0, effort - bound
+        while (f_lo := excess(lo)) > 0:
+            lo, hi, f_hi = 2 * lo, lo, f_lo
+            if lo < -50:
+                raise ValueError(f"effort_bound: no common gain scale reaches {bound}")
+    else:
+        lo, f_lo, hi = 0.0, effort - bound, 0.125
+        while (f_hi := excess(hi)) <= 0:
+            lo, f_lo, hi = hi, f_hi, 2 * hi
+            if hi > 50:
+                raise ValueError(
+                    f"effort_bound: {bound} is more than any common gain scale reaches"
+                )
+    below, side = f_lo, 0  # E - bound at lo (the weights f_lo, f_hi are halved when stale)
     for _ in range(iters):
-        mid = (lo + hi) / 2
-        if float(cost_effort(theta + mid)[1]) <= bound:
-            lo = mid
+        if -below <= 1e-12 * abs(bound) or hi - lo <= 1e-15:
+            break
+        c = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+        if not lo < c < hi:
+            c = (lo + hi) / 2
+        f_c = excess(c)
+        if f_c <= 0:
+            lo, f_lo, below = c, f_c, f_c
+            f_hi = f_hi / 2 if side == -1 else f_hi
+            side = -1
         else:
-            hi = mid
+            hi, f_hi = c, f_c
+            f_lo = f_lo / 2 if side == 1 else f_lo
+            side = 1
     return theta + lo
 
 

@@ -230,6 +230,15 @@ class Crazyflie(Plant):
         self.rotor_limits = jnp.asarray(limits, dtype=jnp.float64)
 
     @classmethod
+    def unavailable(cls) -> str | None:
+        """crazyflow's refusal (not installed, another release), or None."""
+        try:
+            crazyflow()
+        except FormationError as err:
+            return err.detail
+        return None
+
+    @classmethod
     def build(cls, params, n_agents, dim):
         return cls(n_agents, dim, params)
 

@@ -114,6 +114,11 @@ class Plant(eqx.Module):
     its :meth:`rate` is zero and only fixed-step solvers run it."""
 
     @classmethod
+    def unavailable(cls) -> str | None:
+        """Why the plant cannot be built here (an optional dependency is missing), or None."""
+        return None
+
+    @classmethod
     @abc.abstractmethod
     def build(cls, params: BaseModel, n_agents: int, dim: int) -> "Plant":
         """The plant of a scenario's ``[plant]`` table (validated ``params``) for N agents."""
