@@ -117,7 +117,6 @@ def engine(loop, state0):
 def batch(loop, state0, runs: int):
     import jax
     import jax.numpy as jnp
-
     from engine_benchmark import SEED
 
     from formationkit.sim import Euler, simulate_batch
