@@ -95,6 +95,7 @@ nav:
   - Thesis chapters:
       - Station keeping (chapter 5): station-keeping.md
       - Range-only unicycles (chapter 6): range-only.md
+      - Quadrotors (Crazyflies): quadrotors.md
   - Reference:
       - Equations -> code: equations.md
       - Notation: notation.md

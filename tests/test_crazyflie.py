@@ -312,3 +312,16 @@ def test_another_crazyflow_release_is_refused(monkeypatch):
     finally:
         monkeypatch.undo()
         cf_module.crazyflow.cache_clear()
+
+
+def test_reproduce_skips_what_flies_an_unavailable_plant(tmp_path, monkeypatch, capsys):
+    from formationkit import reproduce
+
+    monkeypatch.setattr(Crazyflie, "unavailable", classmethod(lambda cls: "no crazyflow here"))
+    assert reproduce.unavailable(("single_integrator",)) is None
+    assert reproduce.unavailable(("crazyflie",)) == "plant 'crazyflie': no crazyflow here"
+    quad = [e.name for e in reproduce.EXPERIMENTS if "crazyflie" in e.plants]
+    assert quad == ["ch3-quadrotor-gains"]
+    reproduce.reproduce_all(tmp_path, ["ch3-crazyflies"], progress=True)
+    assert "ch3-crazyflies" in capsys.readouterr().err
+    assert not (tmp_path / "ch3-crazyflies").exists()

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from formationkit.cli.app import PLUGIN_HELP, app, load_plugins
-from formationkit.errors import ScenarioError
+from formationkit.errors import FormationError, ScenarioError
 
 
 @app.command("list")
@@ -46,6 +46,9 @@ def list_scenarios(
     console.print(laws)
     plants = Table("plant", "takes", "adapters (defaults)", title="plants")
     for plant in PLANTS.classes():
+        if why := plant.unavailable():
+            plants.add_row(plant.name, f"unavailable here: {why}", "")
+            continue
         example = plant.build(plant.Params(), 1, 2)
         adapters = ", ".join(f"{a.name} {a.Params().model_dump()}" for a in example.adapters())
         plants.add_row(plant.name, example.input.describe(), adapters)
@@ -74,6 +77,8 @@ def _print_parameters(law: str | None, plant: str | None) -> None:
     if plant is not None:
         cls = PLANTS.get(plant)
         models.append((f"plant {cls.name!r}: [plant] fields", cls.Params))
+        if why := cls.unavailable():
+            raise FormationError(why, field="--plant")
         for adapter in cls.build(cls.Params(), 1, 2).adapters():
             models.append((f"adapter {adapter.name!r}: [plant.adapter] fields", adapter.Params))
     console = Console()

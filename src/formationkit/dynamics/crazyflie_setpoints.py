@@ -20,7 +20,9 @@ a velocity u (2.1) or an acceleration u (2.2) drives it through one of two setpo
     laws cannot see a common drift.
 
 A planar (dim = 2) law's setpoint holds ``altitude`` at rest. Yaw is held at ``yaw``, body
-rates at zero.
+rates at zero. With ``limit``, a command longer than it is scaled down to it first (what the
+vehicle can fly: the engine's ``[deployment] saturation`` acts on a plant's own input, here
+the setpoint, and is refused).
 """
 
 from __future__ import annotations
@@ -49,6 +51,14 @@ class SetpointParams(BaseModel):
         "time, p + T u (see formationkit.dynamics.crazyflie_setpoints)",
     )
     yaw: float = Field(0.0, allow_inf_nan=False, description="rad: the yaw the setpoint holds")
+    limit: float | None = Field(
+        None,
+        gt=0,
+        allow_inf_nan=False,
+        description="the largest norm of the law's command the setpoint takes (m/s for a "
+        "velocity law, m/s^2 for an acceleration law): a larger one is scaled down to it "
+        "(default: none)",
+    )
 
 
 class CrazyflieSetpoint(AdaptedPlant):
@@ -60,12 +70,15 @@ class CrazyflieSetpoint(AdaptedPlant):
     plant: Plant  # a formationkit.dynamics.crazyflie.Crazyflie
     setpoint: str = eqx.field(static=True)
     yaw: jax.Array
+    limit: jax.Array | None
     n_agents: int = eqx.field(static=True)
     dim: int = eqx.field(static=True)
 
-    def __init__(self, plant: Plant, setpoint: str = "integrated", yaw: float = 0.0):
-        self.plant, self.setpoint = plant, SetpointParams(setpoint=setpoint, yaw=yaw).setpoint
+    def __init__(self, plant: Plant, setpoint="integrated", yaw=0.0, limit=None):
+        checked = SetpointParams(setpoint=setpoint, yaw=yaw, limit=limit)
+        self.plant, self.setpoint = plant, checked.setpoint
         self.yaw = jnp.asarray(yaw, dtype=jnp.float64)
+        self.limit = None if limit is None else jnp.asarray(limit, dtype=jnp.float64)
         self.n_agents, self.dim = plant.n_agents, plant.dim
 
     @classmethod
@@ -74,11 +87,19 @@ class CrazyflieSetpoint(AdaptedPlant):
         from formationkit.registry import PLANTS
 
         crazyflie = PLANTS.get("crazyflie")
-        return cls(crazyflie.build(crazyflie.Params(), n_agents, dim), params.setpoint, params.yaw)
+        plant = crazyflie.build(crazyflie.Params(), n_agents, dim)
+        return cls(plant, params.setpoint, params.yaw, params.limit)
 
     @classmethod
     def wrap(cls, params, plant):
-        return cls(plant, params.setpoint, params.yaw)
+        return cls(plant, params.setpoint, params.yaw, params.limit)
+
+    def bounded(self, u):
+        """The law's command ``u``, each row scaled down to norm ``limit`` if longer."""
+        if self.limit is None:
+            return u
+        norm = jnp.linalg.norm(u, axis=-1, keepdims=True)
+        return u * jnp.minimum(1.0, self.limit / jnp.maximum(norm, 1e-300))
 
     @property
     @abc.abstractmethod
@@ -103,7 +124,9 @@ class CrazyflieSetpoint(AdaptedPlant):
         )
 
     def planned(self, x: dict, u):
-        """The setpoint's position, velocity and acceleration, each ``(N, dim)``."""
+        """The setpoint's position, velocity and acceleration, each ``(N, dim)``, of the
+        command ``u`` (:meth:`bounded`)."""
+        u = self.bounded(u)
         zero = jnp.zeros_like(u)
         if self.setpoint == "integrated":
             if self.order == 1:
@@ -129,6 +152,7 @@ class CrazyflieSetpoint(AdaptedPlant):
         new = self.plant.advance(t, x, self.wrapped_command(x, u), dt)
         if self.setpoint != "integrated":
             return new
+        u = self.bounded(u)
         if self.order == 1:
             return {**new, "setpoint_position": x["setpoint_position"] + dt * u}
         p, v = x["setpoint_position"], x["setpoint_velocity"]

@@ -350,7 +350,7 @@ def deployed(loop: ClosedLoop, state0, settings: DeploymentSettings, *, dt: floa
     if saturation is not None and loop.plant.discrete:
         raise FormationError(
             f"plant {loop.plant.name!r} steps itself under its onboard controller, whose "
-            "input is not saturated here: bound the law's command instead",
+            "input is not saturated here: bound the law's command ([plant.adapter] limit)",
             field="deployment.saturation",
         )
     limit = 0.0 if saturation is None else (saturation.norm or saturation.axis)
