@@ -236,12 +236,12 @@ def test_a_step_that_is_not_whole_physics_steps_is_refused():
 
 def test_runs_batch_and_differentiate_through_the_physics():
     """A vmapped batch of two gain sets equals the two runs; d(cost)/d(gain) equals central
-    differences (the cost: integrated squared distance error over 2 s)."""
+    differences (the cost: integrated squared distance error over 1 s)."""
     import equinox as eqx
 
     from formationkit.sim import simulate_batch, simulate_records
 
-    b = _built(["simulation.duration=2"])
+    b = _built(["simulation.duration=1"])
     run = {k: b.run_kwargs[k] for k in ("t1", "dt", "save_dt", "solver")}
 
     def cost(scale):

@@ -5,6 +5,10 @@ through the point q_i = p_i + l e_i ahead of each axle. The near-identity mappin
 q_i' = u_i exactly, so the steered points must move as fig3.6's single integrators (the
 reference run is fig3.6 itself on the same time grid), the axles must trail them by l, and
 the turn rate is bounded by norm(u_i) / l: the price of a small offset.
+
+``ch3-crazyflies`` (and ``ch3-crazyflies-3d``) fly fig3.6's law on crazyflow's Crazyflies at
+0.25 x the thesis's gains: they must fly (nobody falls), and in the plane keep the shape
+within 1.5 x of fig3.6's single integrators at the same gains.
 """
 
 from __future__ import annotations
@@ -73,5 +77,53 @@ def _unicycles(ds, transient: float) -> list[Claim]:
     ]
 
 
-CLAIMS_VEHICLES = {"ch3-unicycles": _unicycles}
+def _crazyflies(ds, transient: float) -> list[Claim]:
+    """fig3.6's law on Crazyflies at 0.25 x the thesis's gains: they fly (no one below 0.2 m),
+    and keep the shape within what single integrators keep at those gains, 1.5 x (the grid
+    of make reproduce's ch3-quadrotor-gains)."""
+    sc, _ = scenario_of(ds)
+    t = ds["time"].values
+    e = np.abs(ds["distance_error"].values[t >= transient])
+    rms = float(np.sqrt((e**2).mean()))
+    heights = ds["altitude"].values if "altitude" in ds else ds["position"].values[..., 2]
+    lowest = float(heights.min())
+    gains = [float(k) for k in sc.law.model_dump()["gains"]]
+    overrides = [f"law.gains={gains}", f"simulation.duration={sc.simulation.duration}"]
+    reference = None
+    if sc.formation.dim == 2:
+        from formationkit.runner import run_scenario
+
+        reference = run_scenario("fig3.6", overrides=overrides).dataset
+    claims = [
+        Claim(
+            scenario=sc.name,
+            where="(3.24) on crazyflow's Crazyflies",
+            claim="the Crazyflies fly the formation (none falls below 0.2 m)",
+            thesis_value="(beyond the thesis)",
+            measured=f"lowest height {lowest:.3g} m; rms distance error after "
+            f"{transient:g} s {rms:.3g} m",
+            holds=lowest > 0.2,
+        )
+    ]
+    if reference is not None:
+        r = np.abs(reference["distance_error"].values[reference["time"].values >= transient])
+        theirs = float(np.sqrt((r**2).mean()))
+        claims.append(
+            Claim(
+                scenario=sc.name,
+                where="(3.24), fig3.6 at the same gains",
+                claim="they keep the shape within 1.5 x of single integrators at the same gains",
+                thesis_value="(beyond the thesis)",
+                measured=f"rms {rms:.3g} m against {theirs:.3g} m ({rms / theirs:.2f} x)",
+                holds=rms <= 1.5 * theirs,
+            )
+        )
+    return claims
+
+
+CLAIMS_VEHICLES = {
+    "ch3-unicycles": _unicycles,
+    "ch3-crazyflies": _crazyflies,
+    "ch3-crazyflies-3d": _crazyflies,
+}
 """Built-in scenario name -> its check, for the thesis's laws on other vehicles."""
