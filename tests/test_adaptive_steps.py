@@ -43,23 +43,43 @@ def max_position_gap(a, b):
     return float(np.abs(a["position"].values - b["position"].values).max())
 
 
+SMOOTH = "law.resetting=none"
+
+
+@pytest.fixture(scope="module")
+def smooth_reference():
+    """``reference(name)``: diffrax's run of the smooth loop (Tsit5, rtol 1e-11), made once a
+    scenario for the tests below (its compile is most of a test's time)."""
+    made = {}
+
+    def reference(name):
+        if name not in made:
+            made[name] = run(
+                name,
+                SMOOTH,
+                "simulation.method=adaptive",
+                "simulation.rtol=1e-11",
+                "simulation.atol=1e-12",
+            )
+        return made[name]
+
+    return reference
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["fig4.2", "fig4.5"])
-def test_without_resetting_rk4_converges_to_the_adaptive_solver_at_fourth_order(name):
-    smooth = "law.resetting=none"
-    reference = run(
-        name, smooth, "simulation.method=adaptive", "simulation.rtol=1e-11", "simulation.atol=1e-12"
-    )
+def test_without_resetting_rk4_converges_to_the_adaptive_solver_at_fourth_order(
+    name, smooth_reference
+):
+    reference = smooth_reference(name)
     assert reference.attrs["integrator"] == "adaptive"
-    gaps = [
-        max_position_gap(run(name, smooth, f"simulation.dt={dt}"), reference)
-        for dt in (0.008, 0.004, 0.002)
-    ]
+    runs = {dt: run(name, SMOOTH, f"simulation.dt={dt}") for dt in (0.008, 0.004, 0.002)}
+    gaps = [max_position_gap(r, reference) for r in runs.values()]
     ratios = np.array(gaps[:-1]) / np.array(gaps[1:])
     assert np.all(ratios > 12.0), (gaps, ratios)  # 2^4 = 16 for a fourth-order method
     assert gaps[-1] < 1e-7, gaps
     # the estimates agree as well as the positions
-    rk4 = run(name, smooth, "simulation.dt=0.002")
+    rk4 = runs[0.002]
     assert np.abs(rk4["theta_hat"].values - reference["theta_hat"].values).max() < 1e-7
 
 
@@ -76,15 +96,12 @@ def test_with_the_thesis_resetting_the_shipped_step_is_converged_to_first_order(
     assert np.all(np.isfinite(beta_hat))
 
 
-def test_the_adaptive_solver_refuses_the_resetting_law_and_accepts_the_smooth_one():
+def test_the_adaptive_solver_refuses_the_resetting_law_and_accepts_the_smooth_one(
+    smooth_reference,
+):
     from formationkit.errors import FormationError
 
     with pytest.raises(FormationError, match="simulation.method"):
         run("fig4.5", "simulation.duration=0.2", "simulation.method=adaptive")
-    ds = run(
-        "fig4.5",
-        "simulation.duration=0.2",
-        "law.resetting=none",
-        "simulation.method=adaptive",
-    )
-    assert ds.attrs["integrator"] == "adaptive"
+    # accepted: the reference above (compiling the adaptive run is what costs, not its length)
+    assert smooth_reference("fig4.5").attrs["integrator"] == "adaptive"

@@ -271,7 +271,8 @@ def test_regulation_result_through_the_command_line(monkeypatch, capsys, tmp_pat
 
 
 def test_station_keeping_result_draws_targets_and_stations(tmp_path):
-    ds = run_scenario("fig5.4", None, ["simulation.duration=2"]).dataset
+    # Euler steps: the scene draws the result it is given (a run that compiles faster than RK4)
+    ds = run_scenario("fig5.4", None, ["simulation.duration=2", "simulation.method=euler"]).dataset
     scene = AnimationScene(ds, frames=6)
     try:
         k = 4
@@ -291,7 +292,7 @@ def test_station_keeping_result_draws_targets_and_stations(tmp_path):
 
 
 def test_adaptive_3d_result_animates(tmp_path):
-    ds = run_scenario("fig4.2", None, ["simulation.duration=2"]).dataset
+    ds = run_scenario("fig4.2", None, ["simulation.duration=2", "simulation.method=euler"]).dataset
     assert ds.sizes["axis"] == 3
     path = animate(ds, tmp_path / "fig42.mp4", frames=10, dpi=40)
     assert imageio_ffmpeg.count_frames_and_secs(str(path))[0] == 10

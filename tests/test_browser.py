@@ -9,6 +9,7 @@ and GIF files on disk. ``make test`` installs chromium and chromium-driver.
 from __future__ import annotations
 
 import json
+from functools import partial
 
 import numpy as np
 import pytest
@@ -27,10 +28,19 @@ RUNS = {
 }
 
 
+FRAMES = 12
+"""Frames of each animation here: the page shows an animation whatever its length (120 by
+default; the frames themselves are tests/test_animate.py's)."""
+
+
 @pytest.fixture(scope="module")
 def shown(tmp_path_factory):
+    from formationkit.plotting import animate
+
     out = tmp_path_factory.mktemp("results")
-    page = reproduce_all(out, list(RUNS), overrides=RUNS)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(animate, "animate_many", partial(animate.animate_many, frames=FRAMES))
+        page = reproduce_all(out, list(RUNS), overrides=RUNS)
     shot = out / "screenshot.png"
     return out, view(page, shot), shot
 

@@ -71,8 +71,14 @@ def test_the_agent_controllers_side_by_side_give_the_formations_commands(name):
                 np.testing.assert_allclose(a, expected, rtol=1e-12, atol=1e-12)
 
 
-def test_an_agent_is_fed_the_rows_it_measures_and_no_other():
-    whole = Controller.from_scenario("fig3.6")
+@pytest.fixture(scope="module")
+def fig36():
+    """fig3.6's Controller, compiled once for the tests below (each resets it first)."""
+    return Controller.from_scenario("fig3.6")
+
+
+def test_an_agent_is_fed_the_rows_it_measures_and_no_other(fig36):
+    whole = fig36
     sensor = whole.loop.sensor
     for a in range(1, 6):
         agent = AgentController(whole.loop, a, period=whole.period)
@@ -105,8 +111,9 @@ def test_a_controller_in_your_own_loop_reproduces_the_simulators_euler_run():
     np.testing.assert_allclose(np.stack(positions), np.asarray(run["position"]), atol=1e-12)
 
 
-def test_a_step_compiles_nothing_for_any_time_or_input_type():
-    whole = Controller.from_scenario("fig3.6")
+def test_a_step_compiles_nothing_for_any_time_or_input_type(fig36):
+    whole = fig36
+    whole.reset()
     agent = AgentController(whole.loop, 3, period=whole.period)
     y = whole.measure(0.0, whole._x0)
     agent.reset(agent.local(y))
@@ -171,8 +178,9 @@ BAD = [
 
 
 @pytest.mark.parametrize("call, message", BAD, ids=[m for _, m in BAD])
-def test_bad_input_is_one_line_naming_the_field(call, message):
-    whole = Controller.from_scenario("fig3.6")
+def test_bad_input_is_one_line_naming_the_field(fig36, call, message):
+    whole = fig36
+    whole.reset()
     with pytest.raises(FormationError, match=message) as err:
         call(whole)
     assert "\n" not in str(err.value)

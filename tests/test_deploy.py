@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import socket
-import subprocess
 import sys
 import time
 
@@ -15,6 +14,7 @@ import xarray as xr
 from formationkit.deploy.scenario_sides import scenario_agent
 from formationkit.deploy.session import deploy_scenario
 from formationkit.runner import run_scenario
+from tests.test_cli import cli as in_process_cli
 
 pytestmark = pytest.mark.slow  # each deployment starts a JAX process per agent
 
@@ -64,22 +64,21 @@ def test_the_agent_factory_is_the_agents_share_of_the_scenario():
     assert side.controller.agent == 2 and side.controller.period == 0.05
 
 
-def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "formationkit.cli", *args], capture_output=True, text=True,
-        timeout=300,
-    )  # fmt: skip
-
-
-def test_the_cli_deploys_fig36_as_the_engine_runs_it_and_writes_its_log(tmp_path):
+def test_the_cli_deploys_fig36_as_the_engine_runs_it_and_writes_its_log(
+    tmp_path, monkeypatch, capsys
+):
     """``formationkit deploy`` lockstep at 0.05 s equals the engine's [deployment] period run
-    to 1e-9 (the seeded losses are tests/test_deploy_runtime.py's)."""
+    to 1e-9 (the seeded losses are tests/test_deploy_runtime.py's). The command runs in this
+    process (its world; the agents are processes of their own)."""
     out, log = tmp_path / "run", tmp_path / "run.mcap"
     sets = ["--set", "simulation.duration=1", "--period", "0.05"]
-    done = cli("deploy", "fig3.6", "--out", str(out), *sets, "--mcap", str(log))
-    assert done.returncode == 0, done.stderr
-    assert "lockstep: 20 steps of 0.05 s, 5 agent processes" in done.stdout
-    assert log.is_file() and "0 messages lost" in done.stdout
+    code, stdout, stderr = in_process_cli(
+        monkeypatch, capsys, "deploy", "fig3.6", "--out", out, *sets, "--mcap", log
+    )
+    assert code == 0, stderr
+    stdout = " ".join(stdout.split())
+    assert "lockstep: 20 steps of 0.05 s, 5 agent processes" in stdout
+    assert log.is_file() and "0 messages lost" in stdout
     saved = xr.open_dataset(out / "result.nc")
     reference = sampled("fig3.6", 0.05, 1.0)
     for variable in ("position", "control"):
@@ -89,17 +88,21 @@ def test_the_cli_deploys_fig36_as_the_engine_runs_it_and_writes_its_log(tmp_path
     assert_none_left()
 
 
-def test_a_port_in_use_is_one_line_and_leaves_nothing(tmp_path):
+def test_a_port_in_use_is_one_line_and_leaves_nothing(tmp_path, monkeypatch, capsys):
     listener = socket.socket()
     listener.bind(("127.0.0.1", 0))
     listener.listen()
     port = listener.getsockname()[1]
     out = tmp_path / "out"
     short = ["--set", "simulation.duration=0.1"]
-    done = cli("deploy", "fig3.6", "--out", str(out), *short, "--port", str(port))
-    listener.close()
-    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
-    assert f"port: port {port} is already in use" in done.stderr and not out.exists()
+    try:
+        code, _, stderr = in_process_cli(
+            monkeypatch, capsys, "deploy", "fig3.6", "--out", out, *short, "--port", port
+        )
+    finally:
+        listener.close()
+    assert code == 2 and stderr.count("\n") == 1, stderr
+    assert f"port: port {port} is already in use" in stderr and not out.exists()
     assert_none_left()
 
 

@@ -26,17 +26,22 @@ def run(name="fig3.6", sets=(), **kwargs):
     return simulate(b.loop, b.state0, **{**b.run_kwargs, **kwargs})
 
 
-def rk4_hold(plant, t, x, u, dt, steps):
-    """``steps`` RK4 steps of the plant under the held input ``u``."""
-    rate = jax.jit(lambda t, x: plant.rate(t, x, u))
-    for k in range(steps):
-        tk = t + k * dt
-        k1 = rate(tk, x)
-        k2 = rate(tk + dt / 2, {n: x[n] + dt / 2 * k1[n] for n in x})
-        k3 = rate(tk + dt / 2, {n: x[n] + dt / 2 * k2[n] for n in x})
-        k4 = rate(tk + dt, {n: x[n] + dt * k3[n] for n in x})
-        x = {n: x[n] + dt / 6 * (k1[n] + 2 * k2[n] + 2 * k3[n] + k4[n]) for n in x}
-    return x
+def rk4_hold(plant):
+    """``advance(t, x, u, dt, steps)``: ``steps`` RK4 steps of the plant under the held input
+    ``u`` (the plant's rate compiled once, ``u`` an argument of it)."""
+    rate = jax.jit(lambda t, x, u: plant.rate(t, x, u))
+
+    def advance(t, x, u, dt, steps):
+        for k in range(steps):
+            tk = t + k * dt
+            k1 = rate(tk, x, u)
+            k2 = rate(tk + dt / 2, {n: x[n] + dt / 2 * k1[n] for n in x}, u)
+            k3 = rate(tk + dt / 2, {n: x[n] + dt / 2 * k2[n] for n in x}, u)
+            k4 = rate(tk + dt, {n: x[n] + dt * k3[n] for n in x}, u)
+            x = {n: x[n] + dt / 6 * (k1[n] + 2 * k2[n] + 2 * k3[n] + k4[n]) for n in x}
+        return x
+
+    return advance
 
 
 def test_an_empty_deployment_table_is_the_run_without_one_bit_for_bit():
@@ -56,12 +61,13 @@ def test_sampled_data_is_a_controller_held_over_rk4_steps_of_the_plant(name):
     result = simulate(b.loop, b.state0, t1, dt, save_dt=period_steps * dt)
     base = b.loop.loop
     ctl = Controller(base, (b.state0[0], b.state0[1][0]), period=period_steps * dt)
+    advance = rk4_hold(base.plant)
     x = {k: jnp.asarray(v) for k, v in b.state0[0].items()}
     positions = [np.asarray(x["position"])]
     for s in range(n_samples):
         t = s * period_steps * dt
         u = ctl.step(t, ctl.measure(t, x))
-        x = rk4_hold(base.plant, t, x, jnp.asarray(u), dt, period_steps)
+        x = advance(t, x, jnp.asarray(u), dt, period_steps)
         positions.append(np.asarray(x["position"]))
     np.testing.assert_allclose(np.asarray(result["position"]), np.stack(positions), atol=1e-9)
 
@@ -77,12 +83,13 @@ def test_a_constant_delay_feeds_the_law_the_measurement_of_q_periods_ago():
     result = simulate(b.loop, b.state0, n * dt, dt, save_dt=dt)
     base = b.loop.loop
     ctl = Controller(base, (b.state0[0], b.state0[1][0]), period=dt)
+    advance = rk4_hold(base.plant)
     x = {k: jnp.asarray(v) for k, v in b.state0[0].items()}
     history, positions = [], [np.asarray(x["position"])]
     for k in range(n):
         history.append(ctl.measure(k * dt, x))
         u = ctl.step(k * dt, history[max(0, k - q)])
-        x = rk4_hold(base.plant, k * dt, x, jnp.asarray(u), dt, 1)
+        x = advance(k * dt, x, jnp.asarray(u), dt, 1)
         positions.append(np.asarray(x["position"]))
     np.testing.assert_allclose(np.asarray(result["position"]), np.stack(positions), atol=1e-9)
 

@@ -32,11 +32,16 @@ from tests.test_cli import cli
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    """Short runs saved as result.nc: 2D formation, a unicycle with a station, a 3D formation."""
+    """Short runs saved as result.nc: 2D formation, a unicycle with a station, a 3D formation.
+
+    Euler steps: a log is compared with the result it came from, whatever the method, and
+    Euler's run compiles in a third less time than RK4's.
+    """
     folder = tmp_path_factory.mktemp("results")
     paths = {}
     for name, duration in (("fig3.6", 2), ("fig6.4", 1), ("fig4.2", 1)):
-        ds = run_scenario(name, None, [f"simulation.duration={duration}"]).dataset
+        sets = [f"simulation.duration={duration}", "simulation.method=euler"]
+        ds = run_scenario(name, None, sets).dataset
         paths[name] = save_dataset(ds, folder / f"{name}.nc")
     return paths
 

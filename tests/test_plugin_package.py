@@ -48,7 +48,9 @@ def _final_shape_errors(summary: Path) -> dict[float, float]:
     return {float(r["law.gain"]): float(r["final_shape_error"]) for r in rows}
 
 
-def test_plugin_file_through_run_sweep_show_animate_report_compare(tmp_path):
+def test_plugin_file_through_run_sweep_show_animate_report_compare(tmp_path, monkeypatch, capsys):
+    from tests.test_cli import cli
+
     for name in ("hexagon.toml", "hexagon-gains.toml"):
         shutil.copy(PLUGIN / name, tmp_path / name)
     py, law = sys.executable, str(LAW_FILE)
@@ -58,9 +60,11 @@ def test_plugin_file_through_run_sweep_show_animate_report_compare(tmp_path):
         "paths.png",
         "distance_error.png",
     }
-    refused = _cli(py, "run", "hexagon.toml", "--out", "runs/x", cwd=tmp_path)
-    assert refused.returncode == 2 and "Traceback" not in refused.stderr
-    assert "law.name: unknown law 'distance_gradient'" in refused.stderr
+    # without --plugin, refused: in this process, which has loaded no plugin file
+    monkeypatch.chdir(tmp_path)
+    code, _, stderr = cli(monkeypatch, capsys, "run", "hexagon.toml", "--out", "runs/x")
+    assert code == 2 and "Traceback" not in stderr
+    assert "law.name: unknown law 'distance_gradient'" in stderr
     out = _ok(_cli(py, "show", "runs/hexagon", "--plugin", law, cwd=tmp_path))
     assert "squared_error" in out and "m^2" in out
     sweep = ["sweep", "hexagon-gains.toml", "--plugin", law, "--out", "sw", "--workers", "2"]

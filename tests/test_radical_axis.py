@@ -57,6 +57,15 @@ def test_target_is_A_inverse_b_for_every_pairing(layout):
     )
 
 
+# Compiled once a shape (two dimensions, three station counts) instead of dispatched op by op
+# on every example, which was most of the time of the test below.
+radical_law = jax.jit(ra.radical_gradient_law)
+radical_gradient = jax.jit(jax.grad(ra.radical_cost))
+radical_hessian = jax.jit(jax.hessian(ra.radical_cost))
+nonconvex_law = jax.jit(ra.nonconvex_gradient_law)
+nonconvex_gradient = jax.jit(jax.grad(ra.nonconvex_cost))
+
+
 @settings(max_examples=30, deadline=None)
 @given(layouts(), st.lists(st.floats(-50, 50, allow_nan=False), min_size=3, max_size=3))
 def test_gradient_laws_are_minus_the_gradients_of_their_costs(layout, where):
@@ -64,23 +73,21 @@ def test_gradient_laws_are_minus_the_gradients_of_their_costs(layout, where):
     d = ra.distances_to(target, stations)
     p = jnp.asarray(where[: stations.shape[1]])
     np.testing.assert_allclose(
-        ra.radical_gradient_law(p, stations, d),
-        -jax.grad(ra.radical_cost)(p, stations, d),
+        radical_law(p, stations, d),
+        -radical_gradient(p, stations, d),
         rtol=1e-10,
         atol=1e-8,
     )  # (5.6) from (5.2)
     weights = np.linspace(0.5, 2.0, len(stations))
     np.testing.assert_allclose(
-        ra.nonconvex_gradient_law(p, stations, d, weights),
-        -jax.grad(ra.nonconvex_cost)(p, stations, d, weights),
+        nonconvex_law(p, stations, d, weights),
+        -nonconvex_gradient(p, stations, d, weights),
         rtol=1e-10,
         atol=1e-6,
     )  # (5.9) from (5.1)
     # (5.2) is a convex quadratic: its Hessian is A = E E^T of (5.7), positive definite
     a, b = ra.radical_matrices(stations, d)
-    np.testing.assert_allclose(
-        jax.hessian(ra.radical_cost)(p, stations, d), a, rtol=1e-10, atol=1e-9
-    )
+    np.testing.assert_allclose(radical_hessian(p, stations, d), a, rtol=1e-10, atol=1e-9)
     assert np.linalg.eigvalsh(np.asarray(a)).min() > 0
     # so (5.6) converges to p_A* from every start: p(t) - p_A* = expm(-A t)(p(0) - p_A*)
     np.testing.assert_allclose(-np.asarray(a) @ target + np.asarray(b), 0, atol=1e-8)

@@ -240,6 +240,12 @@ def test_cli_reproduce_refuses_an_unknown_scenario(monkeypatch, capsys, tmp_path
 
 
 def test_cli_reproduce_only_runs_that_scenario(monkeypatch, capsys, tmp_path):
+    from functools import partial
+
+    from formationkit.plotting import animate
+
+    # a short animation: drawing its 120 frames was most of this test (frames: test_animate.py)
+    monkeypatch.setattr(animate, "animate_many", partial(animate.animate_many, frames=12))
     out = tmp_path / "r"
     code, stdout, err = cli(monkeypatch, capsys, "reproduce", "--out", out, "--only", "ch3-cfsfc")
     assert code == 0 and stdout.strip() == str(out / "index.html")

@@ -78,9 +78,19 @@ def test_the_shipped_3d_setting_is_the_located_solution():
     kwargs = {**b.run_kwargs, "t1": T}
     kwargs.pop("seed")
     assert kwargs["solver"] == Adaptive(rtol=1e-8, atol=1e-10)
-    shipped = simulate(b.loop, b.state0, **kwargs)
+    assert (kwargs["dt"], kwargs["save_dt"]) == (1e-4, 0.1)
+    # the tolerances as NumPy scalars are inputs of the run's program, not constants of it:
+    # the shipped run (its own values, unchanged) and the reference share one compile
+    ship = kwargs["solver"]
+    as_inputs = Adaptive(rtol=np.float64(ship.rtol), atol=np.float64(ship.atol), solver=ship.solver)
+    shipped = simulate(b.loop, b.state0, **{**kwargs, "solver": as_inputs})
     tight = simulate(
-        b.loop, b.state0, T, 1e-4, save_dt=0.1, solver=Adaptive(rtol=1e-10, atol=1e-12)
+        b.loop,
+        b.state0,
+        T,
+        1e-4,
+        save_dt=0.1,
+        solver=Adaptive(rtol=np.float64(1e-10), atol=np.float64(1e-12)),
     )
     assert tight.attrs["located_jumps"] > 1000  # the sliding of the bound (5.15)
     for name in ("position", "tracking_error", "p_hat_A", "e_hat", "p_hat_N"):

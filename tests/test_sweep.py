@@ -372,17 +372,34 @@ def _sweep_command(path: Path, out: Path, workers: int) -> list[str]:
     return [str(exe), "sweep", str(path), "--out", str(out), "--workers", str(workers)]
 
 
+@pytest.fixture(scope="module")
+def killed_sweep(tmp_path_factory):
+    """``(sweep file, its uninterrupted store)``: one reference for every kill below (a store
+    records its sweep file's path, so each test runs this same file)."""
+    folder = tmp_path_factory.mktemp("killed")
+    path = write(folder, KILLED)
+    reference = folder / "reference"
+    run_sweep(path, reference, workers=0, quiet=True)
+    return path, reference
+
+
+def _resume(monkeypatch, capsys, path: Path, out: Path, workers: int) -> tuple[int, str, str]:
+    """The same command again, through :func:`main` in this process (the killed one is gone:
+    only the store on disk carries over): ``(code, stdout, stderr)``."""
+    return cli(monkeypatch, capsys, *_sweep_command(path, out, workers)[1:])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(("workers", "kill_after"), [(1, "start"), (1, 3), (0, 7)])
-def test_a_sweep_killed_at_any_point_resumes_to_the_same_store(tmp_path, workers, kill_after):
+def test_a_sweep_killed_at_any_point_resumes_to_the_same_store(
+    tmp_path, monkeypatch, capsys, killed_sweep, workers, kill_after
+):
     import os
     import signal
     import subprocess
     import time
 
-    path = write(tmp_path, KILLED)
-    reference = tmp_path / "reference"
-    run_sweep(path, reference, workers=0, quiet=True)
+    path, reference = killed_sweep
     n_chunks = 12
     assert _committed(reference) == n_chunks
     out = tmp_path / "out"
@@ -406,15 +423,17 @@ def test_a_sweep_killed_at_any_point_resumes_to_the_same_store(tmp_path, workers
     seen = _committed(out)
     print("killed after", kill_after, "with", seen, "of", n_chunks, "chunks committed")
     assert seen < n_chunks, "the sweep finished before it was killed: the test proved nothing"
-    done = subprocess.run(_sweep_command(path, out, workers), capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    assert f"{n_chunks - max(seen, 0)} run now" in done.stdout.replace("\n", " ")
+    code, stdout, stderr = _resume(monkeypatch, capsys, path, out, workers)
+    assert code == 0, stderr
+    assert f"{n_chunks - max(seen, 0)} run now" in " ".join(stdout.split())
     assert store_files(out) == store_files(reference)
     assert (out / "summary.csv").read_text() == (reference / "summary.csv").read_text()
 
 
 @pytest.mark.slow
-def test_a_repair_killed_midway_resumes_to_the_same_store(tmp_path):
+def test_a_repair_killed_midway_resumes_to_the_same_store(
+    tmp_path, monkeypatch, capsys, killed_sweep
+):
     """A store whose checks are gone has every chunk recomputed; kill that, then resume."""
     import os
     import shutil
@@ -422,9 +441,7 @@ def test_a_repair_killed_midway_resumes_to_the_same_store(tmp_path):
     import subprocess
     import time
 
-    path = write(tmp_path, KILLED)
-    reference = tmp_path / "reference"
-    run_sweep(path, reference, workers=0, quiet=True)
+    path, reference = killed_sweep
     out = tmp_path / "out"
     shutil.copytree(reference, out)
     shutil.rmtree(out / STORE / "checks")
@@ -450,9 +467,9 @@ def test_a_repair_killed_midway_resumes_to_the_same_store(tmp_path):
     print("killed the repair with", seen, "of 12 chunks committed again")
     assert cleared and seen < 12, "the repair finished before it was killed: nothing proved"
     assert not (out / "summary.csv").exists()  # it went when the damage was found
-    done = subprocess.run(_sweep_command(path, out, 0), capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    assert f"{12 - seen} run now" in done.stdout.replace("\n", " ")
+    code, stdout, stderr = _resume(monkeypatch, capsys, path, out, 0)
+    assert code == 0, stderr
+    assert f"{12 - seen} run now" in " ".join(stdout.split())
     assert store_files(out) == store_files(reference)
     assert (out / "summary.csv").read_text() == (reference / "summary.csv").read_text()
 
