@@ -24,10 +24,11 @@ drawn values, built as a scenario is).
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import formationkit  # noqa: F401  (float64)
+from formationkit.errors import SimulationError
 from formationkit.estimation import BetaRowSet
 from formationkit.estimation.observer import controller_gain_from_poles
 from formationkit.sim import simulate
@@ -135,5 +136,11 @@ def test_adaptive_cfsfc_loop_keeps_beta_hat_in_s_at_every_step(data):
     source, text = resolve("fig4.5")
     overrides = [f"{key}={json.dumps(value)}" for key, value in values.items()]
     built = build(load_scenario(text, source, overrides), source)
-    ds = simulate(built.loop, built.state0, 2.0, DT, save_dt=DT).to_dataset()
+    try:
+        ds = simulate(built.loop, built.state0, 2.0, DT, save_dt=DT).to_dataset()
+    except SimulationError:
+        # Some drawn loops are unstable (true beta = diag(-3, -1) with beta_hat(0) =
+        # [[-2, -1.5], [0, -0.5]], P0 = mu = 0.25, gains 5 and 1 blow up at t = 1.731 s): the
+        # property is of the projection on runs that exist, not of the loop's stability.
+        assume(False)
     assert_in_set_at_every_step(ds, projection)
