@@ -19,6 +19,7 @@ from formationkit.analysis.experiments_ch5 import drift, false_minima
 from formationkit.analysis.experiments_ch6 import capture_times
 from formationkit.analysis.experiments_deploy import failure, faults, loss, margins
 from formationkit.analysis.experiments_quad import regulation_gains
+from formationkit.analysis.experiments_quad_adaptive import adaptive_mass
 from formationkit.atomic import write_text
 from formationkit.report import Section, thesis_order, write_manifest, write_report, write_section
 from formationkit.report.sections import ANIMATION_STEM, scenario_section, section_key
@@ -148,6 +149,22 @@ EXPERIMENTS = (
             "best (least J among the scales that fly).",
         ],
         order=(3, (99,)),
+        plants=("crazyflie",),
+    ),
+    Experiment(
+        "ch4-crazyflie-mass",
+        adaptive_mass,
+        "Beyond the thesis: chapter 4's adaptive virtual-leader law on Crazyflies "
+        "(ch4-crazyflies) with no payload, 20 % and 40 % of the identified mass, against the "
+        "same law with its estimates held at the firmware's model and at the unloaded drone's "
+        "estimates, and with the thesis's c",
+        equations=["(4.6)", "(4.9)-(4.11)", "(4.15)", "(4.22)"],
+        choices=[
+            "True mass 1, 1.2 and 1.4 x crazyflow's identified 0.0434 kg (the firmware keeps "
+            "its own), one vmapped batch a law; 40 s, errors after 20 s.",
+            "Held estimates: P(0) = 1e-12 I and no resetting, so (4.9) moves them by < 1e-9.",
+        ],
+        order=(4, (99,)),
         plants=("crazyflie",),
     ),
 )

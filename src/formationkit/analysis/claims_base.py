@@ -64,3 +64,31 @@ def below_from(t, err, level: float) -> str:
     if np.isinf(settle):
         return f"not below {level:g} at the end"
     return f"below {level:g} from t = {settle:.4g} s"
+
+
+def _projection(ds, params) -> tuple[bool, float]:
+    """Whether beta_hat lay in S (4.10) at every record, and the smallest abs(det beta_hat).
+
+    Over the agents whose input applies the estimates (not the adaptive CFSFC leader).
+    """
+    from formationkit.estimation.projection import BetaRowSet
+    from formationkit.sim import estimating_agents
+
+    ds = estimating_agents(ds)
+    beta_hat = ds["theta_hat"].values[..., 1:]
+    signs = np.sign(np.diag(np.asarray(params.beta_hat0, float)))
+    inside = bool(np.all(np.asarray(BetaRowSet(signs, params.M1, params.M2).contains(beta_hat))))
+    return inside, float(np.abs(ds["det_beta_hat"].values).min())
+
+
+def projection_claim(name, ds, params) -> Claim:
+    """Lemma 4.3.1 (ii): beta_hat of ``ds`` in S (4.10) and nonsingular at every record."""
+    inside, min_det = _projection(ds, params)
+    return Claim(
+        scenario=name,
+        where="Lemma 4.3.1 (ii), Remark 4.3.2, (4.10)",
+        claim="projection keeps beta_hat in S, hence nonsingular, at every step",
+        thesis_value="beta_hat in S, nonsingular, for all t",
+        measured=f"beta_hat in S at every record: {inside}; min abs(det beta_hat) = {min_det:.4g}",
+        holds=bool(inside and min_det > 0),
+    )

@@ -4,34 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formationkit.analysis.claims_base import Claim, below_from, scenario_of
-
-
-def _projection(ds, params) -> tuple[bool, float]:
-    """Whether beta_hat lay in S (4.10) at every record, and the smallest abs(det beta_hat).
-
-    Over the agents whose input applies the estimates (not the adaptive CFSFC leader).
-    """
-    from formationkit.estimation.projection import BetaRowSet
-    from formationkit.sim import estimating_agents
-
-    ds = estimating_agents(ds)
-    beta_hat = ds["theta_hat"].values[..., 1:]
-    signs = np.sign(np.diag(np.asarray(params.beta_hat0, float)))
-    inside = bool(np.all(np.asarray(BetaRowSet(signs, params.M1, params.M2).contains(beta_hat))))
-    return inside, float(np.abs(ds["det_beta_hat"].values).min())
-
-
-def _projection_claim(name, ds, params) -> Claim:
-    inside, min_det = _projection(ds, params)
-    return Claim(
-        scenario=name,
-        where="Lemma 4.3.1 (ii), Remark 4.3.2, (4.10)",
-        claim="projection keeps beta_hat in S, hence nonsingular, at every step",
-        thesis_value="beta_hat in S, nonsingular, for all t",
-        measured=f"beta_hat in S at every record: {inside}; min abs(det beta_hat) = {min_det:.4g}",
-        holds=bool(inside and min_det > 0),
-    )
+from formationkit.analysis.claims_base import Claim, below_from, projection_claim, scenario_of
 
 
 def fig42(ds, transient: float) -> list[Claim]:
@@ -63,7 +36,7 @@ def fig42(ds, transient: float) -> list[Claim]:
             f"{pred[last].max():.3g} over the last 10 s",
             holds=bool(pred[last].max() < 1e-4),
         ),
-        _projection_claim("fig4.2", ds, params),
+        projection_claim("fig4.2", ds, params),
     ]
 
 
@@ -92,7 +65,7 @@ def ch4_pe(ds, transient: float) -> list[Claim]:
             f"{theta_err[-1]:.3g} at t = {t[-1]:g} s; {below_from(t, theta_err, 1e-3)}",
             holds=bool(theta_err[-1] < 1e-4),
         ),
-        _projection_claim("ch4-pe", ds, params),
+        projection_claim("ch4-pe", ds, params),
     ]
 
 
@@ -120,7 +93,7 @@ def fig45(ds, transient: float) -> list[Claim]:
             f"the end; {below_from(t, d_err, 1e-3)}",
             holds=bool(d_err[-1] < 1e-3),
         ),
-        _projection_claim("fig4.5", ds, params),
+        projection_claim("fig4.5", ds, params),
     ]
 
 

@@ -9,13 +9,18 @@ the turn rate is bounded by norm(u_i) / l: the price of a small offset.
 ``ch3-crazyflies`` (and ``ch3-crazyflies-3d``) fly fig3.6's law on crazyflow's Crazyflies at
 0.25 x the thesis's gains: they must fly (nobody falls), and in the plane keep the shape
 within 1.5 x of fig3.6's single integrators at the same gains.
+
+``ch4-crazyflies`` flies chapter 4's adaptive virtual-leader law through the feedforward
+setpoint: the drones must fly, the projection (4.10) must keep beta_hat in S, and Theorem
+4.3.1's tracking and prediction errors are measured against the thesis's zero (the firmware's
+lag and the rotor drag are no part of (4.22)).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from formationkit.analysis.claims_base import Claim, scenario_of
+from formationkit.analysis.claims_base import Claim, projection_claim, scenario_of
 from formationkit.analysis.metrics import shape_error
 
 
@@ -121,9 +126,49 @@ def _crazyflies(ds, transient: float) -> list[Claim]:
     return claims
 
 
+def _adaptive_crazyflies(ds, transient: float) -> list[Claim]:
+    """ch4-crazyflies: they fly, beta_hat stays in S, and the errors after the transient."""
+    sc, params = scenario_of(ds)
+    t = ds["time"].values
+    late = t >= transient
+    track = ds["tracking_error"].values.max(axis=1)
+    prediction = np.abs(ds["prediction_error"].values).max(axis=(1, 2))
+    lowest = float(ds["position"].values[..., 2].min())
+    return [
+        Claim(
+            scenario=sc.name,
+            where="(4.6), (4.15) on crazyflow's Crazyflies",
+            claim="the Crazyflies fly the adaptive law (none falls below 0.2 m)",
+            thesis_value="(beyond the thesis)",
+            measured=f"lowest height {lowest:.3g} m",
+            holds=lowest > 0.2,
+        ),
+        Claim(
+            scenario=sc.name,
+            where="Thm 4.3.1, Cor. 4.4.1 on Crazyflies",
+            claim="every Crazyflie tracks p_i* asymptotically (below 5 cm after the transient)",
+            thesis_value="p_i -> p_i* asymptotically",
+            measured=f"max over agents of norm(p_i - p_i*) after {transient:g} s: "
+            f"{track[late].max():.3g} m, at t = {t[-1]:g} s {track[-1]:.3g} m",
+            holds=bool(track[late].max() < 0.05),
+        ),
+        Claim(
+            scenario=sc.name,
+            where="Thm 4.3.1 on Crazyflies",
+            claim="theta_tilde^T phi converges to zero (below 0.05 m/s^2 after the transient)",
+            thesis_value="-> 0 asymptotically",
+            measured=f"max abs(theta_tilde^T phi) after {transient:g} s: "
+            f"{prediction[late].max():.3g} m/s^2",
+            holds=bool(prediction[late].max() < 0.05),
+        ),
+        projection_claim(sc.name, ds, params),
+    ]
+
+
 CLAIMS_VEHICLES = {
     "ch3-unicycles": _unicycles,
     "ch3-crazyflies": _crazyflies,
     "ch3-crazyflies-3d": _crazyflies,
+    "ch4-crazyflies": _adaptive_crazyflies,
 }
 """Built-in scenario name -> its check, for the thesis's laws on other vehicles."""

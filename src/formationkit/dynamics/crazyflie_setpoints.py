@@ -18,6 +18,15 @@ a velocity u (2.1) or an acceleration u (2.2) drives it through one of two setpo
     firmware then sees no absolute position error, so what its integral would correct (the
     thrust-to-PWM rescaling, a wrong mass) makes the whole formation drift, and relative
     laws cannot see a common drift.
+``"feedforward"``: ``p_s = p, v_s = v, a_s = u`` for an acceleration law (``v_s = u`` for a
+    velocity law): the firmware's position error (and velocity error) is zero each time it
+    latches the setpoint, so its position loop and integral are idle and the law's
+    acceleration reaches the thrust and attitude through the firmware's own model of the
+    vehicle (its tuned mass and thrust constants) alone. What the vehicle does is then
+    ``p'' = alpha + beta u - drag`` with an unknown ``alpha`` (the thrust the model gets
+    wrong at hover) and ``beta``: the chains (4.22) of chapter 4, whose adaptive laws are
+    meant for it. Without adaptation a wrong mass or thrust constant is an error the law
+    never sees (docs/quadrotors.md).
 
 A planar (dim = 2) law's setpoint holds ``altitude`` at rest. Yaw is held at ``yaw``, body
 rates at zero. With ``limit``, a command longer than it is scaled down to it first (what the
@@ -44,11 +53,13 @@ class SetpointParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    setpoint: Literal["integrated", "measured"] = Field(
+    setpoint: Literal["integrated", "measured", "feedforward"] = Field(
         "integrated",
         description="'integrated': the setpoint moves as the law's model under its command "
         "(the firmware holds the vehicle on it); 'measured': from the measured state each "
-        "time, p + T u (see formationkit.dynamics.crazyflie_setpoints)",
+        "time, p + T u; 'feedforward': the measured state with the command as the setpoint's "
+        "acceleration (velocity), the firmware's position loop idle (see "
+        "formationkit.dynamics.crazyflie_setpoints)",
     )
     yaw: float = Field(0.0, allow_inf_nan=False, description="rad: the yaw the setpoint holds")
     limit: float | None = Field(
@@ -132,8 +143,10 @@ class CrazyflieSetpoint(AdaptedPlant):
             if self.order == 1:
                 return x["setpoint_position"], u, zero
             return x["setpoint_position"], x["setpoint_velocity"], u
-        period = 1.0 / self.plant.state_rate
         p, v = x["position"], x["velocity"]
+        if self.setpoint == "feedforward":
+            return (p, u, zero) if self.order == 1 else (p, v, u)
+        period = 1.0 / self.plant.state_rate
         if self.order == 1:
             return p + period * u, u, zero
         return p + period * v + 0.5 * period**2 * u, v + period * u, u
@@ -203,3 +216,13 @@ class AccelerationSetpoint(CrazyflieSetpoint):
     @property
     def input(self) -> Input:
         return ACCELERATION
+
+    def input_gain(self):
+        """With ``setpoint = "feedforward"``, beta of the firmware's own model, the identity
+        ``(N, dim, dim)``: the true beta of (4.22) is the firmware's model error and has no
+        closed form, but a larger acceleration setpoint gives a larger acceleration, so
+        its diagonal signs (Assumption 4.2.1) are the identity's. ``None`` otherwise: the
+        firmware's position loop then stands between the command and the acceleration."""
+        if self.setpoint != "feedforward":
+            return None
+        return jnp.broadcast_to(jnp.eye(self.dim), (self.n_agents, self.dim, self.dim))

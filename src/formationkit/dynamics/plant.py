@@ -176,7 +176,9 @@ class Plant(eqx.Module):
         """beta_i in ``x^(r) = alpha_i + beta_i u_i`` (4.22), ``(N, m, m)``; ``None`` if none.
 
         The truth a scenario checks a law's assumptions against (Assumption 4.2.1: the
-        signs of beta's diagonal are known); a law never reads it to control.
+        signs of beta's diagonal are known); a law never reads it to control. A plant whose
+        beta has no closed form (a vehicle's firmware in between) returns a gain with the
+        true diagonal signs, all that Assumption 4.2.1 gives a law to know.
         """
         return None
 

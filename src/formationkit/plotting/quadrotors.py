@@ -40,11 +40,11 @@ def write_gain_tables(folder: Path, grids: dict, tuned: dict) -> None:
     with open(folder / "tuning.csv", "w", newline="") as f:
         csv.writer(f).writerows([tune_header, *tune_rows])
     lines = ["# fig3.6's regulation law on Crazyflies: gains", ""]
-    lines += _markdown(header, rows)
+    lines += markdown_lines(header, rows)
     horizon = f"{tuned['horizon']:g} s"
     lines += ["", f"## Tuned by gradient (J = integral of ||zeta||^2 over {horizon}, E <= bound)"]
     lines += [""]
-    lines += _markdown(tune_header, tune_rows)
+    lines += markdown_lines(tune_header, tune_rows)
     lines += [
         "",
         f"Gradient at the start against central differences: max relative difference "
@@ -56,7 +56,8 @@ def write_gain_tables(folder: Path, grids: dict, tuned: dict) -> None:
     (folder / "quadrotor-gains.md").write_text("\n".join(lines) + "\n")
 
 
-def _markdown(header: list[str], rows: list[list[str]]) -> list[str]:
+def markdown_lines(header: list[str], rows: list[list[str]]) -> list[str]:
+    """The lines of a Markdown table of ``header`` and ``rows``."""
     return [
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),

@@ -245,9 +245,14 @@ def compose(
 def _adapted(sc: Scenario, law_cls, plant, source: str):
     """``plant``, or the adapter of ``plant.adapters()`` whose input the law commands.
 
+    Where several adapters take the law's input (a law of any order on a plant with a
+    velocity and an acceleration adapter), ``[plant.adapter] model`` names the one
+    (its ``name``); default: the first.
+
     ScenarioError on ``plant.adapter`` for adapter parameters the loop does not need, or
-    that the adapter's ``Params`` refuse; on ``plant.model`` when the law commands an input
-    neither the plant nor any of its adapters takes.
+    that the adapter's ``Params`` refuse; on ``plant.adapter.model`` for a name that is
+    none of the plant's adapters for the law; on ``plant.model`` when the law commands an
+    input neither the plant nor any of its adapters takes.
     """
     table = None if sc.plant is None else sc.plant.adapter
     if law_cls.input.accepts(plant.input):
@@ -259,20 +264,35 @@ def _adapted(sc: Scenario, law_cls, plant, source: str):
                 field="plant.adapter",
             )
         return plant
-    for adapter in plant.adapters():
-        defaults = adapter.wrap(adapter.Params(), plant)
-        if law_cls.input.accepts(defaults.input):
-            params = _validated(adapter.Params, table or {}, "plant.adapter", source)
-            try:
-                return adapter.wrap(params, plant)
-            except FormationError as err:
-                raise _as_scenario_error(err, source, "plant.adapter") from None
-    raise ScenarioError(
-        f"law {law_cls.name!r} commands {law_cls.input.describe()}; plant {plant.name!r} "
-        f"takes {plant.input.describe()}, and has no adapter from it",
-        source=source,
-        field="plant.model",
-    )
+    fields = dict(table or {})
+    chosen = fields.pop("model", None)
+    fitting = [
+        adapter
+        for adapter in plant.adapters()
+        if law_cls.input.accepts(adapter.wrap(adapter.Params(), plant).input)
+    ]
+    if not fitting:
+        raise ScenarioError(
+            f"law {law_cls.name!r} commands {law_cls.input.describe()}; plant {plant.name!r} "
+            f"takes {plant.input.describe()}, and has no adapter from it",
+            source=source,
+            field="plant.model",
+        )
+    if chosen is not None:
+        named = [adapter for adapter in fitting if adapter.name == chosen]
+        if not named:
+            raise ScenarioError(
+                f"must be one of {', '.join(a.name for a in fitting)}, got {chosen!r}",
+                source=source,
+                field="plant.adapter.model",
+            )
+        fitting = named
+    adapter = fitting[0]
+    params = _validated(adapter.Params, fields, "plant.adapter", source)
+    try:
+        return adapter.wrap(params, plant)
+    except FormationError as err:
+        raise _as_scenario_error(err, source, "plant.adapter") from None
 
 
 def _with_prefix(err: FormationError, table: str, source: str) -> ScenarioError:
