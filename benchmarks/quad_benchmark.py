@@ -8,6 +8,8 @@ setpoint of :mod:`formationkit.dynamics.crazyflie_setpoints`), one process, run 
   setpoint, 5 physics steps a 10 ms control period, no law (the physics' own cost);
 * ``bare physics``: a bare ``jax.lax.scan`` of :meth:`Crazyflie.advance` under a held
   setpoint, no law (the plant as formationkit steps it, no engine around it);
+* ``bare law and physics``: a bare ``jax.lax.scan`` of the law in the loop (measure, command,
+  the setpoint adapter's advance), the engine's baseline;
 * ``engine``: ``formationkit.sim.simulate`` with the law in the loop (records every 50 ms).
 
 Times are per 10 ms control period; the ratios are against crazyflow and against the bare
@@ -90,7 +92,9 @@ def crazyflow_alone(n: int, periods: int):
 
 
 def bare_physics(loop, state0, periods: int):
-    """A bare lax.scan of the crazyflie's advance under a held setpoint."""
+    """A bare lax.scan of the crazyflie's advance under a held setpoint, carried in the
+    scan's state as crazyflow's ``Sim`` carries it in its data (a setpoint closed over as a
+    constant lets XLA fold the position loop's work on it, which no law in the loop allows)."""
     import jax
     import jax.numpy as jnp
 
@@ -99,9 +103,30 @@ def bare_physics(loop, state0, periods: int):
     setpoint = adapter.wrapped_command(x0, jnp.zeros_like(x0["position"]))
 
     @jax.jit
+    def run(x, setpoint):
+        def step(carry, k):
+            x, sp = carry
+            return (adapter.plant.advance(k * PERIOD, x, sp, PERIOD), sp), None
+
+        return jax.lax.scan(step, (x, setpoint), jnp.arange(periods))[0]
+
+    return lambda: jax.block_until_ready(run(x0, setpoint))
+
+
+def bare_law(loop, state0, periods: int):
+    """A bare lax.scan of the law in the loop: measure, command, the adapter's advance (no
+    solver, no records, no checks): the engine's baseline."""
+    import jax
+    import jax.numpy as jnp
+
+    x0, z0 = state0
+
+    @jax.jit
     def run(x):
         def step(x, k):
-            return adapter.plant.advance(k * PERIOD, x, setpoint, PERIOD), None
+            t = k * PERIOD
+            u = loop.law.command(t, loop.observe(t, x, {}), z0)
+            return loop.plant.advance(t, x, u, PERIOD), None
 
         return jax.lax.scan(step, x, jnp.arange(periods))[0]
 
@@ -146,9 +171,10 @@ def main(argv=None) -> None:
         loop, state0 = crazyflie_chain(n)
         alone = timed(crazyflow_alone(n, periods))
         bare = timed(bare_physics(loop, state0, periods))
+        law = timed(bare_law(loop, state0, periods))
         ours = timed(engine(loop, state0))
-        rows.append((n, alone, bare, ours))
-        print(n, alone, bare, ours, flush=True)
+        rows.append((n, alone, bare, law, ours))
+        print(n, alone, bare, law, ours, flush=True)
     loop, state0 = crazyflie_chain(6)
     many = timed(batch(loop, state0, 100), repeats=3)
     per = 1e3 / periods  # seconds a run -> ms a period
@@ -161,17 +187,17 @@ def main(argv=None) -> None:
         "steps each); run only, min (median) of "
         f"{REPEATS} repeats, ms per control period; ratios of the minima.",
         "",
-        "| drones | crazyflow Sim.step, no law | bare scan of the physics, no law | engine, law "
-        "in the loop | engine / crazyflow | engine / bare physics | compile: engine | "
+        "| drones | crazyflow Sim.step, no law | bare scan of the physics, no law | bare scan "
+        "of the law and physics | engine, law in the loop | engine / crazyflow | law and "
+        "physics / physics | engine / bare law and physics | compile: engine | "
         "compile: crazyflow |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for n, alone, bare, ours in rows:
+    for n, alone, bare, law, ours in rows:
+        cells = [f"{r[1] * per:.3f} ({r[2] * per:.3f})" for r in (alone, bare, law, ours)]
         lines.append(
-            f"| {n} | {alone[1] * per:.3f} ({alone[2] * per:.3f}) | {bare[1] * per:.3f} "
-            f"({bare[2] * per:.3f}) | {ours[1] * per:.3f} ({ours[2] * per:.3f}) | "
-            f"{ours[1] / alone[1]:.2f} | {ours[1] / bare[1]:.2f} | {ours[0] - ours[1]:.1f} s | "
-            f"{alone[0] - alone[1]:.1f} s |"
+            f"| {n} | {' | '.join(cells)} | {ours[1] / alone[1]:.2f} | {law[1] / bare[1]:.2f} "
+            f"| {ours[1] / law[1]:.2f} | {ours[0] - ours[1]:.1f} s | {alone[0] - alone[1]:.1f} s |"
         )
     lines += [
         "",

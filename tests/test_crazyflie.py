@@ -321,7 +321,7 @@ def test_reproduce_skips_what_flies_an_unavailable_plant(tmp_path, monkeypatch, 
     assert reproduce.unavailable(("single_integrator",)) is None
     assert reproduce.unavailable(("crazyflie",)) == "plant 'crazyflie': no crazyflow here"
     quad = [e.name for e in reproduce.EXPERIMENTS if "crazyflie" in e.plants]
-    assert quad == ["ch3-quadrotor-gains"]
+    assert quad == ["ch3-quadrotor-gains", "ch4-crazyflie-mass"]
     reproduce.reproduce_all(tmp_path, ["ch3-crazyflies"], progress=True)
     assert "ch3-crazyflies" in capsys.readouterr().err
     assert not (tmp_path / "ch3-crazyflies").exists()

@@ -247,17 +247,26 @@ class Crazyflie(Plant):
         planar = {"position": p[:, :2], "velocity": v[:, :2]}
         return {**planar, "altitude": p[:, 2], "climb_rate": v[:, 2]}
 
-    def physics_step(self, k, s: dict, setpoint) -> dict:
-        """Physics step ``k`` (counted from t = 0) of the 3D state ``s`` (keys ``p v q w r``
-        and :data:`ONBOARD`): crazyflow's ``Sim.step`` pipeline for ``Control.state``."""
+    def state_control(self, s: dict, setpoint) -> dict:
+        """``s`` with the state controller's (Mellinger's position loop) new roll, pitch,
+        yaw and thrust command and position integral, from ``setpoint`` ``(N, 16)``."""
         cf = crazyflow()
-        due = jnp.mod(k, self.physics_rate // self.state_rate) == 0
         rpyt, integral = cf.state2attitude(
             s["p"], s["q"], s["v"], setpoint, s[ONBOARD[0]], self.state_rate,
             **self.position_gains,
         )  # fmt: skip
-        integral = jnp.where(due, integral, s[ONBOARD[0]])
-        command = jnp.where(due, rpyt, s[ONBOARD[1]])
+        return {**s, ONBOARD[0]: integral, ONBOARD[1]: rpyt}
+
+    def physics_step(self, k, s: dict, setpoint) -> dict:
+        """Physics step ``k`` (counted from t = 0) of the 3D state ``s`` (keys ``p v q w r``
+        and :data:`ONBOARD`): crazyflow's ``Sim.step`` pipeline for ``Control.state``.
+
+        The state controller runs on every ``physics_rate / state_rate``-th step only
+        (``lax.cond``: a single run skips it on the others, a vmapped batch selects)."""
+        cf = crazyflow()
+        due = jnp.mod(k, self.physics_rate // self.state_rate) == 0
+        s = jax.lax.cond(due, lambda s, sp: self.state_control(s, sp), lambda s, _: s, s, setpoint)
+        command = s[ONBOARD[1]]
         every = self.physics_rate // self.attitude_rate
         force, torque, rate_integral = cf.attitude2force_torque(
             s["q"], s["w"], command, s[ONBOARD[3]], s[ONBOARD[2]], self.attitude_rate,
@@ -288,7 +297,7 @@ class Crazyflie(Plant):
             "w": s["w"] + angular_acceleration * h,
             "r": s["r"] + rotor_acceleration * h,
             "u": rotor_command,
-            ONBOARD[0]: integral,
+            ONBOARD[0]: s[ONBOARD[0]],
             ONBOARD[1]: command,
             ONBOARD[2]: rate_integral,
             ONBOARD[3]: jnp.where(jnp.mod(k, every) == 0, s["w"], s[ONBOARD[3]]),
