@@ -56,6 +56,7 @@ PUBLIC = {
         "Adaptive",
         "ClosedLoop",
         "Euler",
+        "Exponential",
         "FixedStep",
         "Solver",
         "Trajectory",

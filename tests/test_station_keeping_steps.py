@@ -54,6 +54,28 @@ def test_the_shipped_step_agrees_with_the_adaptive_reference(reference):
     )
 
 
+EXPONENTIAL_GAP = 0.06
+"""The stated gap of the exponential method's measured setting (RK4 sub-steps of 0.002 s
+until 20 s, then ETDRK4 steps of 0.25 s) on Case 1: RK4's own at dt = 0.002 (0.055 m, early
+in the run)."""
+
+
+@pytest.mark.slow
+def test_the_exponential_method_agrees_with_the_adaptive_reference(reference):
+    from formationkit.sim import Exponential
+
+    b = built("fig5.4", f"simulation.duration={T}")
+    solver = Exponential(fine_steps=125, fine_until=20.0)
+    run = simulate(b.loop, b.state0, T, 0.25, save_dt=0.5, solver=solver)
+    t_ref, t_run = np.asarray(reference.time), np.asarray(run.time)
+    same = np.searchsorted(t_ref, t_run - 1e-9)
+    np.testing.assert_allclose(t_ref[same], t_run, atol=1e-9)
+    for name in ("position", "tracking_error", "p_hat_A"):
+        gap = np.abs(np.asarray(run[name]) - np.asarray(reference[name])[same])
+        assert gap.max() < EXPONENTIAL_GAP, (name, gap.max())
+        assert gap[-1].max() < 5e-3, (name, gap[-1].max())
+
+
 @pytest.mark.slow
 def test_case_1_claims():
     """Theorem 5.4.1's convergence and Lemma 5.3.1's invariants on the whole 200 s of Case 1."""

@@ -85,6 +85,9 @@ class Law(eqx.Module):
     """The law's jumps are due where :meth:`reset_margin` reaches 0, and the adaptive
     method can locate them as events and apply :meth:`jump` (else it refuses laws with
     ``has_reset``)."""
+    has_linear_part: ClassVar[bool] = False
+    """The law gives :meth:`linear_part`, its stiff linear relaxation, which the exponential
+    method integrates exactly (else that method refuses the law)."""
 
     @classmethod
     @abc.abstractmethod
@@ -150,6 +153,12 @@ class Law(eqx.Module):
         as an event (root finding in time), applies :meth:`jump` and restarts.
         """
         raise NotImplementedError(f"{type(self).__name__} does not locate its resets")
+
+    def linear_part(self, t, y: Measurements, z):
+        """The stiff linear part of the law's rate, a
+        :class:`formationkit.sim.exponential.LinearPart`: only for laws with
+        ``has_linear_part``."""
+        raise NotImplementedError(f"{type(self).__name__} declares no linear part")
 
     def jump(self, t, y: Measurements, z):
         """The jump applied at a located :meth:`reset_margin` event (default: :meth:`reset`)."""

@@ -175,6 +175,8 @@ class StationKeepingLaw(Law):
     locates_resets: ClassVar[bool] = True
     """The adaptive method locates lambda_min(P) = rho_min (5.16) and the switches of the
     bound (5.15) as events."""
+    has_linear_part: ClassVar[bool] = True
+    """The trajectory generator (5.33) is the stiff linear part (:meth:`linear_part`)."""
 
     def __init__(self, params: StationKeepingParams, d_star, true_targets: StationTargets):
         """The law of the checked ``params`` for vehicles given the distances ``d_star``
@@ -254,6 +256,15 @@ class StationKeepingLaw(Law):
             p_hat_rate - self.kappa * (p - z["p_hat_A"]) + gain[:, None] * sigma_rate  # eq. (5.34)
         )
         return p, d, received, u, p_hat_rate, sigma_rate, gain, A_hat
+
+    def linear_part(self, t, y, z):
+        """The stiff linear part of (5.33)-(5.34) for the exponential method:
+        ``p_hat_A' = -A_hat p_hat_A + b_hat`` with ``A_hat`` of (5.25) (eigenvalues up to the
+        squared station spread), followed by ``u = p_hat_A' - kappa (p_A - p_hat_A) + ...``."""
+        from formationkit.sim.exponential import LinearPart
+
+        A_hat, _ = self.localiser.system(self.localiser.estimates(z)[0], self.d_star)
+        return LinearPart("p_hat_A", A_hat, self.kappa)
 
     def command(self, t, y, z):
         """``u = p_hat_A' - kappa (p_A - p_hat_A) + f(||D* - D||_inf) sigma_a'``, eq. (5.34)."""

@@ -27,6 +27,7 @@ class SingleIntegrator(Plant):
 
     name = "single_integrator"
     Params = NoParams
+    integrated_input = "position"  # p' = u, eq. (2.1)
     n_agents: int = eqx.field(static=True)
     dim: int = eqx.field(static=True)
 

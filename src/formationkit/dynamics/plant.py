@@ -112,6 +112,9 @@ class Plant(eqx.Module):
     """True: the plant steps itself by :meth:`advance`, once per engine step, under the law's
     command at the step's start (a vehicle with an onboard controller and its own integrator);
     its :meth:`rate` is zero and only fixed-step solvers run it."""
+    integrated_input: ClassVar[str | None] = None
+    """The state leaf whose rate is the input itself (``p' = u``, (2.1)), or None: the
+    exponential method then takes the law's linear part through the plant too."""
 
     @classmethod
     def unavailable(cls) -> str | None:

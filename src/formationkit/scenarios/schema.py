@@ -137,6 +137,9 @@ class Simulation(_Strict):
     """The name of a registered solver (formationkit's: ``euler``, ``rk4``, ``adaptive``)."""
     rtol: Positive = 1e-8
     atol: Positive = 1e-10
+    fine_dt: Positive | None = None
+    """The exponential method's early step: steps of ``fine_dt`` until ``fine_until``."""
+    fine_until: NonNegative = 0.0
 
 
 class Outputs(_Strict):

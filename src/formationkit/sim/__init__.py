@@ -3,7 +3,7 @@
 from formationkit.sim.differentiable import simulate_records
 from formationkit.sim.integrate import simulate, simulate_batch
 from formationkit.sim.scan import fixed_step
-from formationkit.sim.solvers import RK4, Adaptive, Euler, FixedStep, Solver
+from formationkit.sim.solvers import RK4, Adaptive, Euler, Exponential, FixedStep, Solver
 from formationkit.sim.system import ClosedLoop, check_locality
 from formationkit.sim.trajectory import Trajectory, estimating_agents, load_dataset, save_dataset
 
@@ -12,6 +12,7 @@ __all__ = [
     "Adaptive",
     "ClosedLoop",
     "Euler",
+    "Exponential",
     "FixedStep",
     "Solver",
     "Trajectory",

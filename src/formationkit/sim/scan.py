@@ -32,9 +32,32 @@ def fixed_step(loop: ClosedLoop, solver, t, state, key, dt):
 
 
 def _step_with(loop: ClosedLoop, solver, t, state, noise: dict, dt):
-    """:func:`fixed_step` under a given noise sample of :meth:`ClosedLoop.draw_noise`."""
+    """:func:`fixed_step` under a given noise sample of :meth:`ClosedLoop.draw_noise`.
+
+    A solver declaring ``fine_steps > 1`` takes that many sub-steps (each followed by the
+    law's reset, under the step's noise) in the steps that start before ``fine_until``;
+    ``t`` is shared by the runs of a batch, so the branch is taken once for all of them.
+    """
+    if solver.fine_steps == 1:
+        return _one_step(loop, solver, t, state, noise, dt)
+    h = dt / solver.fine_steps
+
+    def fine(s):
+        def sub(i, s):
+            return _one_step(loop, solver, t + i * h, s, noise, h, fine=True)
+
+        return jax.lax.fori_loop(0, solver.fine_steps, sub, s)
+
+    def coarse(s):
+        return _one_step(loop, solver, t, s, noise, dt)
+
+    return jax.lax.cond(t < solver.fine_until - 0.5 * dt, fine, coarse, state)
+
+
+def _one_step(loop: ClosedLoop, solver, t, state, noise: dict, dt, fine: bool = False):
     state = loop.before_step(t, state, noise)
-    new = solver.step(lambda t_stage, s: loop.rate_with(t_stage, s, noise), t, state, dt)
+    advance = solver.fine_advance if fine else solver.advance
+    new = advance(loop, t, state, noise, dt)
     new = loop.step_plant(t, state, new, noise, dt)
     return loop.reset_with(t + dt, new, noise)
 

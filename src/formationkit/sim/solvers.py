@@ -27,9 +27,10 @@ from equinox import AbstractClassVar
 
 from formationkit.errors import FormationError, SimulationError
 from formationkit.sim.adaptive import run_adaptive
+from formationkit.sim.exponential import check_loop, etd_step, fine_schedule
 from formationkit.sim.scan import blow_up, leaf_names, noise_draws, run_fixed, unpack
 
-__all__ = ["RK4", "Adaptive", "Euler", "FixedStep", "Solver", "as_solver"]
+__all__ = ["RK4", "Adaptive", "Euler", "Exponential", "FixedStep", "Solver", "as_solver"]
 
 
 def _axpy(a, x, y):
@@ -73,10 +74,22 @@ class FixedStep(Solver):
     """A solver of fixed steps ``dt`` (abstract): gives :meth:`step`."""
 
     batches: ClassVar[bool] = True
+    fine_steps: ClassVar[int] = 1
+    """Sub-steps of each step that starts before :attr:`fine_until` (1: none)."""
+    fine_until: ClassVar[float] = 0.0
 
     @abc.abstractmethod
     def step(self, rate, t, state, dt):
         """The state one step of ``dt`` after ``(t, state)`` of ``state' = rate(t, state)``."""
+
+    def advance(self, loop, t, state, noise: dict, dt):
+        """``loop``'s state one step after ``(t, state)`` under the step's noise (before the
+        plant's own step and the law's reset): :meth:`step` of the loop's rate."""
+        return self.step(lambda t_stage, s: loop.rate_with(t_stage, s, noise), t, state, dt)
+
+    def fine_advance(self, loop, t, state, noise: dict, dt):
+        """A sub-step of the early steps (:attr:`fine_steps`): :meth:`advance` by default."""
+        return self.advance(loop, t, state, noise, dt)
 
     @classmethod
     def from_simulation(cls, simulation) -> "FixedStep":
@@ -132,6 +145,66 @@ class RK4(FixedStep):
             lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, k1, k2, k3, k4
         )
         return _axpy(dt, incr, state)
+
+
+class Exponential(FixedStep):
+    """ETDRK4 on the stiff linear part a law declares, after fine steps early in the run.
+
+    Each step is Cox and Matthews' fourth-order exponential time differencing on
+    ``L = [[-kappa, kappa - A], [0, -A]]`` over the plant's position and the law's relaxing
+    leaf (station keeping: the trajectory generator (5.33) with ``A = A_hat`` of (5.25),
+    followed through the command (5.34)),
+    frozen at the step's start, and classical RK4 weights on every other leaf
+    (:mod:`formationkit.sim.exponential`). Steps that start before ``fine_until`` are made
+    of ``fine_steps`` classical RK4 sub-steps, each followed by the law's reset. A bare rate
+    (a plant alone) is stepped by classical RK4.
+
+    Parameters
+    ----------
+    fine_steps:
+        Sub-steps of the early steps (``dt / simulation.fine_dt``).
+    fine_until:
+        The time (s) until which steps are sub-divided, a whole number of steps.
+    """
+
+    name: ClassVar[str] = "exponential"
+    fine_steps: int = eqx.field(static=True, default=1)
+    fine_until: float = eqx.field(static=True, default=0.0)
+
+    def __check_init__(self):
+        if not (isinstance(self.fine_steps, int) and self.fine_steps >= 1):
+            raise FormationError(
+                f"must be an integer >= 1, got {self.fine_steps!r}", field="fine_steps"
+            )
+        if not (np.isfinite(self.fine_until) and self.fine_until >= 0):
+            raise FormationError(
+                f"must be a finite number >= 0, got {self.fine_until!r}", field="fine_until"
+            )
+
+    @classmethod
+    def from_simulation(cls, simulation) -> "Exponential":
+        """Sub-steps of ``simulation.fine_dt`` until ``simulation.fine_until``, then ``dt``."""
+        steps, until = fine_schedule(
+            float(simulation.dt), simulation.fine_dt, float(simulation.fine_until)
+        )
+        return cls(fine_steps=steps, fine_until=until)
+
+    def check(self, loop) -> None:
+        """Refuse a law without a linear part, a plant that steps itself, a sampled law."""
+        check_loop(self.name, loop)
+
+    def step(self, rate, t, state, dt):
+        """A bare rate has no declared linear part: the classical RK4 step."""
+        return RK4().step(rate, t, state, dt)
+
+    def advance(self, loop, t, state, noise: dict, dt):
+        """One ETDRK4 step of the loop (:func:`formationkit.sim.exponential.etd_step`)."""
+        return etd_step(loop, t, state, noise, dt)
+
+    def fine_advance(self, loop, t, state, noise: dict, dt):
+        """A fine sub-step is classical RK4 (no stiffness to remove at ``fine_dt``; half the
+        cost of an ETDRK4 step)."""
+        return FixedStep.advance(self, loop, t, state, noise, dt)
 
 
 class Adaptive(Solver):

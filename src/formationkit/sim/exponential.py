@@ -1,0 +1,184 @@
+"""The exponential method: fourth-order exponential time differencing (ETDRK4, Cox and
+Matthews 2002) on the stiff linear part a law declares, for loops whose stiffness is a
+fast linear relaxation.
+
+A law with ``has_linear_part`` gives :meth:`~formationkit.control.Law.linear_part`: one
+of its state leaves ``w`` (``(V, n)``) obeys ``w' = -A w + ...`` with ``A`` symmetric and
+positive definite per vehicle (``(V, n, n)``), and its command is ``w' - kappa (p - w) +
+...``. Station keeping's trajectory generator (5.33), ``p_hat_A' = -A_hat p_hat_A +
+b_hat``, is one: ``A_hat = E_hat E_hat^T`` of (5.25) has eigenvalues of the order of the
+squared station spread (up to 1000 /s in the Monte Carlo of ``examples/sweeps``), which
+holds RK4 to dt < 2.8 / lambda_max(A_hat), while the rest of the loop moves at the
+dither's 1 rad/s and kappa = 10 /s. A plant whose ``integrated_input`` names its
+position (``p' = u``, the single integrator (2.1)) follows ``w`` through the command, so
+the linear part over ``(p, w)`` is
+
+    L = [[-kappa I, (kappa I - A)], [0, -A]] = S diag(-kappa I, -A) S^-1,  S = [[I, I], [0, I]]
+
+(``q = p - w`` relaxes at kappa, ``w`` at A). With ``A`` and ``kappa`` frozen at the step's
+start, each step is ETDRK4 on ``x' = L x + N(t, x)``, ``N = rate - L x``: the phi-functions
+of ``h L`` come from the eigen-decomposition of ``A`` (closed form in 2D), and every leaf
+outside the linear part takes the classical RK4 weights (the limit L -> 0). A constant
+forcing is integrated exactly whatever ``h lambda``, so the step is stable and the relaxation
+exact where RK4 blows up. The law's ``reset`` still follows every step; the solver's
+``fine_steps`` sub-steps (``fine_dt``) until ``fine_until`` resolve the estimator's early
+transient and the first meetings of the bound (5.15), which the linear part does not cover.
+"""
+
+from __future__ import annotations
+
+from math import factorial
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from formationkit.errors import FormationError
+from formationkit.linalg import symmetric_eigh
+
+_TERMS = 18
+"""Taylor terms of the phi-functions for |z| < 1 (remainder below 1e-16)."""
+
+
+class LinearPart(eqx.Module):
+    """What a law declares of its stiff linear part (:meth:`Law.linear_part`).
+
+    ``leaf``: the name of the law's state leaf ``w`` ``(V, n)``; ``A`` ``(V, n, n)``
+    symmetric positive definite with ``w' = -A w + ...``; ``follow``: the gain kappa of a
+    command ``u = w' - kappa (p - w) + ...`` (a scalar).
+    """
+
+    leaf: str = eqx.field(static=True)
+    A: jax.Array
+    follow: jax.Array
+
+
+def phi_functions(z, order: int = 3):
+    """``[phi_0(z), ..., phi_order(z)]`` elementwise: ``phi_0 = exp``,
+    ``phi_{k+1}(z) = (phi_k(z) - 1/k!) / z`` (Taylor series for |z| < 1)."""
+    small = jnp.abs(z) < 1.0
+    zs = jnp.where(small, z, 0.0)
+    zb = jnp.where(small, 1.0, z)
+    out, big = [], jnp.exp(zb)
+    for k in range(order + 1):
+        series = sum(zs**j / factorial(j + k) for j in range(_TERMS))
+        if k > 0:
+            big = (big - 1.0 / factorial(k - 1)) / zb
+        out.append(jnp.where(small, series, big))
+    return out
+
+
+class _Weight(eqx.Module):
+    """One coefficient of an ETD combination: a scalar for the leaves outside the linear
+    part, its value on the eigenvalues of A ``(V, n)`` and on the follow rate kappa."""
+
+    scalar: float
+    on_A: jax.Array
+    on_kappa: jax.Array
+
+
+def _coefficient(scalar: float, phis_A, phis_k, combo) -> _Weight:
+    """``sum c_k phi_k`` of ``combo`` ``((c_k, k), ...)`` on A and kappa, ``scalar`` elsewhere."""
+    on_A = sum(c * phis_A[k] for c, k in combo)
+    on_k = sum(c * phis_k[k] for c, k in combo)
+    return _Weight(scalar, on_A, on_k)
+
+
+def etd_step(loop, t, state, noise, h):
+    """One ETDRK4 step of ``loop`` from ``(t, state)`` over ``h`` (Cox-Matthews)."""
+    x, z = state
+    part = loop.law.linear_part(t, loop.observe(t, x, noise), z)
+    leaf, A, kappa = part.leaf, part.A, part.follow
+    follows = loop.plant.integrated_input  # the plant leaf with p' = u, or None
+    lam, U = symmetric_eigh(A)
+
+    def on_A(f, v):  # U diag(f) U^T v, per vehicle
+        return jnp.einsum("vak,vk,vbk,vb->va", U, f, U, v)
+
+    def rest(t_stage, s):  # N = rate - L s
+        dx, dz = loop.rate_with(t_stage, s, noise)
+        w = s[1][leaf]
+        Aw = jnp.einsum("vab,vb->va", A, w)
+        dz = {**dz, leaf: dz[leaf] + Aw}
+        if follows is not None:
+            p = s[0][follows]
+            dx = {**dx, follows: dx[follows] + kappa * (p - w) + Aw}
+        return dx, dz
+
+    def linear(weight: _Weight, vx, vz):  # weight(hL) on the linear leaves of (vx, vz)
+        w = on_A(weight.on_A, vz[leaf])
+        new_z = {**vz, leaf: w}
+        if follows is None:
+            return vx, new_z
+        p = weight.on_kappa * (vx[follows] - vz[leaf]) + w
+        return {**vx, follows: p}, new_z
+
+    def combine(base_weight, base, terms):
+        """``base_weight(hL) base + h sum weight_i(hL) k_i``, leaf by leaf."""
+        bx, bz = base
+        out_x, out_z = linear(base_weight, bx, bz)
+        skip_x = () if follows is None else (follows,)
+        for weight, (kx, kz) in terms:
+            lx, lz = linear(weight, kx, kz)
+            out_x = {
+                key: out_x[key] + h * (lx[key] if key in skip_x else weight.scalar * kx[key])
+                for key in out_x
+            }
+            out_z = {
+                key: out_z[key] + h * (lz[key] if key == leaf else weight.scalar * kz[key])
+                for key in out_z
+            }
+        return out_x, out_z
+
+    half_A, full_A = phi_functions(-0.5 * h * lam), phi_functions(-h * lam)
+    half_k, full_k = phi_functions(-0.5 * h * kappa), phi_functions(-h * kappa)
+    E2 = _coefficient(1.0, half_A, half_k, ((1.0, 0),))
+    E = _coefficient(1.0, full_A, full_k, ((1.0, 0),))
+    half = _coefficient(0.5, half_A, half_k, ((0.5, 1),))  # (h/2) phi_1(h L / 2)
+    whole = _coefficient(1.0, half_A, half_k, ((1.0, 1),))
+    minus_half = _coefficient(-0.5, half_A, half_k, ((-0.5, 1),))
+    b1 = _coefficient(1 / 6, full_A, full_k, ((1.0, 1), (-3.0, 2), (4.0, 3)))
+    b23 = _coefficient(1 / 3, full_A, full_k, ((2.0, 2), (-4.0, 3)))
+    b4 = _coefficient(1 / 6, full_A, full_k, ((-1.0, 2), (4.0, 3)))
+
+    n1 = rest(t, state)
+    a = combine(E2, state, [(half, n1)])
+    n2 = rest(t + h / 2, a)
+    b = combine(E2, state, [(half, n2)])
+    n3 = rest(t + h / 2, b)
+    c = combine(E2, a, [(whole, n3), (minus_half, n1)])
+    n4 = rest(t + h, c)
+    return combine(E, state, [(b1, n1), (b23, n2), (b23, n3), (b4, n4)])
+
+
+def fine_schedule(dt: float, fine_dt, fine_until: float) -> tuple[int, float]:
+    """``(fine_steps, fine_until)``: sub-steps of ``fine_dt`` in each step of ``dt`` until
+    ``fine_until`` (a whole number of steps). FormationError naming ``fine_dt`` or
+    ``fine_until`` otherwise."""
+    if fine_dt is None or fine_until <= 0:
+        return 1, 0.0
+    steps = round(dt / fine_dt)
+    if steps < 1 or abs(steps * fine_dt - dt) > 1e-9 * dt:
+        raise FormationError(
+            f"must divide dt = {dt:g} a whole number of times, got {fine_dt:g}", field="fine_dt"
+        )
+    whole = round(fine_until / dt)
+    if abs(whole * dt - fine_until) > 1e-9 * max(fine_until, dt):
+        raise FormationError(
+            f"must be a whole multiple of dt = {dt:g}, got {fine_until:g}", field="fine_until"
+        )
+    return int(steps), float(fine_until)
+
+
+def check_loop(name: str, loop) -> None:
+    """Refuse a loop the exponential method cannot run, naming ``method``."""
+    if not loop.law.has_linear_part:
+        raise FormationError(
+            f"law {loop.law.name!r} declares no stiff linear part: use 'rk4'", field="method"
+        )
+    if loop.plant.discrete or loop.samples:
+        raise FormationError(
+            f"{name!r} integrates the law's command continuously: a plant that steps itself or "
+            "a sampled law (deployment effects) needs 'rk4'",
+            field="method",
+        )
