@@ -105,3 +105,22 @@ def test_the_adaptive_law_estimates_the_thrust_surplus_and_tracks():
     late = np.asarray(adaptive["time"]) >= 6.0
     assert np.asarray(adaptive["tracking_error"])[late].max() < 0.15
     assert np.asarray(held["tracking_error"])[late].min() > 0.3
+
+
+def test_a_controller_gives_a_real_crazyflie_the_simulators_setpoints():
+    """``Controller.step_positions`` fed the positions and velocities the simulator flew (all
+    a motion-capture system reports) returns the full-state setpoints (cmdFullState) the
+    simulator sent, step by step: the entries it is not given (attitude, rotors, firmware)
+    the feedforward setpoint does not read."""
+    from formationkit import Controller
+    from formationkit.sim import Euler, simulate
+
+    whole = Controller.from_scenario("ch4-crazyflies", ["simulation.duration=0.5"])
+    dt = whole.period
+    run = simulate(whole.loop, (whole._x0, whole.state), 0.5, dt, solver=Euler(), save_dt=dt)
+    p, v = np.asarray(run["position"]), np.asarray(run["velocity"])
+    sent = np.asarray(run["vehicle_input"])
+    assert sent.shape[1:] == (3, 16)
+    for k in range(round(0.5 / dt)):
+        setpoint = whole.step_positions(k * dt, p[k], velocities=v[k])
+        np.testing.assert_allclose(setpoint, sent[k], rtol=1e-12, atol=1e-12)

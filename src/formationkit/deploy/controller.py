@@ -299,7 +299,14 @@ class Controller(SampledLaw):
 
     def step_positions(self, t: float, positions, velocities=None, headings=None) -> np.ndarray:
         """:meth:`step_state` of the state made of ``positions`` ``(N, dim)`` (and
-        ``velocities`` ``(N, dim)``, ``headings`` ``(N,)`` where the plant has them)."""
+        ``velocities`` ``(N, dim)``, ``headings`` ``(N,)`` where the plant has them).
+
+        A state entry a vehicle does not report (a crazyflie's attitude, rotor speeds and
+        firmware memory) is the plant's :meth:`~formationkit.dynamics.Plant.initial_state`
+        at these positions: a vehicle at rest there. The law and the setpoint adapters
+        that start from the measured state (a crazyflie's ``"feedforward"`` and
+        ``"measured"``) read none of them; an ``"integrated"`` setpoint restarts at the
+        reported position on every call (its memory is the caller's to keep)."""
         given = {"position": positions, "velocity": velocities, "heading": headings}
         given = {k: v for k, v in given.items() if v is not None}
         extra = [k for k in given if k not in self._x0]
@@ -307,4 +314,7 @@ class Controller(SampledLaw):
             raise FormationError(
                 f"the plant {self.loop.plant.name!r} has no {extra[0]} state", field=f"{extra[0]}s"
             )
+        if any(k not in given for k in self._x0):
+            filled = self.loop.plant.initial_state(positions, velocities, headings)
+            given = {**filled, **given}
         return self.step_state(t, given)
