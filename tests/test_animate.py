@@ -23,6 +23,13 @@ from formationkit.plotting.animate import (
     animate_many,
     animation_formats,
 )
+from formationkit.plotting.video import (
+    gif_indices,
+    gif_palette,
+    gif_sink,
+    mp4_sink,
+    rgba_frame,
+)
 from formationkit.runner import run_scenario
 from formationkit.sim.trajectory import save_dataset
 from tests.test_cli import assert_refused, cli
@@ -407,3 +414,174 @@ def test_a_failure_midway_leaves_neither_file(tmp_path, monkeypatch):
     with pytest.raises(ZeroDivisionError):
         animate_many(chain(5), [tmp_path / "a.gif", tmp_path / "a.mp4"], frames=5)
     assert list(tmp_path.iterdir()) == []
+
+
+# ---------------------------------------------------------------- fast drawing and encoding
+
+
+def full_redraw(scene: AnimationScene, k: int) -> np.ndarray:
+    """Frame ``k`` as a full ``fig.canvas.draw()`` paints it (the reference of blitting)."""
+    scene.set_frame(k)
+    scene.fig.canvas.draw()
+    return np.asarray(scene.fig.canvas.buffer_rgba())[..., :3].astype(int)
+
+
+def assert_renders_as_full_redraws(scene: AnimationScene, ks) -> None:
+    """``render(k)`` for each k of ``ks`` (in that order, repeats allowed) has the pixels of a
+    full redraw of frame k, up to 2 levels; consecutive frames differ (no stale frame)."""
+    last = None
+    for k in ks:
+        blitted = scene.render(k).astype(int)
+        reference = full_redraw(scene, k)
+        assert blitted.shape == reference.shape
+        worst = np.abs(blitted - reference).max()
+        assert worst <= 2, f"frame {k}: a pixel differs by {worst} from the full redraw"
+        if last is not None and last[0] != k:
+            assert np.abs(blitted - last[1]).sum() > 1000, f"frame {k} looks like frame {last[0]}"
+        last = (k, blitted)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_render_has_the_pixels_of_a_full_redraw(dim):
+    scene = AnimationScene(chain(6, dim=dim, records=61), frames=20, trail=1.0, dpi=60)
+    try:
+        assert_renders_as_full_redraws(scene, [0, 7, 19, 7, 3, 3, 12])
+    finally:
+        scene.close()
+
+
+def test_render_keeps_the_spines_over_the_lines_that_cross_them():
+    scene = AnimationScene(chain(6), frames=10, trail=2.0, dpi=60)
+    try:
+        scene.ax.set_xlim(1.0, 3.0)  # before the first render: trails and edges cross spines
+        scene.ax.set_ylim(0.2, 1.2)
+        assert_renders_as_full_redraws(scene, [9, 4])
+    finally:
+        scene.close()
+
+
+def test_render_of_many_agents_has_the_pixels_of_a_full_redraw():
+    scene = AnimationScene(chain(300), frames=6, dpi=50)
+    try:
+        assert_renders_as_full_redraws(scene, [5, 0, 2])
+    finally:
+        scene.close()
+
+
+def test_render_draws_the_static_parts_once(monkeypatch):
+    scene = AnimationScene(chain(5), frames=8, dpi=40)
+    try:
+        canvas = scene.fig.canvas
+        draws = []
+        full = canvas.draw
+        monkeypatch.setattr(canvas, "draw", lambda: draws.append(1) or full())
+        frames = [scene.render(k) for k in range(8)]
+        assert len(draws) == 1  # the background; every frame after it is blitted
+        assert all(f.shape == (192, 256, 3) and f.dtype == np.uint8 for f in frames)
+        assert not np.shares_memory(frames[0], frames[1])  # each frame its own pixels
+        scene.ax.set_title("changed")
+        scene.blitter.forget()  # a changed figure: the background is drawn again
+        assert_renders_as_full_redraws(scene, [4])
+        assert len(draws) == 3  # the new background, and the reference's full redraw
+    finally:
+        scene.close()
+
+
+def test_station_keeping_frames_are_full_redraws():
+    """Targets (stars) and stations (triangles) on top: blitted in a full draw's order."""
+    ds = run_scenario("fig5.4", None, ["simulation.duration=2", "simulation.method=euler"]).dataset
+    scene = AnimationScene(ds, frames=5, dpi=50)
+    try:
+        assert {"target", "stations"} <= set(scene.artists)
+        assert_renders_as_full_redraws(scene, [4, 1])
+    finally:
+        scene.close()
+
+
+def test_gif_frames_are_the_drawn_frames_in_one_palette(tmp_path):
+    ds = chain(5)
+    path = animate(ds, tmp_path / "a.gif", frames=12, dpi=50)
+    scene = AnimationScene(ds, frames=12, dpi=50)
+    try:
+        drawn = [scene.render(k).astype(int) for k in range(12)]
+    finally:
+        scene.close()
+    gif = [f.astype(int) for f in frames_of(path)]
+    assert len(gif) == len(drawn)
+    for k, (g, d) in enumerate(zip(gif, drawn, strict=True)):
+        assert np.abs(g - d).mean() < 0.2, k  # antialiased shades merged into 256 colours
+        assert (g == d).all(axis=-1).mean() > 0.98, k  # nearly every pixel exact
+    colours = np.unique(np.concatenate([g.reshape(-1, 3) for g in gif]), axis=0)
+    assert len(colours) <= 256  # one palette for every frame (each its own: about 1000)
+
+
+def test_gif_pixels_take_the_nearest_palette_colour():
+    rng = np.random.default_rng(7)
+    frames = [rgba_frame(rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)) for _ in range(3)]
+    frames.append(frames[-1].copy())
+    frames[-1][5:9, 2:20, :3] = [255, 0, 0]  # a change from the previous frame
+    palette = gif_palette(frames)
+    assert palette.shape[1] == 3 and 2 <= len(palette) <= 256
+    p = palette.astype(int)
+    for rgba, index in zip(frames, gif_indices(frames, palette), strict=True):
+        rgb = rgba[..., :3].astype(int)
+        distance = ((rgb[:, :, None, :] - p[None, None]) ** 2).sum(-1)
+        best = distance.min(-1)
+        assert index.shape == rgb.shape[:2] and index.dtype == np.uint8
+        np.testing.assert_array_equal(
+            np.take_along_axis(distance, index[..., None], -1)[..., 0], best
+        )
+
+
+def test_gif_of_few_colours_is_exact_through_its_transparent_deltas(tmp_path):
+    frames = np.full((4, 12, 16, 3), 255, dtype=np.uint8)
+    frames[:, 2:5, 3:9] = (30, 120, 200)
+    frames[1, 6:8, 1:4] = (250, 10, 10)  # a change
+    frames[2, 6:8, 1:4] = (30, 120, 200)  # another
+    frames[3] = frames[0]  # back to the first: every changed pixel changes again
+    frames[3, 0, 0] = 0
+    with gif_sink(tmp_path / "a.gif", 10) as send:
+        for rgb in frames:
+            send(rgb)
+    decoded = frames_of(tmp_path / "a.gif")
+    assert len(decoded) == 4
+    for k, (got, want) in enumerate(zip(decoded, frames, strict=True)):
+        np.testing.assert_array_equal(got, want, err_msg=f"frame {k}")
+    with Image.open(tmp_path / "a.gif") as im:
+        assert im.info["loop"] == 0 and im.info["duration"] == 100
+
+
+def test_rgba_frame_reads_a_view_without_a_copy_and_pads_alpha():
+    rgba = np.empty((4, 5, 4), dtype=np.uint8)
+    rgba[...] = np.arange(rgba.size).reshape(rgba.shape)
+    rgba[..., 3] = 255
+    for rgb in (rgba[..., :3], rgba[1:3, :, :3]):  # RGB views of RGBA: no copy
+        out = rgba_frame(rgb)
+        assert out.shape == (*rgb.shape[:2], 4) and np.shares_memory(out, rgba)
+        np.testing.assert_array_equal(out[..., :3], rgb)
+    wide = np.full((4, 6, 4), 255, dtype=np.uint8)
+    for rgb in (rgba[..., :3].copy(), rgba[1:, 1:, :3], rgba[..., 1:], wide[:2, :, 1:]):
+        out = rgba_frame(rgb)
+        assert out.shape == (*rgb.shape[:2], 4) and out.flags.c_contiguous
+        assert not np.shares_memory(out, rgb)  # a copy, alpha 255
+        np.testing.assert_array_equal(out[..., :3], rgb)
+        assert (out[..., 3] == 255).all()
+    rgba[2, 3, 3] = 0  # not opaque: its colours are copied, alpha 255
+    out = rgba_frame(rgba[..., :3])
+    assert not np.shares_memory(out, rgba) and (out[..., 3] == 255).all()
+
+
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # read_frames starts ffmpeg
+@pytest.mark.parametrize("view", [True, False])
+def test_mp4_keeps_the_colours_of_rgb_and_rgba_frames(tmp_path, view):
+    rgba = np.full((31, 45, 4), 255, dtype=np.uint8)  # odd sides: padded for yuv420p
+    rgba[..., :3] = (200, 40, 90)
+    frame = rgba[..., :3] if view else rgba[..., :3].copy()
+    with mp4_sink(tmp_path / "a.mp4", 5) as send:
+        for _ in range(3):
+            send(frame)
+    reader = imageio_ffmpeg.read_frames(str(tmp_path / "a.mp4"))
+    meta = next(reader)
+    assert meta["size"] == (46, 32)
+    first = np.frombuffer(next(reader), np.uint8).reshape(32, 46, 3)
+    np.testing.assert_allclose(first[8:24, 8:36].reshape(-1, 3).mean(0), (200, 40, 90), atol=6)

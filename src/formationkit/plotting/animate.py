@@ -12,8 +12,10 @@ track a reference (coordinate ``tracked_agent``, e.g. the leader) circled in red
 vehicle's target point (``target``, stars), the stations (``station_position``, triangles),
 the desired positions (``desired_position``, crosses) and the time. The number of artists
 does not depend on the number of agents: one scatter per role and one line collection for
-all trails and one for all edges, updated with array operations, so that a 1000-agent
-result animates about as fast as a 5-agent one.
+all trails and one for all edges, updated with array operations (a frame of 1000 agents
+costs a few times one of 5: benchmarks/results-animate.md). The axes, labels, grid, title
+and legend are drawn once; each frame draws only the moving artists over them
+(:class:`formationkit.plotting.blit.Blitter`), with the pixels of a full redraw.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from formationkit.errors import ScenarioError
+from formationkit.plotting.blit import Blitter
 from formationkit.plotting.figures import load_pyplot
 from formationkit.plotting.video import (  # noqa: F401  (animation_formats is public here)
     animation_formats,
@@ -96,6 +99,9 @@ class AnimationScene:
     artists:
         Role -> artist: ``agents``, ``trails``, ``time`` always; ``edges``, ``tracked``,
         ``target``, ``stations``, ``desired`` when the result has them.
+
+    :meth:`render` draws everything but the artists once, at its first call: change the
+    figure otherwise only before it (or call ``blitter.forget()``).
     """
 
     def __init__(self, ds, *, frames: int = 120, trail: float | None = None, dpi: float = 80):
@@ -226,6 +232,7 @@ class AnimationScene:
         title = ds.attrs.get("scenario_name")
         ax.set_title(f"{title} (N = {n})" if isinstance(title, str) and title else f"N = {n}")
         self.set_frame(0)
+        self.blitter = Blitter(self.fig, ax, art.values())
 
     def _scatter(self, points: np.ndarray, **style):
         if self.dim == 3:
@@ -285,10 +292,11 @@ class AnimationScene:
         return list(art.values())
 
     def render(self, k: int) -> np.ndarray:
-        """Frame ``k`` drawn: ``(height, width, 3)`` uint8 RGB pixels."""
+        """Frame ``k`` drawn: ``(height, width, 3)`` uint8 RGB pixels, those a full
+        ``fig.canvas.draw()`` gives, as the RGB view of a new RGBA array (only the artists
+        are drawn; the rest of the figure was drawn at the first call)."""
         self.set_frame(k)
-        self.fig.canvas.draw()
-        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        return self.blitter.pixels()[..., :3]
 
     def close(self) -> None:
         """Release the figure."""
@@ -312,10 +320,9 @@ def animate_many(
     scene = AnimationScene(ds, frames=frames, trail=trail, dpi=dpi)
     try:
         with ExitStack() as stack:
-            sinks = [
-                stack.enter_context(SINKS[suffix](path, fps))
-                for path, suffix in zip(paths, suffixes, strict=True)
-            ]
+            # MP4s first: closed last, ffmpeg finishes its encoding while the GIFs are written
+            order = sorted(range(len(paths)), key=lambda i: suffixes[i] != ".mp4")
+            sinks = [stack.enter_context(SINKS[suffixes[i]](paths[i], fps)) for i in order]
             for k in range(len(scene.records)):
                 rgb = scene.render(k)
                 for sink in sinks:
@@ -346,8 +353,9 @@ def animate(
         A result dataset (``position(time, agent, axis)``; see :class:`AnimationScene` for
         what else is drawn).
     out:
-        Output file; the suffix picks the format (GIF by Pillow, MP4 by the ffmpeg of
-        imageio-ffmpeg). Written atomically: a failure leaves nothing at ``out``.
+        Output file; the suffix picks the format (GIF by Pillow, its frames in one palette
+        of 255 colours; MP4 by the ffmpeg of imageio-ffmpeg, H.264). Written atomically: a
+        failure leaves nothing at ``out``.
     frames:
         Frames requested, spread evenly over the record (at most one per record).
     fps:
