@@ -46,7 +46,7 @@ def plot_mass_study(runs: dict, late: float):
     """Left: the largest tracking error over time, a line per law (colour) and mass (style).
     Right: agent 1's alpha_hat_z over time for the adaptive law, one line per mass."""
     plt = load_pyplot()
-    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 5.6))
     for color, (label, (records, _)) in zip(COLORS, runs.items(), strict=False):
         worst = np.abs(records["tracking_error"]).max(axis=2)
         for k, mass in enumerate(records["mass"]):
@@ -57,7 +57,7 @@ def plot_mass_study(runs: dict, late: float):
     left.set_ylim(1e-3, 10)
     left.set_xlabel("time (s)")
     left.set_ylabel("largest tracking error (m)")
-    left.legend(fontsize=6)
+    handles, labels = left.get_legend_handles_labels()
     records, _ = runs["adaptive"]
     for k, mass in enumerate(records["mass"]):
         right.plot(records["time"], records["theta_hat"][k, :, 0, 2, 0], STYLES[k % 3],
@@ -66,5 +66,6 @@ def plot_mass_study(runs: dict, late: float):
     right.set_ylabel("agent 1's alpha_hat_z (m/s^2)")
     right.set_title("the thrust surplus the firmware's model leaves, as estimated", fontsize=9)
     right.legend(fontsize=8)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.22, 1, 1))
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=7, frameon=False)
     return fig
