@@ -14,6 +14,9 @@ within 1.5 x of fig3.6's single integrators at the same gains.
 setpoint: the drones must fly, the projection (4.10) must keep beta_hat in S, and Theorem
 4.3.1's tracking and prediction errors are measured against the thesis's zero (the firmware's
 lag and the rotor drag are no part of (4.22)).
+
+``ch5-crazyflie`` flies chapter 5's 3D station keeping: the estimate must reach the target,
+and the drone must keep station there (Theorem 5.4.1), which it does not.
 """
 
 from __future__ import annotations
@@ -165,10 +168,44 @@ def _adaptive_crazyflies(ds, transient: float) -> list[Claim]:
     ]
 
 
+def _station_crazyflie(ds, transient: float) -> list[Claim]:
+    """ch5-crazyflie: p_hat_A reaches p_A*, and the Crazyflie keeps station there."""
+    sc, _ = scenario_of(ds)
+    t = ds["time"].values
+    target = np.asarray(sc.law.model_dump()["target_points"], dtype=float)
+    estimate = np.linalg.norm(ds["p_hat_A"].values[-1] - target, axis=-1).max()
+    error = float(ds["tracking_error"].values[-1].max())
+    lowest = float(ds["position"].values[..., 2].min())
+    fell = float(t[np.argmax(ds["position"].values[..., 2].min(axis=1) < 0.2)])
+    command = np.linalg.norm(ds["control"].values[t <= 1.0], axis=-1).max()
+    return [
+        Claim(
+            scenario=sc.name,
+            where="(5.25)-(5.26), (5.33) on a Crazyflie",
+            claim="the trajectory generator's p_hat_A converges to the target p_A*",
+            thesis_value="p_hat_A -> p_A*",
+            measured=f"norm(p_hat_A - p_A*) = {estimate:.3g} m at t = {t[-1]:g} s",
+            holds=bool(estimate < 0.05),
+        ),
+        Claim(
+            scenario=sc.name,
+            where="Theorem 5.4.1 on a Crazyflie",
+            claim="the Crazyflie keeps station at p_A* (norm(p_A - p_A*) -> 0)",
+            thesis_value="p_A -> p_A*",
+            measured=f"norm(p_A - p_A*) = {error:.3g} m at t = {t[-1]:g} s; lowest height "
+            f"{lowest:.3g} m"
+            + (f" (below 0.2 m from t = {fell:.3g} s)" if lowest < 0.2 else "")
+            + f"; the law's largest command in the first second {command:.3g} m/s",
+            holds=bool(lowest > 0.2 and error < 0.05),
+        ),
+    ]
+
+
 CLAIMS_VEHICLES = {
     "ch3-unicycles": _unicycles,
     "ch3-crazyflies": _crazyflies,
     "ch3-crazyflies-3d": _crazyflies,
     "ch4-crazyflies": _adaptive_crazyflies,
+    "ch5-crazyflie": _station_crazyflie,
 }
 """Built-in scenario name -> its check, for the thesis's laws on other vehicles."""
