@@ -25,7 +25,13 @@ from formationkit.scenarios import builtin_names
 
 HERE = Path(__file__).parent / "data" / "builtin_results"
 TOLERANCE = 1e-12
-ADDED_SINCE = {"ch3-unicycles", "ch3-crazyflies", "ch3-crazyflies-3d", "ch4-crazyflies", "ch5-crazyflie"}
+ADDED_SINCE = {
+    "ch3-unicycles",
+    "ch3-crazyflies",
+    "ch3-crazyflies-3d",
+    "ch4-crazyflies",
+    "ch5-crazyflie",
+}
 """Built-ins written after the record (they have no earlier result to equal)."""
 RECORDED = sorted(p.stem for p in HERE.glob("*.npz"))
 
