@@ -13,7 +13,7 @@ import pytest
 
 from formationkit.errors import FormationError
 from formationkit.sim import Exponential
-from formationkit.sim.exponential import etd_step, fine_schedule, phi_functions
+from formationkit.sim.exponential import etd_step, phi_functions, sub_steps
 from tests.test_station_keeping import built
 
 
@@ -81,21 +81,30 @@ def test_a_law_without_a_linear_part_and_a_bad_schedule_are_refused():
         Exponential().check(b.loop)
     assert err.value.field == "method"
     with pytest.raises(FormationError, match="whole number") as err:
-        fine_schedule(0.25, 0.003, 10.0)
+        sub_steps(0.25, 0.003, 10.0, "fine")
     assert err.value.field == "fine_dt"
     with pytest.raises(FormationError, match="whole multiple") as err:
-        fine_schedule(0.25, 0.002, 10.1)
-    assert err.value.field == "fine_until"
-    assert fine_schedule(0.25, 0.002, 10.0) == (125, 10.0)
+        sub_steps(0.25, 0.05, 10.1, "medium")
+    assert err.value.field == "medium_until"
+    with pytest.raises(FormationError, match="fine_until") as err:
+        Exponential(fine_steps=125, fine_until=2.0, medium_steps=5, medium_until=1.0)
+    assert err.value.field == "medium_until"
+    assert sub_steps(0.25, 0.002, 10.0, "fine") == (125, 10.0)
+    assert sub_steps(0.25, None, 10.0, "medium") == (1, 0.0)
 
 
-def test_the_scenario_option_builds_the_solver():
+def test_the_scenario_option_builds_the_graded_schedule():
     b = built(
         "fig5.4",
         "simulation.method=exponential",
         "simulation.dt=0.25",
         "simulation.fine_dt=0.002",
-        "simulation.fine_until=10",
+        "simulation.fine_until=2",
+        "simulation.medium_dt=0.05",
+        "simulation.medium_until=20",
         "simulation.save_dt=0.5",
     )
-    assert b.run_kwargs["solver"] == Exponential(fine_steps=125, fine_until=10.0)
+    solver = b.run_kwargs["solver"]
+    assert solver == Exponential(fine_steps=125, fine_until=2.0, medium_steps=5, medium_until=20.0)
+    assert solver.schedule == ((2.0, 125, True), (20.0, 5, False))
+    assert Exponential().schedule == ()

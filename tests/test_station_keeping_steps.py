@@ -55,8 +55,9 @@ def test_the_shipped_step_agrees_with_the_adaptive_reference(reference):
 
 
 EXPONENTIAL_GAP = 0.06
-"""The stated gap of the exponential method's measured setting (RK4 sub-steps of 0.002 s
-until 20 s, then ETDRK4 steps of 0.25 s) on Case 1: RK4's own at dt = 0.002 (0.055 m, early
+"""The stated gap of the exponential method's graded setting measured on the Monte Carlo
+(benchmarks/results-ch5.md: RK4 sub-steps of 0.002 s until 5 s, ETDRK4 sub-steps of 0.01 s
+until 20 s, then ETDRK4 steps of 0.1 s) on Case 1: RK4's own at dt = 0.002 (0.055 m, early
 in the run)."""
 
 
@@ -65,8 +66,8 @@ def test_the_exponential_method_agrees_with_the_adaptive_reference(reference):
     from formationkit.sim import Exponential
 
     b = built("fig5.4", f"simulation.duration={T}")
-    solver = Exponential(fine_steps=125, fine_until=20.0)
-    run = simulate(b.loop, b.state0, T, 0.25, save_dt=0.5, solver=solver)
+    solver = Exponential(fine_steps=50, fine_until=5.0, medium_steps=10, medium_until=20.0)
+    run = simulate(b.loop, b.state0, T, 0.1, save_dt=0.5, solver=solver)
     t_ref, t_run = np.asarray(reference.time), np.asarray(run.time)
     same = np.searchsorted(t_ref, t_run - 1e-9)
     np.testing.assert_allclose(t_ref[same], t_run, atol=1e-9)

@@ -138,8 +138,13 @@ class Simulation(_Strict):
     rtol: Positive = 1e-8
     atol: Positive = 1e-10
     fine_dt: Positive | None = None
-    """The exponential method's early step: steps of ``fine_dt`` until ``fine_until``."""
+    """The exponential method's earliest steps: RK4 sub-steps of ``fine_dt`` until
+    ``fine_until``."""
     fine_until: NonNegative = 0.0
+    medium_dt: Positive | None = None
+    """The exponential method's next steps: ETDRK4 sub-steps of ``medium_dt`` until
+    ``medium_until``."""
+    medium_until: NonNegative = 0.0
 
 
 class Outputs(_Strict):

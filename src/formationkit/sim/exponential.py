@@ -151,23 +151,24 @@ def etd_step(loop, t, state, noise, h):
     return combine(E, state, [(b1, n1), (b23, n2), (b23, n3), (b4, n4)])
 
 
-def fine_schedule(dt: float, fine_dt, fine_until: float) -> tuple[int, float]:
-    """``(fine_steps, fine_until)``: sub-steps of ``fine_dt`` in each step of ``dt`` until
-    ``fine_until`` (a whole number of steps). FormationError naming ``fine_dt`` or
-    ``fine_until`` otherwise."""
-    if fine_dt is None or fine_until <= 0:
+def sub_steps(dt: float, sub_dt, until: float, phase: str) -> tuple[int, float]:
+    """``(steps, until)`` of a phase of the schedule: sub-steps of ``sub_dt`` in each step of
+    ``dt`` until ``until`` (a whole number of steps); ``(1, 0.0)`` without one.
+    FormationError naming ``{phase}_dt`` or ``{phase}_until`` otherwise."""
+    if sub_dt is None or until <= 0:
         return 1, 0.0
-    steps = round(dt / fine_dt)
-    if steps < 1 or abs(steps * fine_dt - dt) > 1e-9 * dt:
+    steps = round(dt / sub_dt)
+    if steps < 1 or abs(steps * sub_dt - dt) > 1e-9 * dt:
         raise FormationError(
-            f"must divide dt = {dt:g} a whole number of times, got {fine_dt:g}", field="fine_dt"
+            f"must divide dt = {dt:g} a whole number of times, got {sub_dt:g}",
+            field=f"{phase}_dt",
         )
-    whole = round(fine_until / dt)
-    if abs(whole * dt - fine_until) > 1e-9 * max(fine_until, dt):
+    whole = round(until / dt)
+    if abs(whole * dt - until) > 1e-9 * max(until, dt):
         raise FormationError(
-            f"must be a whole multiple of dt = {dt:g}, got {fine_until:g}", field="fine_until"
+            f"must be a whole multiple of dt = {dt:g}, got {until:g}", field=f"{phase}_until"
         )
-    return int(steps), float(fine_until)
+    return int(steps), float(until)
 
 
 def check_loop(name: str, loop) -> None:

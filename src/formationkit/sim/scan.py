@@ -34,24 +34,30 @@ def fixed_step(loop: ClosedLoop, solver, t, state, key, dt):
 def _step_with(loop: ClosedLoop, solver, t, state, noise: dict, dt):
     """:func:`fixed_step` under a given noise sample of :meth:`ClosedLoop.draw_noise`.
 
-    A solver declaring ``fine_steps > 1`` takes that many sub-steps (each followed by the
-    law's reset, under the step's noise) in the steps that start before ``fine_until``;
-    ``t`` is shared by the runs of a batch, so the branch is taken once for all of them.
+    A solver's ``schedule`` (:attr:`formationkit.sim.solvers.FixedStep.schedule`) splits the
+    steps that start before each phase's ``until`` into that phase's sub-steps (each followed
+    by the law's reset, under the step's noise); ``t`` is shared by the runs of a batch, so
+    the branch is taken once for all of them.
     """
-    if solver.fine_steps == 1:
+    schedule = solver.schedule
+    if not schedule:
         return _one_step(loop, solver, t, state, noise, dt)
-    h = dt / solver.fine_steps
 
-    def fine(s):
-        def sub(i, s):
-            return _one_step(loop, solver, t + i * h, s, noise, h, fine=True)
+    def phase(steps: int, fine: bool):
+        h = dt / steps
 
-        return jax.lax.fori_loop(0, solver.fine_steps, sub, s)
+        def run(s):
+            def sub(i, s):
+                return _one_step(loop, solver, t + i * h, s, noise, h, fine=fine)
 
-    def coarse(s):
-        return _one_step(loop, solver, t, s, noise, dt)
+            return jax.lax.fori_loop(0, steps, sub, s)
 
-    return jax.lax.cond(t < solver.fine_until - 0.5 * dt, fine, coarse, state)
+        return run
+
+    branches = [phase(steps, fine) for _, steps, fine in schedule]
+    branches.append(lambda s: _one_step(loop, solver, t, s, noise, dt))
+    index = sum(jnp.where(t < until - 0.5 * dt, 0, 1) for until, _, _ in schedule)
+    return jax.lax.switch(index, branches, state)
 
 
 def _one_step(loop: ClosedLoop, solver, t, state, noise: dict, dt, fine: bool = False):

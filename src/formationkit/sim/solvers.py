@@ -27,7 +27,7 @@ from equinox import AbstractClassVar
 
 from formationkit.errors import FormationError, SimulationError
 from formationkit.sim.adaptive import run_adaptive
-from formationkit.sim.exponential import check_loop, etd_step, fine_schedule
+from formationkit.sim.exponential import check_loop, etd_step, sub_steps
 from formationkit.sim.scan import blow_up, leaf_names, noise_draws, run_fixed, unpack
 
 __all__ = ["RK4", "Adaptive", "Euler", "Exponential", "FixedStep", "Solver", "as_solver"]
@@ -74,9 +74,13 @@ class FixedStep(Solver):
     """A solver of fixed steps ``dt`` (abstract): gives :meth:`step`."""
 
     batches: ClassVar[bool] = True
-    fine_steps: ClassVar[int] = 1
-    """Sub-steps of each step that starts before :attr:`fine_until` (1: none)."""
-    fine_until: ClassVar[float] = 0.0
+
+    @property
+    def schedule(self) -> tuple[tuple[float, int, bool], ...]:
+        """Phases ``(until, sub_steps, fine)`` in time order: a step that starts before a
+        phase's ``until`` (and after the one before) is ``sub_steps`` sub-steps, by
+        :meth:`fine_advance` if ``fine``, else by :meth:`advance`. None by default."""
+        return ()
 
     @abc.abstractmethod
     def step(self, rate, t, state, dt):
@@ -148,46 +152,69 @@ class RK4(FixedStep):
 
 
 class Exponential(FixedStep):
-    """ETDRK4 on the stiff linear part a law declares, after fine steps early in the run.
+    """ETDRK4 on the stiff linear part a law declares, on a graded schedule of steps.
 
     Each step is Cox and Matthews' fourth-order exponential time differencing on
     ``L = [[-kappa, kappa - A], [0, -A]]`` over the plant's position and the law's relaxing
     leaf (station keeping: the trajectory generator (5.33) with ``A = A_hat`` of (5.25),
-    followed through the command (5.34)),
-    frozen at the step's start, and classical RK4 weights on every other leaf
-    (:mod:`formationkit.sim.exponential`). Steps that start before ``fine_until`` are made
-    of ``fine_steps`` classical RK4 sub-steps, each followed by the law's reset. A bare rate
-    (a plant alone) is stepped by classical RK4.
+    followed through the command (5.34)), frozen at the step's start, and classical RK4
+    weights on every other leaf (:mod:`formationkit.sim.exponential`). The schedule grades
+    the steps, each sub-step followed by the law's reset: a step that starts before
+    ``fine_until`` is ``fine_steps`` classical RK4 sub-steps (the estimator's stiff start,
+    (5.14)-(5.15) with P large, which the linear part does not cover), one that starts
+    before ``medium_until`` is ``medium_steps`` ETDRK4 sub-steps (the first meetings of the
+    bound (5.15) and the resets (5.16)), later ones are single ETDRK4 steps of ``dt``. A bare
+    rate (a plant alone) is stepped by classical RK4.
 
     Parameters
     ----------
-    fine_steps:
-        Sub-steps of the early steps (``dt / simulation.fine_dt``).
-    fine_until:
-        The time (s) until which steps are sub-divided, a whole number of steps.
+    fine_steps, fine_until:
+        RK4 sub-steps of the earliest steps (``dt / simulation.fine_dt``), and the time (s)
+        until which they are taken, a whole number of steps.
+    medium_steps, medium_until:
+        ETDRK4 sub-steps of the steps after ``fine_until`` (``dt / simulation.medium_dt``),
+        and the time (s) until which they are taken (0, or >= ``fine_until``).
     """
 
     name: ClassVar[str] = "exponential"
     fine_steps: int = eqx.field(static=True, default=1)
     fine_until: float = eqx.field(static=True, default=0.0)
+    medium_steps: int = eqx.field(static=True, default=1)
+    medium_until: float = eqx.field(static=True, default=0.0)
 
     def __check_init__(self):
-        if not (isinstance(self.fine_steps, int) and self.fine_steps >= 1):
+        for field in ("fine_steps", "medium_steps"):
+            value = getattr(self, field)
+            if not (isinstance(value, int) and value >= 1):
+                raise FormationError(f"must be an integer >= 1, got {value!r}", field=field)
+        for field in ("fine_until", "medium_until"):
+            value = getattr(self, field)
+            if not (np.isfinite(value) and value >= 0):
+                raise FormationError(f"must be a finite number >= 0, got {value!r}", field=field)
+        if 0 < self.medium_until < self.fine_until:
             raise FormationError(
-                f"must be an integer >= 1, got {self.fine_steps!r}", field="fine_steps"
+                f"must be 0 or >= fine_until = {self.fine_until:g}, got {self.medium_until:g}",
+                field="medium_until",
             )
-        if not (np.isfinite(self.fine_until) and self.fine_until >= 0):
-            raise FormationError(
-                f"must be a finite number >= 0, got {self.fine_until!r}", field="fine_until"
-            )
+
+    @property
+    def schedule(self) -> tuple[tuple[float, int, bool], ...]:
+        """RK4 sub-steps until ``fine_until``, ETDRK4 sub-steps until ``medium_until``."""
+        phases = []
+        if self.fine_until > 0:
+            phases.append((self.fine_until, self.fine_steps, True))
+        if self.medium_until > self.fine_until:
+            phases.append((self.medium_until, self.medium_steps, False))
+        return tuple(phases)
 
     @classmethod
     def from_simulation(cls, simulation) -> "Exponential":
-        """Sub-steps of ``simulation.fine_dt`` until ``simulation.fine_until``, then ``dt``."""
-        steps, until = fine_schedule(
-            float(simulation.dt), simulation.fine_dt, float(simulation.fine_until)
-        )
-        return cls(fine_steps=steps, fine_until=until)
+        """RK4 sub-steps of ``simulation.fine_dt`` until ``simulation.fine_until``, ETDRK4
+        sub-steps of ``simulation.medium_dt`` until ``simulation.medium_until``, then ``dt``."""
+        dt = float(simulation.dt)
+        fine = sub_steps(dt, simulation.fine_dt, float(simulation.fine_until), "fine")
+        medium = sub_steps(dt, simulation.medium_dt, float(simulation.medium_until), "medium")
+        return cls(*fine, *medium)
 
     def check(self, loop) -> None:
         """Refuse a law without a linear part, a plant that steps itself, a sampled law."""
