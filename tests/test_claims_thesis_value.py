@@ -16,12 +16,17 @@ from formationkit.analysis import check_claims
 
 ANALYSIS = Path(analysis.__file__).parent
 MODULES = [
+    "claims_base.py",
     "claims_ch3.py",
     "claims_ch4.py",
     "claims_ch5.py",
     "claims_ch6.py",
+    "claims_vehicles.py",
     "experiments_ch5.py",
     "experiments_ch6.py",
+    "experiments_deploy.py",
+    "experiments_quad.py",
+    "experiments_quad_adaptive.py",
 ]
 FIELDS = {"scenario", "where", "claim", "thesis_value", "measured", "holds"}
 MAX_LEN = 60
@@ -41,11 +46,14 @@ def _constants(tree: ast.Module) -> dict[str, ast.expr]:
 def _literal_texts(node: ast.expr, constants: dict[str, ast.expr]) -> list[str]:
     """The literal text(s) a thesis_value expression can take, or AssertionError.
 
-    Accepted: a string constant; an f-string with some literal text; ``a if c else b`` of
-    accepted forms; ``TABLE[key]`` for a module-level dict literal of string constants.
+    Accepted: a string constant, or a module-level name bound to one; an f-string with some
+    literal text; ``a if c else b`` of accepted forms; ``TABLE[key]`` for a module-level dict
+    literal of string constants.
     """
     if isinstance(node, ast.Constant) and isinstance(node.value, str):
         return [node.value]
+    if isinstance(node, ast.Name) and isinstance(constants.get(node.id), ast.Constant):
+        return _literal_texts(constants[node.id], constants)
     if isinstance(node, ast.JoinedStr):
         text = "".join(
             v.value for v in node.values if isinstance(v, ast.Constant) and isinstance(v.value, str)
@@ -77,9 +85,9 @@ def _claim_calls():
 CALLS = list(_claim_calls())
 
 
-def test_the_six_modules_construct_claims():
+def test_the_claim_modules_construct_claims():
     assert {name for name, _, _ in CALLS} == set(MODULES)
-    assert len(CALLS) >= 45
+    assert len(CALLS) >= 60
 
 
 @pytest.mark.parametrize(
