@@ -47,12 +47,10 @@ def _batch(sets=(), masses=MASS_FACTORS, starts=None) -> dict:
     from formationkit.sim import simulate_batch
 
     source, text = resolve(SCENARIO)
-    identified = None
+    b = build(load_scenario(text, source, list(sets)), source)
+    identified = float(b.loop.plant.plant.physics["mass"])
     states = []
     for k, factor in enumerate(masses):
-        if identified is None:
-            b = build(load_scenario(text, source, list(sets)), source)
-            identified = float(b.loop.plant.plant.physics["mass"])
         sc = load_scenario(text, source, [*sets, f"plant.mass={factor * identified}"])
         built = build(sc, source)  # its start hovers at this mass's rotor speed
         plant0, law0 = built.state0
