@@ -40,7 +40,7 @@ def shown(tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(animate, "animate_many", partial(animate.animate_many, frames=FRAMES))
-        page = reproduce_all(out, list(RUNS), overrides=RUNS)
+        page = reproduce_all(out, list(RUNS), overrides=RUNS, workers=0)  # the patch is ours
     shot = out / "screenshot.png"
     return out, view(page, shot), shot
 

@@ -24,13 +24,19 @@ from formationkit.cli import (  # noqa: F401  (each registers its commands)
     runs,
 )
 from formationkit.cli.app import app
+from formationkit.compilation_cache import enable_compilation_cache
 from formationkit.errors import FormationError, SimulationError
 
 __all__ = ["app", "main"]
 
 
 def main() -> None:
-    """Entry point: user mistakes become one line on stderr, never a traceback."""
+    """Entry point: user mistakes become one line on stderr, never a traceback.
+
+    The persistent compilation cache is turned on first
+    (:func:`formationkit.compilation_cache.enable_compilation_cache`).
+    """
+    enable_compilation_cache()
     try:
         app(standalone_mode=False)
     except SimulationError as err:

@@ -76,14 +76,19 @@ def reproduce(
         [], "--only", help="Run only this built-in scenario (repeatable; no experiments then)."
     ),
     no_animations: bool = typer.Option(
-        False, "--no-animations", help="Draw no animation (they take about half the time)."
+        False, "--no-animations", help="Draw no animation (each takes about a second)."
     ),
     animate_only: list[str] = typer.Option(
         [], "--animate", help="Animate only this scenario (repeatable)."
     ),
+    workers: int = typer.Option(
+        -1, "--workers", help="Worker processes (default: one per core; 0: in this process)."
+    ),
     plugin: list[Path] = typer.Option([], "--plugin", help=PLUGIN_HELP),
 ) -> None:
     """Run every built-in thesis scenario and experiment; write results, index.html, report.md."""
+    if workers < -1:
+        raise ScenarioError(f"must be >= 0, got {workers}", field="--workers")
     load_plugins(plugin)
     from formationkit.outputs import check_output_place
     from formationkit.reproduce import reproduce_all
@@ -100,7 +105,13 @@ def reproduce(
         raise ScenarioError("give --no-animations or --animate, not both", field="--animate")
     animation = list(animate_only) if animate_only else not no_animations
     out = check_output_place(out)
-    page = reproduce_all(out, list(only) or None, animation=animation, progress=True)
+    page = reproduce_all(
+        out,
+        list(only) or None,
+        animation=animation,
+        progress=True,
+        workers=None if workers == -1 else workers,
+    )
     typer.echo(str(page))
 
 

@@ -29,7 +29,7 @@ import sys
 import numpy as np
 
 from formationkit.deploy import transport as tp
-from formationkit.deploy.processes import die_with_parent
+from formationkit.workers import die_with_parent
 
 
 class AgentExit(Exception):

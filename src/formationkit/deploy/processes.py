@@ -3,7 +3,8 @@
 Two guards make an agent die with its world, whatever way the world ends:
 
 1. **Parent-death signal.** The agent process asks Linux, first thing, for ``SIGKILL`` when its
-   parent dies (``prctl(PR_SET_PDEATHSIG, SIGKILL)`` through ctypes, :func:`die_with_parent`),
+   parent dies (``prctl(PR_SET_PDEATHSIG, SIGKILL)``,
+   :func:`formationkit.workers.die_with_parent`),
    then checks that the parent it was started by is still its parent (the world may have died
    before the call). Linux sends the signal when the *thread* that started the child ends, so
    the world starts its agents from the thread that runs the deployment.
@@ -20,7 +21,6 @@ agent is gone within ``stop_timeout + 2 * KILL_GRACE`` seconds of the end of the
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import os
 import queue
@@ -39,26 +39,7 @@ import numpy as np
 from formationkit.deploy import transport as tp
 from formationkit.errors import FormationError
 
-PR_SET_PDEATHSIG = 1
 KILL_GRACE = 0.5
-
-
-def die_with_parent(parent_pid: int | None) -> bool:
-    """Ask Linux to ``SIGKILL`` this process when its parent dies; whether it could.
-
-    If ``parent_pid`` is given and is no longer this process's parent (the parent died before
-    the call), the process exits at once with status 1.
-    """
-    armed = False
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            armed = libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
-        except (OSError, AttributeError):
-            armed = False
-    if parent_pid is not None and os.getppid() != parent_pid:
-        os._exit(1)
-    return armed
 
 
 class AgentProcess:
