@@ -11,6 +11,15 @@ The chapter-5 records were written again at that commit under jax 0.10.1 when th
 left jax 0.10.2 (a CPU miscompilation): the two XLAs round the least-squares estimator's
 sums differently, which its stiff transient amplifies to 2e-7; every other record was equal
 to 1e-12 under both.
+
+The built-ins solved by the adaptive method (``ch5-3d``, ``ch5-five-vehicles``) are held to
+:data:`ADAPTIVE_TOLERANCE` instead: their records were written by diffrax solves restarted at
+each located jump, and the method now takes diffrax's steps in one loop of its own
+(formationkit.sim.adaptive), whose steps after each of the thousands of jumps differ. Measured:
+3.2e-5 (3D) and 2.7e-4 (five vehicles) in the control, which the sliding of the bound (5.15)
+makes discontinuous, 1.6e-7 and 8.5e-7 m in ranges and tracking errors. Their agreement with
+the rtol-1e-10 reference is what is checked, in
+tests/test_station_keeping_steps.py::test_the_shipped_3d_setting_is_the_located_solution.
 """
 
 from __future__ import annotations
@@ -25,6 +34,9 @@ from formationkit.scenarios import builtin_names
 
 HERE = Path(__file__).parent / "data" / "builtin_results"
 TOLERANCE = 1e-12
+ADAPTIVE_TOLERANCE = 1e-3
+"""The tolerance of a record made by the adaptive method: the 1e-3 its shipped setting is
+held to against the rtol-1e-10 reference."""
 ADDED_SINCE = {
     "ch3-unicycles",
     "ch3-crazyflies",
@@ -51,6 +63,7 @@ def test_builtin_result_unchanged(name):
         before = {k: stored[k] for k in stored.files}
     ds = run_scenario(name).dataset
     now = digest(ds)
+    tolerance = ADAPTIVE_TOLERANCE if ds.attrs["integrator"] == "adaptive" else TOLERANCE
     dims_before = json.loads(str(before["dims"]))
     dims_now = json.loads(str(now["dims"]))
     for var, dims in dims_before.items():
@@ -61,12 +74,12 @@ def test_builtin_result_unchanged(name):
             now[f"{var}.records"],
             before[f"{var}.records"],
             rtol=0,
-            atol=TOLERANCE,
+            atol=tolerance,
             err_msg=f"{name}: {var}",
             equal_nan=True,
         )
         scale = max(1.0, float(before[f"{var}.abs_sum"]))
         assert abs(float(now[f"{var}.abs_sum"]) - float(before[f"{var}.abs_sum"])) <= (
-            TOLERANCE * scale
+            tolerance * scale
         ), f"{name}: sum of abs({var})"
     np.testing.assert_array_equal(now["time"], before["time"])
