@@ -1,20 +1,25 @@
 """The chapter-5 Monte Carlo and the 3D / five-vehicle scenarios: RK4 against the exponential
 method, in one process.
 
-    python benchmarks/ch5_benchmark.py [--runs 250] [--settings NAME ...] [--old-once]
-        [--skip-monte-carlo] [--skip-scenarios] [--load NOTE] [--out FILE]
+    python benchmarks/ch5_benchmark.py [--runs 250 | --pick RUN ...] [--settings NAME ...]
+        [--old-once] [--skip-monte-carlo] [--skip-scenarios] [--before REV] [--load NOTE]
+        [--out FILE]
 
 * Monte Carlo: the first ``--runs`` runs of ``examples/sweeps/ch5-monte-carlo.toml`` (the
-  sweep's own points: the sample mode draws them in order) through the sweep machinery
-  (``make_plan``, ``make_task``, ``run_chunk``: one vmapped chunk), once with today's method
-  (RK4, dt = 0.002) and once with each exponential setting; each is called once to compile,
-  then timed. Agreement: the fraction of runs of layout quality >= 0.2 within 0.05 / 0.1 /
-  0.2 m at t = 200 s, the 10 / 50 / 90 % settling-time quantiles, and the runs whose verdict
-  at 0.05 m differs (paired), with the sampling error (1 sd) of the statistics at this many
-  runs and at 10^4. The settings are :data:`SETTINGS`.
+  sweep's own points: the sample mode draws them in order), or the runs ``--pick`` names
+  (say the ones a setting blew up), through the sweep machinery (``make_plan``,
+  ``make_task``, ``run_chunk``: vmapped chunks of the sweep's 250 runs), once with the old
+  method (RK4, dt = 0.002) and once with each exponential setting; each is called once to
+  compile, then timed. Agreement: the fraction of runs of layout quality >= 0.2 within 0.05
+  / 0.1 / 0.2 m at t = 200 s, the 10 / 50 / 90 % settling-time quantiles, and, paired with
+  RK4 run by run, the runs whose verdict at 0.05 m differs, the largest gap in the final
+  error and the runs more than 0.01 m apart, with the sampling error (1 sd) of the statistics
+  at this many runs and at 10^4. The settings are :data:`SETTINGS`.
 * ``ch5-3d`` and ``ch5-five-vehicles``: the shipped adaptive method against the exponential
-  method (the setting :data:`CHOSEN`) over 200 s, and both against the adaptive reference
-  at rtol 1e-10 over the first 20 s.
+  method (the setting :data:`CHOSEN`) over 200 s, on the first call (compile included) and
+  a second, and both against the adaptive reference at rtol 1e-10 over the first 20 s;
+  with ``--before REV``, first the shipped method at git revision ``REV`` too (a child
+  process on a worktree of it), the speed-ups relative to it.
 
 Writes the Markdown table to ``benchmarks/results-ch5.md`` (or ``--out``), with the machine.
 """
@@ -25,6 +30,7 @@ import argparse
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -36,13 +42,18 @@ SWEEP = ROOT / "examples" / "sweeps" / "ch5-monte-carlo.toml"
 OLD = ["simulation.method=rk4", "simulation.dt=0.002"]
 
 
-def exponential(dt: float, fine_until: float, medium_dt=None, medium_until: float = 0.0):
+def exponential(
+    dt: float, fine_until: float, medium_dt=None, medium_until: float = 0.0, tolerance=None
+):
     """The overrides of the exponential method at ``dt``: RK4 sub-steps of 0.002 s until
-    ``fine_until``, ETDRK4 sub-steps of ``medium_dt`` until ``medium_until``."""
+    ``fine_until``, ETDRK4 sub-steps of ``medium_dt`` until ``medium_until``, and with a
+    ``tolerance`` the error control of its ETDRK4 steps at ``rtol = atol = tolerance``."""
     sets = ["simulation.method=exponential", f"simulation.dt={dt}", "simulation.fine_dt=0.002",
             f"simulation.fine_until={fine_until}"]  # fmt: skip
     if medium_dt is not None:
         sets += [f"simulation.medium_dt={medium_dt}", f"simulation.medium_until={medium_until}"]
+    if tolerance is not None:
+        sets += [f"simulation.rtol={tolerance}", f"simulation.atol={tolerance}"]
     return sets
 
 
@@ -56,6 +67,8 @@ def label(sets: list[str]) -> str:
         text += (
             f", ETDRK4 {v['simulation.medium_dt']} until {float(v['simulation.medium_until']):g} s"
         )
+    if "simulation.rtol" in v:
+        text += f", error control {v['simulation.rtol']}"
     return text
 
 
@@ -64,50 +77,107 @@ SETTINGS = {
     "graded": exponential(0.1, 5.0, 0.01, 20.0),
     "graded-dt0.25": exponential(0.25, 5.0, 0.01, 20.0),
     "graded-coarse": exponential(0.25, 2.0, 0.05, 20.0),
+    "controlled": exponential(0.1, 5.0, 0.01, 20.0, tolerance=1e-5),
+    "controlled-1e-4": exponential(0.1, 5.0, 0.01, 20.0, tolerance=1e-4),
+    "controlled-dt0.25": exponential(0.25, 5.0, 0.01, 20.0, tolerance=1e-5),
+    "sweep": [s for s in tomllib.loads(SWEEP.read_text())["set"] if "save_dt" not in s],
 }
-"""The exponential settings measured (``--settings`` picks some by name)."""
-CHOSEN = "graded"
-"""The setting of examples/sweeps/ch5-monte-carlo.toml, run on ch5-3d and ch5-five-vehicles."""
+"""The exponential settings measured (``--settings`` picks some by name); ``sweep`` is the
+setting of examples/sweeps/ch5-monte-carlo.toml."""
+CHOSEN = "sweep"
+"""The setting run on ch5-3d and ch5-five-vehicles too."""
 LEVELS = (0.05, 0.1, 0.2)
+CHUNK = 250
+"""Runs in a chunk, as the sweep file's ``chunk_size``: the error control's cost grows with
+the rejected runs of a chunk."""
+
+
+def _sweep_file(folder: str, sets: list[str], samples: int, chunk: int) -> Path:
+    """The sweep file with its ``set`` replaced by ``sets`` (and ``save_dt = 0.5``)."""
+    text = SWEEP.read_text()
+    text = text.replace("samples = 10000", f"samples = {samples}")
+    text = text.replace("chunk_size = 250", f"chunk_size = {chunk}")
+    head, tail = text.split("\nset = [", 1)
+    tail = tail.split("]\n", 1)[1]
+    quoted = ", ".join(f'"{s}"' for s in ["simulation.save_dt=0.5", *sets])
+    path = Path(folder) / "ch5-sample.toml"
+    path.write_text(f"{head}\nset = [{quoted}]\n{tail}")
+    return path
 
 
 def _plan(runs: int, sets: list[str]):
     from formationkit.sweep import load_sweep, make_plan
 
-    text = SWEEP.read_text()
-    text = text.replace("samples = 10000", f"samples = {runs}")
-    text = text.replace("chunk_size = 250", f"chunk_size = {runs}")
-    head, tail = text.split("\nset = [", 1)
-    tail = tail.split("]\n", 1)[1]
-    quoted = ", ".join(f'"{s}"' for s in ["simulation.save_dt=0.5", *sets])
-    text = f"{head}\nset = [{quoted}]\n{tail}"
     with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "ch5-sample.toml"
-        path.write_text(text)
+        path = _sweep_file(folder, sets, runs, min(CHUNK, runs))
         sweep, _, _ = load_sweep(path)
         return make_plan(sweep, str(path), folder=SWEEP.parent)
 
 
-def monte_carlo(runs: int, sets: list[str], warm: bool = True) -> dict:
-    """The chunk's metrics and seconds: timed after a first call that compiles (``warm``), or
-    on its only call, compile included."""
+def _picked_tasks(picked: list[int], sets: list[str]):
+    """``(tasks, stations)`` of the sweep's runs ``picked``: their points drawn as the plan
+    draws them (one point a run: the sweep has one seed), built one by one (not all 10^4),
+    in chunks of :data:`CHUNK`."""
+    from formationkit.scenarios import resolve
+    from formationkit.scenarios.build import build
+    from formationkit.scenarios.schema import apply_overrides, parse_toml, set_field, validate
+    from formationkit.sweep import load_sweep
+    from formationkit.sweep.execute import ChunkTask
+    from formationkit.sweep.points import base_value, plain, points
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = _sweep_file(folder, sets, max(picked) + 1, CHUNK)
+        sweep, _, _ = load_sweep(path)
+    source, text = resolve(sweep.base)
+    data = apply_overrides(parse_toml(text, source), sweep.set, source)
+    scenario = validate(data, source)
+    base = build(scenario, source)
+    bases = {key: base_value(key, data, scenario, base) for key in sweep.vary}
+    drawn = points(sweep, bases, str(path))
+    builds = []
+    for run in picked:
+        one = data
+        for key in sweep.vary:
+            one = set_field(one, key, plain(drawn[run][key]), source)
+        builds.append(build(validate(one, source), source))
+    tasks = []
+    for first in range(0, len(picked), CHUNK):
+        part = builds[first : first + CHUNK]
+        tasks.append(ChunkTask(
+            chunk=len(tasks), first=first, count=len(part), size=len(part),
+            loops=[b.loop for b in part], loop_of=np.arange(len(part)), batched_loop=True,
+            states0=[b.state0 for b in part], x0=None, seeds=np.zeros(len(part), np.int64),
+            run_kwargs=part[0].run_kwargs, transient=0.0, tolerance=sweep.tolerance,
+            record_variables=(), record_stride=1,
+        ))  # fmt: skip
+    stations = np.stack([np.asarray(drawn[r]["world.stations"], dtype=float) for r in picked])
+    return tasks, stations
+
+
+def monte_carlo(runs, sets: list[str], warm: bool = True) -> dict:
+    """The metrics of the first ``runs`` runs (an int) or of the runs listed, and the seconds
+    of all their chunks: timed after a first call that compiles (``warm``), or on their
+    only calls, compile included."""
     from formationkit.control.radical_axis import layout_quality
     from formationkit.sweep.execute import make_task, run_chunk
 
-    plan = _plan(runs, sets)
-    task = make_task(plan, 0)
+    if isinstance(runs, int):
+        plan = _plan(runs, sets)
+        tasks = [make_task(plan, c) for c in range(len(plan.chunks))]
+        stations = np.asarray(plan.coords["world.stations"], dtype=float)
+    else:
+        tasks, stations = _picked_tasks(list(runs), sets)
     if warm:
-        run_chunk(task)  # compile
+        run_chunk(tasks[0])  # compile (every chunk of a plan is padded to one size)
     start = time.perf_counter()
-    result = run_chunk(task)
+    results = [run_chunk(task) for task in tasks]
     seconds = time.perf_counter() - start
-    stations = np.asarray(plan.coords["world.stations"], dtype=float)
     return {
         "seconds": seconds,
-        "final": result.metrics["final_tracking_error"],
-        "settle": result.metrics["tracking_settling_time"],
+        "final": np.concatenate([r.metrics["final_tracking_error"] for r in results]),
+        "settle": np.concatenate([r.metrics["tracking_settling_time"] for r in results]),
         "good": np.array([layout_quality(s) for s in stations]) >= 0.2,
-        "failed": result.failures["failed"],
+        "failed": np.concatenate([r.failures["failed"] for r in results]),
     }
 
 
@@ -120,6 +190,8 @@ def statistics(r: dict) -> str:
 
 def quantiles(settle, good):
     finite = np.isfinite(settle) & good
+    if not finite.any():  # a few picked runs, none settled
+        return np.full(3, np.nan)
     return np.percentile(settle[finite], [10, 50, 90])
 
 
@@ -138,37 +210,82 @@ def sampling_error(r: dict, n: int) -> str:
 GAP_NAMES = ("position", "tracking_error", "p_hat_A", "e_hat", "p_hat_N")
 
 
-def scenario_rows(name: str) -> list[str]:
-    """The shipped adaptive method and the chosen exponential setting on ``name``: seconds
-    over the scenario's 200 s and the largest gap to the rtol-1e-10 reference over 20 s."""
+def _built(name: str, *overrides: str):
     from formationkit.scenarios import load_scenario, resolve
     from formationkit.scenarios.build import build
-    from formationkit.sim import Adaptive, simulate
 
-    def built(*overrides: str):
-        source, text = resolve(name)
-        return build(load_scenario(text, source, list(overrides)), source)
+    source, text = resolve(name)
+    return build(load_scenario(text, source, list(overrides)), source)
 
-    sets = [*SETTINGS[CHOSEN], "simulation.save_dt=0.5"]
-    shipped, new = built(), built(*sets)
-    methods = {"adaptive (shipped)": shipped, label(SETTINGS[CHOSEN]): new}
-    timings, gaps = {}, {}
-    short = built("simulation.duration=20")
-    tight = simulate(short.loop, short.state0, 20.0, 1e-4, save_dt=0.5,
-                     solver=Adaptive(rtol=1e-10, atol=1e-12))  # fmt: skip
-    for key, b in methods.items():
-        kwargs = {**b.run_kwargs}
-        kwargs.pop("seed")
-        simulate(b.loop, b.state0, **kwargs)  # compile (the run's own shapes)
+
+def timed_method(name: str, *overrides: str) -> tuple[float, float, dict]:
+    """``(first, second, traces)`` of scenario ``name`` (with ``overrides``) over its 200 s:
+    the seconds of its first call in this process (its compile included) and of a second,
+    and its :data:`GAP_NAMES` over the first 20 s, every 0.5 s."""
+    from formationkit.sim import simulate
+
+    b = _built(name, *overrides)
+    kwargs = {**b.run_kwargs}
+    kwargs.pop("seed")
+    seconds = []
+    for _ in range(2):
         start = time.perf_counter()
         simulate(b.loop, b.state0, **kwargs)
-        timings[key] = time.perf_counter() - start
-        run = simulate(b.loop, b.state0, **{**kwargs, "t1": 20.0, "save_dt": 0.5})
-        gaps[key] = max(float(np.abs(np.asarray(run[k]) - np.asarray(tight[k])).max())
-                        for k in GAP_NAMES)  # fmt: skip
-    base = timings["adaptive (shipped)"]
-    return [f"| {name} | {key} | {seconds:.2f} s | {base / seconds:.1f} | {gaps[key]:.2g} m |"
-            for key, seconds in timings.items()]  # fmt: skip
+        seconds.append(time.perf_counter() - start)
+    run = simulate(b.loop, b.state0, **{**kwargs, "t1": 20.0, "save_dt": 0.5})
+    return seconds[0], seconds[1], {k: np.asarray(run[k]) for k in GAP_NAMES}
+
+
+def timed_before(name: str, revision: str) -> tuple[float, float, dict]:
+    """:func:`timed_method` of the shipped method at git ``revision``: this script in a child
+    process on a worktree of that revision (its ``src`` first on the path), removed after."""
+    import json
+    import os
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as folder:
+        tree = Path(folder) / "tree"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(tree),
+                        revision], check=True)  # fmt: skip
+        try:
+            env = {**os.environ, "PYTHONPATH": str(tree / "src")}
+            out = Path(folder) / "traces.npz"
+            child = subprocess.run(
+                [sys.executable, __file__, "--time-shipped", name, str(out)],
+                env=env, check=True, capture_output=True, text=True,
+            )  # fmt: skip
+            first, second = json.loads(child.stdout.strip().splitlines()[-1])
+            with np.load(out) as saved:
+                return first, second, dict(saved)
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
+                           check=True)  # fmt: skip
+
+
+def scenario_rows(name: str, before: str | None = None) -> list[str]:
+    """The shipped adaptive method (and, with ``before``, the shipped method at that git
+    revision, run first, in a child process) and the chosen exponential setting on
+    ``name``: seconds over the scenario's 200 s, on the first call (compile included) and
+    on a second, and the largest gap to the rtol-1e-10 reference over 20 s (computed after
+    the timings, by this tree's adaptive method)."""
+    from formationkit.sim import Adaptive, simulate
+
+    methods = {}
+    if before:
+        methods[f"adaptive at {before} (before)"] = timed_before(name, before)
+    methods["adaptive (shipped)"] = timed_method(name)
+    chosen = [*SETTINGS[CHOSEN], "simulation.save_dt=0.5"]
+    methods[label(SETTINGS[CHOSEN])] = timed_method(name, *chosen)
+    short = _built(name, "simulation.duration=20")
+    tight = simulate(short.loop, short.state0, 20.0, 1e-4, save_dt=0.5,
+                     solver=Adaptive(rtol=1e-10, atol=1e-12))  # fmt: skip
+    base = next(iter(methods.values()))[1]
+    rows = []
+    for key, (first, seconds, traces) in methods.items():
+        gap = max(float(np.abs(traces[k] - np.asarray(tight[k])).max()) for k in GAP_NAMES)
+        rows.append(f"| {name} | {key} | {first:.2f} s | {seconds:.2f} s | "
+                    f"{base / seconds:.1f} | {gap:.2g} m |")  # fmt: skip
+    return rows
 
 
 def main(argv=None) -> None:
@@ -176,9 +293,16 @@ def main(argv=None) -> None:
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--runs", type=int, default=250)
+    parser.add_argument(
+        "--pick", type=int, nargs="*", help="these runs of the sweep instead of the first --runs"
+    )
     parser.add_argument("--settings", nargs="*", default=list(SETTINGS), choices=list(SETTINGS))
     parser.add_argument("--skip-scenarios", action="store_true")
     parser.add_argument("--skip-monte-carlo", action="store_true")
+    parser.add_argument(
+        "--before", metavar="REV", help="also time the shipped method at this git revision"
+    )
+    parser.add_argument("--time-shipped", nargs=2, metavar=("NAME", "NPZ"), help=argparse.SUPPRESS)
     parser.add_argument(
         "--old-once",
         action="store_true",
@@ -187,25 +311,40 @@ def main(argv=None) -> None:
     parser.add_argument("--load", default="", help="a note on the machine's load")
     parser.add_argument("--out", type=Path, default=HERE / "results-ch5.md")
     args = parser.parse_args(argv)
+    if args.time_shipped:  # the child of timed_before: this tree's formationkit is the old one
+        import json
+
+        name, npz = args.time_shipped
+        first, second, traces = timed_method(name)
+        np.savez(npz, **traces)
+        print(json.dumps([first, second]))
+        return
     lines = [f"# Chapter 5: RK4 against the exponential method\n\nmachine: {machine()}"
              f"{' (' + args.load + ')' if args.load else ''}\n"]  # fmt: skip
     if not args.skip_monte_carlo:
-        n = args.runs
-        lines += [f"## Monte Carlo, the first {n} runs of {SWEEP.name} (one chunk, 200 s)\n",
+        runs = args.pick or args.runs
+        n = len(runs) if args.pick else runs
+        which = (f"runs {', '.join(map(str, runs))}" if args.pick
+                 else f"the first {n} runs")  # fmt: skip
+        lines += [f"## Monte Carlo, {which} of {SWEEP.name} (chunks of {CHUNK}, 200 s)\n",
                   "| method | seconds | runs/s | 10^4 runs (projected) | speed-up | within 0.05 / "
                   "0.1 / 0.2 m (quality >= 0.2) | settling 10 / 50 / 90 % (s) | verdict at "
-                  "0.05 m differs | blew up |",
-                  "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-        old = monte_carlo(n, OLD, warm=not args.old_once)
+                  "0.05 m differs | largest gap in the final error (m) | runs > 0.01 m apart "
+                  "| blew up |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        old = monte_carlo(runs, OLD, warm=not args.old_once)
         once = " (one call, compile included)" if args.old_once else ""
-        results = {f"RK4 dt 0.002 (today){once}": old}
+        results = {f"RK4 dt 0.002 (old){once}": old}
         for name in args.settings:
-            results[label(SETTINGS[name])] = monte_carlo(n, SETTINGS[name])
+            results[label(SETTINGS[name])] = monte_carlo(runs, SETTINGS[name])
         for key, r in results.items():
             flips = int(np.sum((r["final"] < 0.05) != (old["final"] < 0.05)))
+            gap = np.abs(r["final"] - old["final"])
+            apart = int(np.sum(~(gap <= 0.01)))  # NaN (blew up) counts as apart
             lines.append(f"| {key} | {r['seconds']:.1f} | {n / r['seconds']:.1f} | "
                          f"{1e4 * r['seconds'] / n:.0f} s | {old['seconds'] / r['seconds']:.1f} | "
-                         f"{statistics(r)} | {flips} | {int(r['failed'].sum())} |")  # fmt: skip
+                         f"{statistics(r)} | {flips} | {np.nanmax(gap):.3g} | {apart} | "
+                         f"{int(r['failed'].sum())} |")  # fmt: skip
             print(lines[-1], flush=True)
         lines += ["\nSampling error (1 sd) of the fractions and quantiles, from the RK4 sample: "
                   f"at {n} runs {sampling_error(old, n)}; at 10^4 runs "
@@ -214,11 +353,13 @@ def main(argv=None) -> None:
     if not args.skip_scenarios:
         lines += ["\n## ch5-3d and ch5-five-vehicles, 200 s (gap: the largest in "
                   f"{', '.join(GAP_NAMES)} to the rtol 1e-10 reference over 20 s, every 0.5 s)\n",
-                  "| scenario | method | seconds | speed-up | gap |",
-                  "|---|---|---|---|---|"]  # fmt: skip
+                  "| scenario | method | first call (compile included) | seconds | speed-up "
+                  "| gap |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
         for name in ("ch5-3d", "ch5-five-vehicles"):
-            lines += scenario_rows(name)
-            print("\n".join(lines[-2:]), flush=True)
+            rows = scenario_rows(name, args.before)
+            lines += rows
+            print("\n".join(rows), flush=True)
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
 

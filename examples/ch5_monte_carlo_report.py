@@ -32,7 +32,7 @@ def inside_triangle(p, tri) -> bool:
 
 def main(folder: str) -> None:
     from formationkit.control.radical_axis import layout_quality
-    from formationkit.plotting.figures import _plt
+    from formationkit.plotting.scale import load_pyplot
     from formationkit.sweep import open_sweep
 
     ds = open_sweep(folder)
@@ -87,7 +87,7 @@ def main(folder: str) -> None:
             cells.append(f"{np.median(final[sel]):.3g}")
             print("| " + " | ".join(map(str, cells)) + " |")
 
-    plt = _plt()
+    plt = load_pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))
     shown = np.where(np.isfinite(settle), settle, 210.0)
     for mask, colour, label in (

@@ -12,9 +12,9 @@ Markdown, the largest gap to the reference over the run in the plotted quantitie
 (``||p_A - p_A*||``, ``||p_A - p_hat_A||``, ``e_hat``, ``p_hat_N``), where it occurs, the
 largest gap after t = 20 s, and the observed order ``log2(gap(2 dt) / gap(dt))`` of the
 late gap. The exponential method (ETDRK4 on the generator (5.33)-(5.34),
-``formationkit.sim.solvers.Exponential``) runs at the graded setting
-measured on the Monte Carlo (:data:`EXPONENTIAL`, ``benchmarks/results-ch5.md``), recorded
-every 0.5 s (as the sweep) and compared with the reference at those times;
+``formationkit.sim.solvers.Exponential``) runs at the setting of the chapter-5 Monte Carlo
+(:data:`EXPONENTIAL`, read from its sweep file), recorded every 0.5 s (as the sweep) and
+compared with the reference at those times;
 ``--exponential-only`` skips the RK4 rows and the second reference. DURATION defaults to
 each scenario's own (200 s). The noisy Cases 5-6 (``fig5.12``, ``fig5.14``,
 ``ch5-case5-sd``, ``ch5-case6-sd``) have no event-located reference (the adaptive method
@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import sys
 import time
+import tomllib
+from pathlib import Path
 
 import numpy as np
 
@@ -39,17 +41,11 @@ SCENARIOS = (
 )
 STEPS = (2e-3, 1e-3, 5e-4)
 LATE = 20.0
-EXPONENTIAL = (
-    "simulation.method=exponential",
-    "simulation.dt=0.1",
-    "simulation.fine_dt=0.002",
-    "simulation.fine_until=5",
-    "simulation.medium_dt=0.01",
-    "simulation.medium_until=20",
-    "simulation.save_dt=0.5",
-)
-"""The graded setting measured on the chapter-5 Monte Carlo (benchmarks/results-ch5.md): RK4
-sub-steps of 0.002 s for 5 s, ETDRK4 sub-steps of 0.01 s until 20 s, then ETDRK4 steps of 0.1 s."""
+SWEEP = Path(__file__).resolve().parent / "sweeps" / "ch5-monte-carlo.toml"
+EXPONENTIAL = tuple(tomllib.loads(SWEEP.read_text())["set"])
+"""The setting of the chapter-5 Monte Carlo (examples/sweeps/ch5-monte-carlo.toml, measured in
+benchmarks/results-ch5.md): the exponential method on its graded schedule, recorded every
+0.5 s."""
 
 
 def plotted(run) -> dict:
@@ -143,7 +139,7 @@ def main(argv: list[str]) -> None:
         seconds = time.perf_counter() - start
         big, at, late = gaps(run, reference, times)
         print(
-            f"| {name} | exponential (graded) | {big:.3g} | {at:.1f} | {late:.3g} | | "
+            f"| {name} | exponential (the Monte Carlo's) | {big:.3g} | {at:.1f} | {late:.3g} | | "
             f"{seconds:.1f} s |",
             flush=True,
         )

@@ -30,7 +30,7 @@ def classify(captured_end, start_error, final_error) -> np.ndarray:
 
 
 def main(folder: str) -> None:
-    from formationkit.plotting.figures import _plt
+    from formationkit.plotting.scale import load_pyplot
     from formationkit.scenarios import load_scenario, resolve
     from formationkit.scenarios.build import build
     from formationkit.sim import simulate
@@ -83,7 +83,7 @@ def main(folder: str) -> None:
         agree += int(fine == cls[k])
     print(f"- class at dt = 0.001 equals the sweep's (dt = 0.005) in {agree} of {pick.size} runs")
 
-    plt = _plt()
+    plt = load_pyplot()
     n = unique.size
     cols = 4
     rows = int(np.ceil(n / cols))

@@ -7,13 +7,21 @@ from decimal import Decimal, localcontext
 from math import factorial
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from formationkit.errors import FormationError
-from formationkit.sim import Exponential
-from formationkit.sim.exponential import etd_step, phi_functions, sub_steps
+from formationkit.sim import RK4, Exponential, simulate, simulate_batch
+from formationkit.sim.exponential import (
+    _split_rejected,
+    etd_step,
+    etd_step_embedded,
+    phi_functions,
+    sub_steps,
+)
+from formationkit.sim.scan import fixed_step
 from tests.test_station_keeping import built
 
 
@@ -108,3 +116,140 @@ def test_the_scenario_option_builds_the_graded_schedule():
     assert solver == Exponential(fine_steps=125, fine_until=2.0, medium_steps=5, medium_until=20.0)
     assert solver.schedule == ((2.0, 125, True), (20.0, 5, False))
     assert Exponential().schedule == ()
+
+
+# ------------------------------------------------------------------- error control
+RUN_8866 = (
+    "world.stations=[[3.0352305053436055, 0.12385265686935831], "
+    "[-6.905068152871914, 2.1212370968119174], [4.761678850958763, 9.609497767680619]]",
+    "law.target_points=[[14.7235786377864, 12.760302098957979]]",
+    "initial.positions=[[-24.37302093273398, 15.351624772905097]]",
+)
+"""Run 8866 of examples/sweeps/ch5-monte-carlo.toml: ETDRK4 steps of 0.1 s blow it up at
+t = 20.4 s, in the loop vehicle -> filtered models -> estimator -> generator (5.33), which
+oscillates at ~100 rad/s there (benchmarks/results-ch5.md)."""
+GRADED = dict(fine_steps=50, fine_until=5.0, medium_steps=10, medium_until=20.0)
+
+
+def _rk4_reference(loop, state, t, h, steps):
+    """Classical RK4 of the loop's rate in ``steps`` sub-steps of ``h / steps``, no resets:
+    an integrator independent of the exponential method."""
+    rate = lambda t_stage, s: loop.rate_with(t_stage, s, {})  # noqa: E731
+
+    def sub(i, s):
+        return RK4().step(rate, t + i * (h / steps), s, h / steps)
+
+    return jax.lax.fori_loop(0, steps, sub, state)
+
+
+def _flat(tree):
+    return np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree_util.tree_leaves(tree)])
+
+
+def test_the_embedded_solution_is_third_order_and_estimates_the_step_error():
+    """Against RK4 in 400 sub-steps: ``third`` has a local error of order h^4 (falls ~16x a
+    halving) and ``new - third`` measures the ETDRK4 step's own error to a factor 2."""
+    b = built("fig5.4", "simulation.save_dt=0.5")
+    loop, state = b.loop, b.state0
+    key = jax.random.PRNGKey(0)
+    advance = eqx.filter_jit(lambda t, s: fixed_step(loop, RK4(), t, s, key, 0.001))
+    for k in range(2000):  # 2 s into Case 1: the dither on, the estimator moving
+        state = advance(jnp.asarray(k * 0.001), state)
+    embedded = eqx.filter_jit(lambda s, h: etd_step_embedded(loop, 2.0, s, {}, h))
+    reference = eqx.filter_jit(lambda s, h: _rk4_reference(loop, s, 2.0, h, 400))
+    third_errors = []
+    for h in (0.01, 0.005):
+        new, third = embedded(state, jnp.asarray(h))
+        exact = _flat(reference(state, jnp.asarray(h)))
+        estimate = np.abs(_flat(new) - _flat(third)).max()
+        new_error = np.abs(_flat(new) - exact).max()
+        third_errors.append(np.abs(_flat(third) - exact).max())
+        assert 0.5 < estimate / new_error < 2.0, (h, estimate, new_error)
+    assert 12 < third_errors[0] / third_errors[1] < 20, third_errors
+
+
+def _toy_finish(dt=0.1, halvings=6):
+    """``_split_rejected`` on a toy: ``x' = -lam x`` stepped exactly, ``lam`` the run's
+    "loop"; a sub-step at level ``k`` is rejected while ``k < need`` (the run's own), and
+    every accepted one counts itself."""
+
+    def sub_step(lam, t, noise, carry):
+        k, i, s = carry
+        h = dt / (1 << k)
+        reject = (k < s["need"]) & (k < halvings)
+        done = {**s, "x": s["x"] * jnp.exp(-lam * h), "count": s["count"] + 1}
+        return (
+            jnp.where(reject, k + 1, k),
+            jnp.where(reject, 2 * i, i + 1),
+            jax.tree_util.tree_map(lambda a, b: jnp.where(reject, a, b), s, done),
+        )
+
+    return _split_rejected(sub_step, halvings)
+
+
+def test_a_batch_splits_only_its_rejected_runs_each_as_alone(monkeypatch):
+    """The vmapped queue (3 slots for 9 rejected runs of 12) gives every run what it gives
+    alone: ``x(dt) = exp(-lam dt) x(0)`` in exactly ``2^need`` sub-steps where the whole step
+    was rejected, and the whole step untouched elsewhere."""
+    monkeypatch.setattr("formationkit.sim.exponential.REFINE_LANES", 3)
+    need = jnp.asarray([0, 1, 3, 0, 2, 5, 1, 0, 4, 2, 3, 1])
+    error = jnp.where(need > 0, 2.0, 0.5)  # rejected where a finer step is needed
+    lam = jnp.linspace(0.5, 30.0, need.size)
+    state = {"x": jnp.ones(need.size), "count": jnp.zeros(need.size), "need": need}
+    whole = {**state, "x": jnp.full(need.size, -1.0)}  # the "whole step": kept where accepted
+    finish = _toy_finish()
+    out = jax.jit(jax.vmap(finish))(lam, jnp.zeros(need.size), state, {}, error, whole)
+    split = need > 0
+    np.testing.assert_allclose(out["x"][split], np.exp(-0.1 * lam[split]), rtol=1e-12)
+    np.testing.assert_array_equal(out["count"][split], 2.0 ** need[split])
+    np.testing.assert_array_equal(out["x"][~split], -1.0)
+    alone = [jax.jit(finish)(lam[r], 0.0, jax.tree_util.tree_map(lambda a, r=r: a[r], state), {},
+                             error[r], jax.tree_util.tree_map(lambda a, r=r: a[r], whole))
+             for r in range(need.size)]  # fmt: skip
+    np.testing.assert_allclose(out["x"], [float(a["x"]) for a in alone], rtol=1e-15)
+
+
+@pytest.mark.slow
+def test_the_error_control_follows_rk4_where_etdrk4_steps_blow_up():
+    """Run 8866: the graded schedule alone blows up at t = 20.4 s (measured in
+    benchmarks/results-ch5.md; not rerun here, its replay to name the step takes 20 s);
+    under error control (rtol = atol = 1e-5) every ETDRK4 step that fails its estimate is
+    split, and the run follows RK4 at dt = 0.002 (an independent integrator) to 1e-3 m
+    through 25 s. A batch of it and two easy layouts gives each run what it gives alone."""
+    b = built("fig5.4", *RUN_8866)
+    solver = Exponential(**GRADED, rtol=1e-5, atol=1e-5)
+    run = simulate(b.loop, b.state0, 25.0, 0.1, save_dt=0.5, solver=solver)
+    rk4 = simulate(b.loop, b.state0, 25.0, 0.002, save_dt=0.5, solver=RK4())
+    for name in ("position", "p_hat_A", "e_hat", "p_hat_N"):
+        gap = np.abs(np.asarray(run[name]) - np.asarray(rk4[name])).max()
+        assert gap < 1e-3, (name, gap)
+    others = [built("fig5.4", f"law.target_points=[[{x}, 1.0]]") for x in (4.0, 9.0)]
+    loops = [b.loop] + [o.loop for o in others]
+    loop = jax.tree_util.tree_map(
+        lambda *xs: jnp.stack(xs) if eqx.is_array(xs[0]) else xs[0], *loops
+    )
+    axes = jax.tree_util.tree_map(lambda x: 0 if eqx.is_array(x) else None, loop)
+    states = jax.tree_util.tree_map(
+        lambda *xs: jnp.stack(xs), b.state0, *[o.state0 for o in others]
+    )
+    batch = simulate_batch(loop, states, 25.0, 0.1, save_dt=0.5, solver=solver, loop_axes=axes)
+    np.testing.assert_allclose(batch["position"][0], run["position"], atol=1e-9)
+    for k, o in enumerate(others, start=1):
+        alone = simulate(o.loop, o.state0, 25.0, 0.1, save_dt=0.5, solver=solver)
+        np.testing.assert_allclose(batch["position"][k], alone["position"], atol=1e-9)
+
+
+def test_tolerances_in_the_scenario_turn_the_error_control_on():
+    sets = ["simulation.method=exponential", "simulation.dt=0.1", "simulation.fine_dt=0.002",
+            "simulation.fine_until=5", "simulation.medium_dt=0.01",
+            "simulation.medium_until=20"]  # fmt: skip
+    plain = built("fig5.4", *sets).run_kwargs["solver"]
+    assert plain == Exponential(**GRADED)
+    controlled = built("fig5.4", *sets, "simulation.rtol=1e-5", "simulation.atol=1e-5")
+    assert controlled.run_kwargs["solver"] == Exponential(**GRADED, rtol=1e-5, atol=1e-5)
+    with pytest.raises(FormationError, match="0..20") as err:
+        Exponential(halvings=-1)
+    assert err.value.field == "halvings"
+    with pytest.raises(FormationError, match=">= 0") as err:
+        Exponential(rtol=-1e-5)
+    assert err.value.field == "rtol"

@@ -11,6 +11,9 @@ examples/ch5_step_study.py gives the table for every scenario.
 
 from __future__ import annotations
 
+import tomllib
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -18,6 +21,7 @@ from formationkit.sim import Adaptive, simulate
 from tests.test_station_keeping import built
 
 T = 50.0
+MONTE_CARLO = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "ch5-monte-carlo.toml"
 
 
 @pytest.fixture(scope="module")
@@ -55,19 +59,20 @@ def test_the_shipped_step_agrees_with_the_adaptive_reference(reference):
 
 
 EXPONENTIAL_GAP = 0.06
-"""The stated gap of the exponential method's graded setting measured on the Monte Carlo
-(benchmarks/results-ch5.md: RK4 sub-steps of 0.002 s until 5 s, ETDRK4 sub-steps of 0.01 s
-until 20 s, then ETDRK4 steps of 0.1 s) on Case 1: RK4's own at dt = 0.002 (0.055 m, early
-in the run)."""
+"""The stated gap of the exponential method at the Monte Carlo's setting
+(examples/sweeps/ch5-monte-carlo.toml) on Case 1: RK4's own at dt = 0.002 (0.055 m, early in
+the run)."""
 
 
 @pytest.mark.slow
 def test_the_exponential_method_agrees_with_the_adaptive_reference(reference):
     from formationkit.sim import Exponential
 
-    b = built("fig5.4", f"simulation.duration={T}")
-    solver = Exponential(fine_steps=50, fine_until=5.0, medium_steps=10, medium_until=20.0)
-    run = simulate(b.loop, b.state0, T, 0.1, save_dt=0.5, solver=solver)
+    sweep = tomllib.loads(MONTE_CARLO.read_text())
+    b = built("fig5.4", *sweep["set"], f"simulation.duration={T}")
+    kwargs = {k: v for k, v in b.run_kwargs.items() if k != "seed"}
+    assert isinstance(kwargs["solver"], Exponential) and kwargs["solver"].rtol > 0
+    run = simulate(b.loop, b.state0, **kwargs)
     t_ref, t_run = np.asarray(reference.time), np.asarray(run.time)
     same = np.searchsorted(t_ref, t_run - 1e-9)
     np.testing.assert_allclose(t_ref[same], t_run, atol=1e-9)

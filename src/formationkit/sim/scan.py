@@ -41,28 +41,30 @@ def _step_with(loop: ClosedLoop, solver, t, state, noise: dict, dt):
     """
     schedule = solver.schedule
     if not schedule:
-        return _one_step(loop, solver, t, state, noise, dt)
+        return _one_step(loop, solver.advance, t, state, noise, dt)
 
     def phase(steps: int, fine: bool):
         h = dt / steps
+        advance = solver.fine_advance if fine else solver.sub_advance
 
         def run(s):
             def sub(i, s):
-                return _one_step(loop, solver, t + i * h, s, noise, h, fine=fine)
+                return _one_step(loop, advance, t + i * h, s, noise, h)
 
             return jax.lax.fori_loop(0, steps, sub, s)
 
         return run
 
     branches = [phase(steps, fine) for _, steps, fine in schedule]
-    branches.append(lambda s: _one_step(loop, solver, t, s, noise, dt))
+    branches.append(lambda s: _one_step(loop, solver.advance, t, s, noise, dt))
     index = sum(jnp.where(t < until - 0.5 * dt, 0, 1) for until, _, _ in schedule)
     return jax.lax.switch(index, branches, state)
 
 
-def _one_step(loop: ClosedLoop, solver, t, state, noise: dict, dt, fine: bool = False):
+def _one_step(loop: ClosedLoop, advance, t, state, noise: dict, dt):
+    """One (sub-)step by ``advance`` (a solver's ``advance``, ``sub_advance`` or
+    ``fine_advance``), the plant's own step, then the law's reset."""
     state = loop.before_step(t, state, noise)
-    advance = solver.fine_advance if fine else solver.advance
     new = advance(loop, t, state, noise, dt)
     new = loop.step_plant(t, state, new, noise, dt)
     return loop.reset_with(t + dt, new, noise)

@@ -27,7 +27,7 @@ from equinox import AbstractClassVar
 
 from formationkit.errors import FormationError, SimulationError
 from formationkit.sim.adaptive import run_adaptive
-from formationkit.sim.exponential import check_loop, etd_step, sub_steps
+from formationkit.sim.exponential import check_loop, controlled_step, etd_step, sub_steps
 from formationkit.sim.scan import blow_up, leaf_names, noise_draws, run_fixed, unpack
 
 __all__ = ["RK4", "Adaptive", "Euler", "Exponential", "FixedStep", "Solver", "as_solver"]
@@ -79,7 +79,8 @@ class FixedStep(Solver):
     def schedule(self) -> tuple[tuple[float, int, bool], ...]:
         """Phases ``(until, sub_steps, fine)`` in time order: a step that starts before a
         phase's ``until`` (and after the one before) is ``sub_steps`` sub-steps, by
-        :meth:`fine_advance` if ``fine``, else by :meth:`advance`. None by default."""
+        :meth:`fine_advance` if ``fine``, else by :meth:`sub_advance`; later steps are
+        :meth:`advance`. None by default."""
         return ()
 
     @abc.abstractmethod
@@ -92,7 +93,11 @@ class FixedStep(Solver):
         return self.step(lambda t_stage, s: loop.rate_with(t_stage, s, noise), t, state, dt)
 
     def fine_advance(self, loop, t, state, noise: dict, dt):
-        """A sub-step of the early steps (:attr:`fine_steps`): :meth:`advance` by default."""
+        """A sub-step of a ``fine`` phase of the :attr:`schedule`: :meth:`advance` by default."""
+        return self.advance(loop, t, state, noise, dt)
+
+    def sub_advance(self, loop, t, state, noise: dict, dt):
+        """A sub-step of another phase of the :attr:`schedule`: :meth:`advance` by default."""
         return self.advance(loop, t, state, noise, dt)
 
     @classmethod
@@ -166,6 +171,19 @@ class Exponential(FixedStep):
     bound (5.15) and the resets (5.16)), later ones are single ETDRK4 steps of ``dt``. A bare
     rate (a plant alone) is stepped by classical RK4.
 
+    With tolerances (``rtol`` or ``atol`` > 0) every ETDRK4 step of ``dt`` (after
+    ``medium_until``) is under error control
+    (:func:`formationkit.sim.exponential.controlled_step`): a run whose step fails its
+    embedded third-order estimate takes it in 2, 4, ... sub-steps, at most ``2^halvings``,
+    while the other runs of its batch go on. This covers the fast modes the declared linear
+    part leaves out: in station keeping, the loop from the vehicle through the filtered
+    models (5.19)-(5.23) and the estimator (5.14), (5.21), (5.24) to the generator (5.33),
+    whose gain grows with ``P`` (largest, ``rho_max``, where the bound (5.15) holds) and with
+    the estimation error: on poorly estimated layouts it oscillates at up to ~100 rad/s,
+    beyond ETDRK4's explicit reach at steps of 0.1 s (``|h lambda| < 2.8``), within it at the
+    medium sub-steps of 0.01 s, which are not controlled (controlling them too doubles the
+    cost of the Monte Carlo's 5-20 s: the switches of the bound fail every estimate).
+
     Parameters
     ----------
     fine_steps, fine_until:
@@ -174,6 +192,12 @@ class Exponential(FixedStep):
     medium_steps, medium_until:
         ETDRK4 sub-steps of the steps after ``fine_until`` (``dt / simulation.medium_dt``),
         and the time (s) until which they are taken (0, or >= ``fine_until``).
+    rtol, atol:
+        Tolerances of the error control of the ETDRK4 steps: a (sub-)step is accepted where
+        ``|new - third| <= atol + rtol max(|x|, |new|)`` in every entry of the state (``third``
+        its embedded third-order solution). Both 0 (the default): no control.
+    halvings:
+        Most times the error control halves a step (``dt / 2^halvings`` the shortest).
     """
 
     name: ClassVar[str] = "exponential"
@@ -181,13 +205,20 @@ class Exponential(FixedStep):
     fine_until: float = eqx.field(static=True, default=0.0)
     medium_steps: int = eqx.field(static=True, default=1)
     medium_until: float = eqx.field(static=True, default=0.0)
+    rtol: float = eqx.field(static=True, default=0.0)
+    atol: float = eqx.field(static=True, default=0.0)
+    halvings: int = eqx.field(static=True, default=6)
 
     def __check_init__(self):
         for field in ("fine_steps", "medium_steps"):
             value = getattr(self, field)
             if not (isinstance(value, int) and value >= 1):
                 raise FormationError(f"must be an integer >= 1, got {value!r}", field=field)
-        for field in ("fine_until", "medium_until"):
+        if not (isinstance(self.halvings, int) and 0 <= self.halvings <= 20):
+            raise FormationError(
+                f"must be an integer in 0..20, got {self.halvings!r}", field="halvings"
+            )
+        for field in ("fine_until", "medium_until", "rtol", "atol"):
             value = getattr(self, field)
             if not (np.isfinite(value) and value >= 0):
                 raise FormationError(f"must be a finite number >= 0, got {value!r}", field=field)
@@ -210,11 +241,15 @@ class Exponential(FixedStep):
     @classmethod
     def from_simulation(cls, simulation) -> "Exponential":
         """RK4 sub-steps of ``simulation.fine_dt`` until ``simulation.fine_until``, ETDRK4
-        sub-steps of ``simulation.medium_dt`` until ``simulation.medium_until``, then ``dt``."""
+        sub-steps of ``simulation.medium_dt`` until ``simulation.medium_until``, then ``dt``;
+        the error control at ``simulation.rtol`` and ``simulation.atol`` if the table gives
+        either (their defaults are the adaptive method's), none otherwise."""
         dt = float(simulation.dt)
         fine = sub_steps(dt, simulation.fine_dt, float(simulation.fine_until), "fine")
         medium = sub_steps(dt, simulation.medium_dt, float(simulation.medium_until), "medium")
-        return cls(*fine, *medium)
+        if not {"rtol", "atol"} & set(simulation.model_fields_set):
+            return cls(*fine, *medium)
+        return cls(*fine, *medium, rtol=float(simulation.rtol), atol=float(simulation.atol))
 
     def check(self, loop) -> None:
         """Refuse a law without a linear part, a plant that steps itself, a sampled law."""
@@ -225,7 +260,15 @@ class Exponential(FixedStep):
         return RK4().step(rate, t, state, dt)
 
     def advance(self, loop, t, state, noise: dict, dt):
-        """One ETDRK4 step of the loop (:func:`formationkit.sim.exponential.etd_step`)."""
+        """One ETDRK4 step of the loop (:func:`formationkit.sim.exponential.etd_step`), under
+        error control if there are tolerances (:func:`~formationkit.sim.exponential.
+        controlled_step`)."""
+        if self.rtol == 0 and self.atol == 0:
+            return etd_step(loop, t, state, noise, dt)
+        return controlled_step(loop, t, state, noise, dt, self.rtol, self.atol, self.halvings)
+
+    def sub_advance(self, loop, t, state, noise: dict, dt):
+        """A medium sub-step is one ETDRK4 step, not under error control."""
         return etd_step(loop, t, state, noise, dt)
 
     def fine_advance(self, loop, t, state, noise: dict, dt):
