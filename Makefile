@@ -28,7 +28,7 @@ reproduce: $(STAMP)
 	$(BIN)/formationkit reproduce --out $(RESULTS)
 
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -n 2 --dist worksteal -q --durations=20
+	$(BIN)/python -m pytest -n 2 --dist worksteal -q --durations=40
 
 # tests/test_browser.py opens results pages in headless chromium: Debian's browser and driver
 # (a browser downloaded by a test tool cannot be used here).

@@ -5,7 +5,7 @@ at the commit in ``tests/data/builtin_results/SOURCE``, before laws, plants and 
 became registered parts composed by the scenario. Each built-in is run again with the
 current code and every variable recorded then must be recorded now, with the same dims
 and shape, equal at 12 records spread over the run and in its sum of abs over all
-records, to 1e-12.
+records, to 1e-10 (:data:`TOLERANCE`).
 
 The chapter-5 records were written again at that commit under jax 0.10.1 when the project
 left jax 0.10.2 (a CPU miscompilation): the two XLAs round the least-squares estimator's
@@ -33,7 +33,10 @@ import pytest
 from formationkit.scenarios import builtin_names
 
 HERE = Path(__file__).parent / "data" / "builtin_results"
-TOLERANCE = 1e-12
+TOLERANCE = 1e-10
+"""Records were written on one CPU (an Intel Xeon), where every record was equal to 1e-12;
+XLA's code for another rounds differently: on an AMD EPYC, fig4.5's control differs by
+8.7e-12 and its prediction error by 2.8e-12."""
 ADAPTIVE_TOLERANCE = 1e-3
 """The tolerance of a record made by the adaptive method: the 1e-3 its shipped setting is
 held to against the rtol-1e-10 reference."""

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from formationkit.errors import FormationError
-from formationkit.sim import RK4, Exponential, simulate, simulate_batch
+from formationkit.sim import RK4, Exponential, simulate
 from formationkit.sim.exponential import (
     _split_rejected,
     etd_step,
@@ -215,7 +215,8 @@ def test_the_error_control_follows_rk4_where_etdrk4_steps_blow_up():
     benchmarks/results-ch5.md; not rerun here, its replay to name the step takes 20 s);
     under error control (rtol = atol = 1e-5) every ETDRK4 step that fails its estimate is
     split, and the run follows RK4 at dt = 0.002 (an independent integrator) to 1e-3 m
-    through 25 s. A batch of it and two easy layouts gives each run what it gives alone."""
+    through 25 s. (A batch gives each run what it gives alone: the queue's test above, and
+    the Monte Carlo's statistics in benchmarks/results-ch5.md.)"""
     b = built("fig5.4", *RUN_8866)
     solver = Exponential(**GRADED, rtol=1e-5, atol=1e-5)
     run = simulate(b.loop, b.state0, 25.0, 0.1, save_dt=0.5, solver=solver)
@@ -223,20 +224,6 @@ def test_the_error_control_follows_rk4_where_etdrk4_steps_blow_up():
     for name in ("position", "p_hat_A", "e_hat", "p_hat_N"):
         gap = np.abs(np.asarray(run[name]) - np.asarray(rk4[name])).max()
         assert gap < 1e-3, (name, gap)
-    others = [built("fig5.4", f"law.target_points=[[{x}, 1.0]]") for x in (4.0, 9.0)]
-    loops = [b.loop] + [o.loop for o in others]
-    loop = jax.tree_util.tree_map(
-        lambda *xs: jnp.stack(xs) if eqx.is_array(xs[0]) else xs[0], *loops
-    )
-    axes = jax.tree_util.tree_map(lambda x: 0 if eqx.is_array(x) else None, loop)
-    states = jax.tree_util.tree_map(
-        lambda *xs: jnp.stack(xs), b.state0, *[o.state0 for o in others]
-    )
-    batch = simulate_batch(loop, states, 25.0, 0.1, save_dt=0.5, solver=solver, loop_axes=axes)
-    np.testing.assert_allclose(batch["position"][0], run["position"], atol=1e-9)
-    for k, o in enumerate(others, start=1):
-        alone = simulate(o.loop, o.state0, 25.0, 0.1, save_dt=0.5, solver=solver)
-        np.testing.assert_allclose(batch["position"][k], alone["position"], atol=1e-9)
 
 
 def test_tolerances_in_the_scenario_turn_the_error_control_on():

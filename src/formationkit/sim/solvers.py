@@ -181,8 +181,8 @@ class Exponential(FixedStep):
     whose gain grows with ``P`` (largest, ``rho_max``, where the bound (5.15) holds) and with
     the estimation error: on poorly estimated layouts it oscillates at up to ~100 rad/s,
     beyond ETDRK4's explicit reach at steps of 0.1 s (``|h lambda| < 2.8``), within it at the
-    medium sub-steps of 0.01 s, which are not controlled (controlling them too doubles the
-    cost of the Monte Carlo's 5-20 s: the switches of the bound fail every estimate).
+    medium sub-steps of 0.01 s, which are not controlled (controlling them too made the
+    Monte Carlo 1.9x as costly, benchmarks/results-ch5.md).
 
     Parameters
     ----------
