@@ -79,7 +79,7 @@ def _tune(grid: dict) -> dict:
     start against central differences."""
     import jax.numpy as jnp
 
-    from formationkit.analysis.tuning import make_objective, scenario_run, tune
+    from formationkit.analysis.tuning import descend, make_objective, scenario_run
 
     loop, state0, run = scenario_run("ch3-crazyflies", TUNE_SECONDS)
     cost_effort, value_jac = make_objective(loop, state0, run)
@@ -96,13 +96,8 @@ def _tune(grid: dict) -> dict:
         up, down = cost_effort(thetas[best] + step)[0], cost_effort(thetas[best] - step)[0]
         fd[i] = (np.log(float(up)) - np.log(float(down))) / (2 * h)
     grad = np.asarray(jac)[0]
-    history = tune(
-        TUNE_STEPS,
-        costs[best][1],
-        scenario="ch3-crazyflies",
-        duration=TUNE_SECONDS,
-        gains0=np.exp(np.asarray(thetas[best])),
-    )
+    gains0 = np.exp(np.asarray(thetas[best]))
+    history = descend(cost_effort, value_jac, gains0, TUNE_STEPS, costs[best][1])
     return {
         "grid_costs": np.asarray(costs),
         "best": best,

@@ -178,6 +178,31 @@ def tune(
     k0 = np.asarray(loop.law.gains if gains0 is None else gains0, dtype=float)
     if k0.shape != (loop.n_agents,) or not np.all(k0 > 0):
         raise ValueError(f"gains0: need {loop.n_agents} gains > 0, got {k0}")
+    return descend(
+        cost_effort, value_jac, k0, steps, effort_bound,
+        step0=step0, armijo=armijo, max_halvings=max_halvings,
+    )  # fmt: skip
+
+
+def descend(
+    cost_effort,
+    value_jac,
+    gains0,
+    steps: int = 20,
+    effort_bound: float | None = None,
+    *,
+    step0: float = 1.0,
+    armijo: float = 1e-4,
+    max_halvings: int = 30,
+) -> list[dict]:
+    """The gradient descent of :func:`tune` on an objective of :func:`make_objective`
+    (``cost_effort``, ``value_jac``), from the gains ``gains0`` (one per agent, > 0): a
+    caller that has compiled the objective already reuses it. Parameters and rows as
+    :func:`tune`'s.
+    """
+    k0 = np.asarray(gains0, dtype=float)
+    if k0.ndim != 1 or not np.all(k0 > 0):
+        raise ValueError(f"gains0: need one gain > 0 per agent, got {k0}")
     theta = jnp.log(jnp.asarray(k0))
     bound = float(cost_effort(theta)[1]) if effort_bound is None else float(effort_bound)
     theta = scale_to_bound(theta, bound, cost_effort, down_only=True)

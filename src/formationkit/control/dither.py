@@ -164,7 +164,7 @@ class DitherGain(eqx.Module):
 
         expr = parse_expression(text, field=field, variables=("x",))
         if not checked:
-            why = _breaks_assumption_5_4_1(expr)
+            why = _gain_breaks_assumption_5_4_1(text, expr)
             if why:
                 raise ScenarioError(f"f = {text!r} breaks Assumption 5.4.1: {why}", field=field)
         self.expression = expr
@@ -172,6 +172,18 @@ class DitherGain(eqx.Module):
 
     def __call__(self, x):
         return self.expression(x)
+
+
+_CHECKED_GAINS: dict[str, str | None] = {}
+"""Texts of ``f`` already checked, with why they break Assumption 5.4.1 (``None``: they meet
+it); a sweep validates the same law thousands of times."""
+
+
+def _gain_breaks_assumption_5_4_1(text: str, expr) -> str | None:
+    """:func:`_breaks_assumption_5_4_1` of ``expr``, parsed from ``text``, once per text."""
+    if text not in _CHECKED_GAINS:
+        _CHECKED_GAINS[text] = _breaks_assumption_5_4_1(expr)
+    return _CHECKED_GAINS[text]
 
 
 def _breaks_assumption_5_4_1(expr) -> str | None:

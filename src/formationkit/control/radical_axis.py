@@ -33,6 +33,12 @@ PAIRINGS = ("reference", "chain")
 consecutive stations (Remark 5.2.1)."""
 
 
+def _namespace(*arrays):
+    """NumPy for NumPy arrays, jax.numpy for anything else: a build's checks run on NumPy, op
+    by op in microseconds; a law's rate traces the same functions in JAX."""
+    return np if all(isinstance(a, np.ndarray) for a in arrays) else jnp
+
+
 def radical_pairs(stations, distances, pairing: str = "reference", reference: int = -1):
     """``(e, xi)`` of the radical axes (planes), eq. (5.3), each ``(N - 1, n)``.
 
@@ -41,9 +47,11 @@ def radical_pairs(stations, distances, pairing: str = "reference", reference: in
     other than ``reference`` (0-based; default the last, the thesis's p_N).
     ``pairing="chain"``: ``e_i = p_{i+1} - p_i``, ``xi_i = p_i + a_i e_i``,
     ``a_i = (||e_i||^2 + d_i*^2 - d_{i+1}*^2) / (2 ||e_i||^2)`` (Remark 5.2.1).
+    NumPy arrays for NumPy ``stations`` and ``distances``, JAX arrays otherwise.
     """
-    p = jnp.asarray(stations)
-    d2 = jnp.asarray(distances) ** 2
+    xp = _namespace(stations, distances)
+    p = xp.asarray(stations)
+    d2 = xp.asarray(distances) ** 2
     if pairing == "chain":
         e = p[1:] - p[:-1]
         base, d_base, d_other = p[:-1], d2[:-1], d2[1:]
@@ -55,7 +63,7 @@ def radical_pairs(stations, distances, pairing: str = "reference", reference: in
         base, d_base, d_other = p[ref][None], d2[ref], d2[others]
     else:
         raise FormationError(f"pairing: must be one of {PAIRINGS}, got {pairing!r}")
-    e2 = jnp.sum(e**2, axis=-1)
+    e2 = xp.sum(e**2, axis=-1)
     a = (e2 + d_base - d_other) / (2.0 * e2)  # eq. (5.3)
     return e, base + a[:, None] * e
 
@@ -63,7 +71,7 @@ def radical_pairs(stations, distances, pairing: str = "reference", reference: in
 def radical_matrices(stations, distances, pairing: str = "reference", reference: int = -1):
     """``(A, b)`` of eq. (5.7): ``A = sum_i e_i e_i^T = E E^T``, ``b = E Z``, Z_i = e_i^T xi_i."""
     e, xi = radical_pairs(stations, distances, pairing, reference)
-    z = jnp.sum(e * xi, axis=-1)  # Z_i = e_i^T xi_i
+    z = (e * xi).sum(axis=-1)  # Z_i = e_i^T xi_i
     return e.T @ e, e.T @ z  # eq. (5.7)
 
 

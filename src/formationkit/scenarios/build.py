@@ -81,8 +81,12 @@ def law_params(sc: Scenario, source: str = "<scenario>"):
     return cls, _validated(cls.Params, sc.law.params(), "law", source)
 
 
-def build(sc: Scenario, source: str = "<scenario>") -> Built:
+def build(sc: Scenario, source: str = "<scenario>", *, initial_state=None) -> Built:
     """Check a validated scenario against itself and build its closed loop.
+
+    ``initial_state(loop, x0)``: how the loop's state follows from its plant state ``x0``
+    (default :meth:`~formationkit.sim.ClosedLoop.initial_state`, run op by op); a sweep,
+    which builds thousands of loops of one structure, passes a compiled one.
 
     Raises
     ------
@@ -131,6 +135,7 @@ def build(sc: Scenario, source: str = "<scenario>") -> Built:
             sensing_edges=sc.sensing.edges,
             noise=noise,
             dropout=dropout,
+            initial_state=initial_state,
         )
     except GraphError as err:
         raise ScenarioError(
@@ -166,6 +171,7 @@ def compose(
     sensing_edges=None,
     noise: dict | None = None,
     dropout: dict | None = None,
+    initial_state=None,
 ):
     """``(ClosedLoop, state0)`` of a law on a problem: the Python path of a scenario file.
 
@@ -185,6 +191,9 @@ def compose(
         problem's, the bidirectional constraint graph of a formation).
     noise, dropout:
         Standard deviation by measurement kind; dropout probability by kind.
+    initial_state:
+        ``initial_state(loop, x0)``, the loop's state from its plant state (default
+        :meth:`ClosedLoop.initial_state <formationkit.sim.ClosedLoop.initial_state>`).
 
     Raises
     ------
@@ -239,7 +248,8 @@ def compose(
         reference=None if tracking is None else tracking.reference,
         tracked_agents=() if tracking is None else tuple(tracking.agents),
     )
-    return loop, loop.initial_state(law_instance.initial_plant_state(plant, problem.initial))
+    x0 = law_instance.initial_plant_state(plant, problem.initial)
+    return loop, loop.initial_state(x0) if initial_state is None else initial_state(loop, x0)
 
 
 def _adapted(sc: Scenario, law_cls, plant, source: str):

@@ -83,7 +83,8 @@ class ChunkResult:
     trajectories: dict
 
 
-def _numpy_leaves(tree):
+def numpy_leaves(tree):
+    """``tree`` with its array leaves as NumPy arrays: what a chunk ships to a worker."""
     return jax.tree_util.tree_map(lambda x: np.asarray(x) if eqx.is_array(x) else x, tree)
 
 
@@ -108,10 +109,10 @@ def make_task(plan, chunk: int, variables=(), stride: int = 1) -> ChunkTask:
         first=first,
         count=count,
         size=size,
-        loops=[_numpy_leaves(g.loops[int(b)]) for b in used],
+        loops=[numpy_leaves(g.loops[int(b)]) for b in used],
         loop_of=np.asarray([remap[int(b)] for b in g.loop_of[local]], dtype=np.int64),
         batched_loop=len(g.loops) > 1,
-        states0=[_numpy_leaves(g.states0[int(b)]) for b in used],
+        states0=[numpy_leaves(g.states0[int(b)]) for b in used],
         x0=x0,
         seeds=np.asarray(plan.coords["seed"][g.runs.start + local], dtype=np.int64),
         run_kwargs=g.run_kwargs,

@@ -10,7 +10,9 @@ same order, the same groups and the same chunks.
 * Loops: each distinct combination of the values of the varied fields other
   than the seed and the start (``initial.positions``, ``initial.velocities``)
   is one scenario, validated and built once; a seed only changes the run's
-  noise key, and a start only its initial state.
+  noise key, and a start only its initial state. The scenarios are built
+  :data:`BUILD_SLICE` at a time, in this process or on a pool's workers, with
+  the same results either way.
 * Groups: runs whose loops have the same structure and array shapes and the
   same time grid share one compiled batch. Runs are numbered group by group,
   so a chunk is a contiguous range of runs.
@@ -19,15 +21,17 @@ same order, the same groups and the same chunks.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import numpy as np
 
 from formationkit.errors import FormationError, ScenarioError
 from formationkit.scenarios import resolve
 from formationkit.scenarios.schema import apply_overrides, parse_toml, set_field, validate
+from formationkit.sweep.execute import numpy_leaves
 from formationkit.sweep.points import base_value, plain
 from formationkit.sweep.points import points as expand
 from formationkit.sweep.sizing import available_memory, check_plan, estimate, human
@@ -35,6 +39,11 @@ from formationkit.sweep.spec import SEED_MAX, SweepFile, sweep_hash
 
 START_KEYS = ("initial.positions", "initial.velocities")
 """Fields that set a run's initial state without rebuilding its loop."""
+
+BUILD_SLICE = 256
+"""Distinct points built together, in this process or on one worker of a pool (a slice's
+first build of a loop structure computes its initial state op by op, the others compiled:
+:class:`InitialStates`); a pool builds slices side by side."""
 
 MAX_CHUNK_BYTES = 1 << 30
 """Records a chunk may hold in memory; larger chunks are cut to fit (about 1 GiB)."""
@@ -108,7 +117,43 @@ def _seeds(sweep: SweepFile, scenario, source: str) -> list[int]:
     return list(sweep.seeds)
 
 
-def _build_point(point: dict, loop_keys: list, base_data: dict, base_source: str, source: str):
+@eqx.filter_jit
+def _compiled_initial_state(loop, x0):
+    return loop.initial_state(x0)
+
+
+class InitialStates:
+    """``loop.initial_state(x0)`` for the plan's builds, compiled for a structure seen twice.
+
+    The law's initial state (a localiser's, say) is hundreds of small operations, ~10 ms
+    op by op and ~0.2 ms compiled, against ~0.25 s to compile. The loops of a sweep's
+    points mostly share one structure (the same non-array leaves and tree), so a
+    structure's second build compiles it and every later one reuses it; a structure
+    seen once (a sweep of a static setting) runs op by op, as a single run does. The two
+    agree to the bit on the built-in laws (tests/test_sweep.py); one is made per slice of
+    :data:`BUILD_SLICE` points, so a point's state does not depend on what built it.
+    """
+
+    def __init__(self):
+        self.seen: set = set()
+
+    def __call__(self, loop, x0):
+        static = eqx.filter((loop, x0), eqx.is_array, inverse=True)
+        leaves, treedef = jax.tree_util.tree_flatten(static)
+        key = (treedef, tuple(leaves))  # kept whole: a treedef's hash leaves out static fields
+        try:
+            hash(key)
+        except TypeError:  # an unhashable static leaf: filter_jit could not key it either
+            return loop.initial_state(x0)
+        if key not in self.seen:
+            self.seen.add(key)
+            return loop.initial_state(x0)
+        return _compiled_initial_state(loop, x0)
+
+
+def _build_point(
+    point: dict, loop_keys: list, base_data: dict, base_source: str, source: str, initial_state
+):
     """The built scenario of one point's loop values; refusals name the point's values."""
     from formationkit.scenarios.build import build
 
@@ -117,7 +162,7 @@ def _build_point(point: dict, loop_keys: list, base_data: dict, base_source: str
         data = set_field(data, k, plain(point[k]), base_source)
     values = ", ".join(f"{k}={_brief(point[k])}" for k in loop_keys)
     try:
-        built = build(validate(data, base_source), base_source)
+        built = build(validate(data, base_source), base_source, initial_state=initial_state)
     except ScenarioError as err:
         detail = str(err) if len(str(err)) <= 400 else f"{str(err)[:400]}..."
         raise ScenarioError(f"values {values}: {detail}", source=source) from None
@@ -139,6 +184,16 @@ def _build_point(point: dict, loop_keys: list, base_data: dict, base_source: str
     return built
 
 
+def build_points(points: list, loop_keys: list, base_data: dict, base_source: str, source: str):
+    """The built scenarios (NumPy leaves) of a slice of distinct points' loop values."""
+    initial_states = InitialStates()
+    built = []
+    for point in points:
+        b = _build_point(point, loop_keys, base_data, base_source, source, initial_states)
+        built.append(replace(b, loop=numpy_leaves(b.loop), state0=numpy_leaves(b.state0)))
+    return built
+
+
 def _coordinate(key: str, column: list, source: str) -> np.ndarray:
     try:
         same = column and all(isinstance(v, np.ndarray) for v in column)
@@ -157,8 +212,11 @@ def _coordinate(key: str, column: list, source: str) -> np.ndarray:
     return arr
 
 
-def make_plan(sweep: SweepFile, source: str, folder: Path | None = None) -> Plan:
+def make_plan(sweep: SweepFile, source: str, folder: Path | None = None, pool=None) -> Plan:
     """Expand, validate and build a sweep: every error is raised here, before anything runs.
+
+    ``pool``: a :class:`concurrent.futures.Executor` whose workers build the points'
+    scenarios, :data:`BUILD_SLICE` at a time (default: this process); the plan is the same.
 
     Raises
     ------
@@ -195,14 +253,21 @@ def make_plan(sweep: SweepFile, source: str, folder: Path | None = None) -> Plan
 
     # one scenario per distinct combination of the values that change the loop
     built_of: dict[str, int] = {}
-    builds: list = []
+    distinct: list = []
     point_build = []
     for point in points:
         ident = json.dumps([[k, plain(point[k])] for k in loop_keys])
         if ident not in built_of:
-            built_of[ident] = len(builds)
-            builds.append(_build_point(point, loop_keys, base_data, base_source, source))
+            built_of[ident] = len(distinct)
+            distinct.append({k: point[k] for k in loop_keys})
         point_build.append(built_of[ident])
+    slices = [distinct[a : a + BUILD_SLICE] for a in range(0, len(distinct), BUILD_SLICE)]
+    context = (loop_keys, base_data, base_source, source)
+    if pool is None or len(slices) < 2:
+        built_slices = (build_points(s, *context) for s in slices)
+    else:  # in slice order: the first refusal raised is the serial build's
+        built_slices = pool.map(build_points, slices, *([c] * len(slices) for c in context))
+    builds = [b for built in built_slices for b in built]
 
     # points grouped by what they compile to; each point runs with every seed, seeds fastest
     signatures = [_signature(b) for b in builds]
@@ -322,7 +387,7 @@ def _chunk_size(asked: int, groups: list[Group]) -> tuple[int, int]:
         n_save, _ = time_grid(0.0, kw["t1"], kw["dt"], kw["save_dt"])
         loop, state0 = g.loops[0], g.states0[0]
         try:
-            rec = jax.eval_shape(lambda lp=loop, s=state0: lp.record_with(0.0, s, {}))
+            rec = eqx.filter_eval_shape(lambda lp, s: lp.record_with(0.0, s, {}), loop, state0)
         except FormationError:
             continue
         per_record = sum(int(np.prod(x.shape, dtype=int)) for x in jax.tree_util.tree_leaves(rec))

@@ -13,11 +13,12 @@ import os
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
-import jax
+import equinox as eqx
 import numpy as np
 
 from formationkit.errors import ScenarioError
@@ -81,7 +82,7 @@ def trajectory_layouts(plan: Plan) -> tuple[dict, int]:
         )
     g = plan.groups[0]
     loop, state0 = g.loops[0], g.states0[0]
-    rec = jax.eval_shape(lambda: loop.record_with(0.0, state0, {}))
+    rec = eqx.filter_eval_shape(lambda lp, s: lp.record_with(0.0, s, {}), loop, state0)
     n_save = round(t1 / save_dt)
     times = save_dt * np.arange(n_save + 1)[::stride]
     coords = Trajectory.from_records(loop, times, {}, {}).coords
@@ -103,31 +104,45 @@ def trajectory_layouts(plan: Plan) -> tuple[dict, int]:
     return layouts, stride
 
 
-def _local(tasks: Iterable[ChunkTask], workers: int) -> Iterator[ChunkResult]:
+@contextmanager
+def local_pool(workers: int):
+    """``workers`` spawned worker processes that load the user's plugin files first (None for
+    0), shut down on leaving, their pending tasks cancelled if it is by an error."""
     if workers == 0:
-        for task in tasks:
-            yield run_chunk(task)
+        yield None
         return
     from formationkit.registry import load_plugins, loaded_plugins
 
-    tasks = iter(tasks)
-    with ProcessPoolExecutor(  # workers load the user's plugin files before any task
+    pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=get_context("spawn"),
         initializer=load_plugins,
         initargs=(loaded_plugins(),),
-    ) as pool:
-        pending = set()
+    )  # a process starts when a task finds none idle
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _local(tasks: Iterable[ChunkTask], pool, workers: int) -> Iterator[ChunkResult]:
+    """The chunks' results, run in this process (``pool`` None) or ``2 x workers`` at a time
+    on ``pool``."""
+    if pool is None:
         for task in tasks:
-            pending.add(pool.submit(run_chunk, task))
-            if len(pending) >= 2 * workers:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    yield future.result()
-        while pending:
+            yield run_chunk(task)
+        return
+    pending = set()
+    for task in tasks:
+        pending.add(pool.submit(run_chunk, task))
+        if len(pending) >= 2 * workers:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
                 yield future.result()
+    while pending:
+        done, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for future in done:
+            yield future.result()
 
 
 def connect(scheduler: str, timeout: float = 10.0):
@@ -201,37 +216,39 @@ def run_sweep(
             "one; leave --scheduler out to run on local workers",
             field="--scheduler",
         )
-    plan = make_plan(sweep, str(path), folder)
-    plan.extra["text"] = text
-    layouts, stride = trajectory_layouts(plan)
     if workers is None:
         workers = os.cpu_count() or 1
-    exists = identify(out, plan)  # a store of another sweep is refused before all else
-    sizes = check_run(plan, layouts, 1 if scheduler else workers, out, new_store=not exists)
-    client = connect(scheduler) if scheduler else None  # before anything is written
-    store = open_store(out, plan, layouts)  # a damaged layout is repaired from the plan
-    console = _console(quiet)
-    console.print(sizes.line(sweep.name), highlight=False)  # before the store is made
-    if store is None:
-        create_store(out, plan, layouts)
-        store = open_store(out, plan, layouts)
-    done, damaged = prepare(store, plan)  # a damaged store loses its summary.csv first
-    todo = [c for c in range(len(plan.chunks)) if not done[c]]
-    runs_total = plan.n_runs
-    runs_done = sum(b - a for (_, a, b), ok in zip(plan.chunks, done, strict=True) if ok)
-    if damaged:
-        console.print(_damage_note(store.path, damaged, len(todo)), highlight=False)
-    tasks = (make_task(plan, c, tuple(layouts), stride) for c in todo)
-    local_workers = min(workers, len(todo))  # no process starts for chunks there are not
-    results = _dask(tasks, client) if client is not None else _local(tasks, local_workers)
-    report = progress or _rich_progress(runs_total, runs_done, quiet)
-    for result in results:
-        write_chunk(store, result)
-        runs_done += result.count
-        report(runs_done, runs_total)
-    if progress is None:
-        report(None, None)
-    store.files.save()
+    # the workers build the plan's scenarios, then run its chunks; a process starts only
+    # when a task finds none idle, so no more start than there are chunks or slices to run
+    with local_pool(0 if scheduler else workers) as pool:
+        plan = make_plan(sweep, str(path), folder, pool=pool)
+        plan.extra["text"] = text
+        layouts, stride = trajectory_layouts(plan)
+        exists = identify(out, plan)  # a store of another sweep is refused before all else
+        sizes = check_run(plan, layouts, 1 if scheduler else workers, out, new_store=not exists)
+        client = connect(scheduler) if scheduler else None  # before anything is written
+        store = open_store(out, plan, layouts)  # a damaged layout is repaired from the plan
+        console = _console(quiet)
+        console.print(sizes.line(sweep.name), highlight=False)  # before the store is made
+        if store is None:
+            create_store(out, plan, layouts)
+            store = open_store(out, plan, layouts)
+        done, damaged = prepare(store, plan)  # a damaged store loses its summary.csv first
+        todo = [c for c in range(len(plan.chunks)) if not done[c]]
+        runs_total = plan.n_runs
+        runs_done = sum(b - a for (_, a, b), ok in zip(plan.chunks, done, strict=True) if ok)
+        if damaged:
+            console.print(_damage_note(store.path, damaged, len(todo)), highlight=False)
+        tasks = (make_task(plan, c, tuple(layouts), stride) for c in todo)
+        results = _dask(tasks, client) if client is not None else _local(tasks, pool, workers)
+        report = progress or _rich_progress(runs_total, runs_done, quiet)
+        for result in results:
+            write_chunk(store, result)
+            runs_done += result.count
+            report(runs_done, runs_total)
+        if progress is None:
+            report(None, None)
+        store.files.save()
     ds = _table(out, store.path, plan)
     summary = write_summary(out, ds)
     return SweepOutcome(
