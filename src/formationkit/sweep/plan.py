@@ -130,7 +130,7 @@ class InitialStates:
     points mostly share one structure (the same non-array leaves and tree), so a
     structure's second build compiles it and every later one reuses it; a structure
     seen once (a sweep of a static setting) runs op by op, as a single run does. The two
-    agree to the bit on the built-in laws (tests/test_sweep.py); one is made per slice of
+    agree to the bit on the built-in laws (tests/test_sweep_builds.py); one is made per slice of
     :data:`BUILD_SLICE` points, so a point's state does not depend on what built it.
     """
 

@@ -1,10 +1,11 @@
 """Run a sweep: plan it, create or resume its store, execute its chunks, summarise.
 
 Chunks run in-process (``workers=0``), on local worker processes (the
-default, one per core), or on a Dask distributed cluster (``scheduler``):
-dask.distributed schedules them; the parent writes every result, so the
-store has one writer. At most ``2 x workers`` chunks are in flight, so memory
-stays bounded whatever the number of runs.
+default, one per core; they build the plan's scenarios first), or on a Dask
+distributed cluster (``scheduler``): dask.distributed schedules them; the
+parent writes every result, so the store has one writer. At most
+``2 x workers`` chunks are in flight, so memory stays bounded whatever the
+number of runs.
 """
 
 from __future__ import annotations
@@ -193,10 +194,12 @@ def run_sweep(
     Parameters
     ----------
     workers:
-        Local worker processes (default: one per core, at most one per chunk to run;
-        0 runs chunks in this process).
+        Local worker processes (default: one per core, started only as tasks need them;
+        0: everything in this process). They build the plan's scenarios, then run its
+        chunks.
     scheduler:
-        Address of a Dask distributed scheduler; chunks run on its workers.
+        Address of a Dask distributed scheduler; chunks run on its workers (the plan is
+        built in this process).
     progress:
         Called with (runs done, runs in all) after each chunk; default: a rich progress bar.
 
