@@ -1,8 +1,8 @@
 """Worker processes that never outlive the process that started them.
 
 :func:`die_with_parent` is the guard every child of formationkit arms first (the deployment's
-agent processes, the workers of :func:`worker_pool`): Linux sends it ``SIGKILL`` when its
-parent dies, however the parent ends (``kill -9`` included).
+agent processes, the workers of :func:`worker_pool` and of a sweep, :func:`arm_worker`): Linux
+sends it ``SIGKILL`` when its parent dies, however the parent ends (``kill -9`` included).
 
 :func:`worker_pool` is a pool of spawned Python processes for independent jobs (``formationkit
 reproduce`` runs its sections on one). Each worker arms the guard and loads the user's plugin
@@ -43,13 +43,19 @@ def die_with_parent(parent_pid: int | None) -> bool:
     return armed
 
 
-def _start_worker(parent_pid: int, plugins: tuple[str, ...]) -> None:
-    """A worker's first steps: the parent-death guard, then the user's plugin files."""
+def arm_worker(parent_pid: int, plugins: tuple[str, ...]) -> None:
+    """A pool worker's first steps: the parent-death guard, then the user's plugin files (the
+    initializer of a sweep's workers)."""
     die_with_parent(parent_pid)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which ends us
     from formationkit.registry import load_plugins
 
     load_plugins(plugins)
+
+
+def _start_worker(parent_pid: int, plugins: tuple[str, ...]) -> None:
+    """:func:`arm_worker`, Ctrl-C left to the parent, which ends the pool."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which ends us
+    arm_worker(parent_pid, plugins)
 
 
 def default_workers(jobs: int) -> int:

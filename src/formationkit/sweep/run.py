@@ -107,18 +107,20 @@ def trajectory_layouts(plan: Plan) -> tuple[dict, int]:
 
 @contextmanager
 def local_pool(workers: int):
-    """``workers`` spawned worker processes that load the user's plugin files first (None for
-    0), shut down on leaving, their pending tasks cancelled if it is by an error."""
+    """``workers`` spawned worker processes (None for 0) that die with this process, however it
+    ends (:func:`formationkit.workers.arm_worker`), and load the user's plugin files first;
+    shut down on leaving, their pending tasks cancelled if it is by an error."""
     if workers == 0:
         yield None
         return
-    from formationkit.registry import load_plugins, loaded_plugins
+    from formationkit.registry import loaded_plugins
+    from formationkit.workers import arm_worker
 
     pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=get_context("spawn"),
-        initializer=load_plugins,
-        initargs=(loaded_plugins(),),
+        initializer=arm_worker,
+        initargs=(os.getpid(), loaded_plugins()),
     )  # a process starts when a task finds none idle
     try:
         yield pool
