@@ -394,10 +394,15 @@ def _resume(monkeypatch, capsys, path: Path, out: Path, workers: int) -> tuple[i
 def test_a_sweep_killed_at_any_point_resumes_to_the_same_store(
     tmp_path, monkeypatch, capsys, killed_sweep, workers, kill_after
 ):
+    """SIGKILL of the sweep's process alone, then the same command: its workers died with it
+    (Linux's parent-death signal), and the store resumes to the uninterrupted one."""
+    import contextlib
     import os
     import signal
     import subprocess
     import time
+
+    import psutil
 
     path, reference = killed_sweep
     n_chunks = 12
@@ -407,7 +412,7 @@ def test_a_sweep_killed_at_any_point_resumes_to_the_same_store(
         _sweep_command(path, out, workers),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        start_new_session=True,  # its worker processes are killed with it
+        start_new_session=True,  # a group to clean up, were its workers to outlive it
     )
     deadline = time.monotonic() + 120
     if kill_after == "start":
@@ -418,8 +423,18 @@ def test_a_sweep_killed_at_any_point_resumes_to_the_same_store(
         while seen < kill_after and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.01)
             seen = _committed(out)
-    os.killpg(proc.pid, signal.SIGKILL)
+    children = [  # the spawn context's resource tracker is a child too: keep the pool's
+        p for p in psutil.Process(proc.pid).children()
+        if "resource_tracker" not in " ".join(p.cmdline())
+    ]  # fmt: skip
+    # a kill at the start may come before the first worker is spawned
+    assert children or workers == 0 or kill_after == "start", "no worker: the test proves less"
+    os.kill(proc.pid, signal.SIGKILL)  # the parent alone: its workers must die with it
     proc.wait()
+    _, alive = psutil.wait_procs(children, timeout=10)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)  # were the test to fail, nothing is left running
+    assert not alive, [p.pid for p in alive]
     seen = _committed(out)
     print("killed after", kill_after, "with", seen, "of", n_chunks, "chunks committed")
     assert seen < n_chunks, "the sweep finished before it was killed: the test proved nothing"

@@ -5,8 +5,8 @@ plan computes each law's initial state compiled once per loop structure
 (:class:`formationkit.sweep.plan.InitialStates`) and builds slices of points on the
 sweep's workers. Neither may change a number: the compiled state is held to the op-by-op
 one bit for bit, the plan built on a pool to the plan built in one process, and a refusal
-to the same message, with no worker left running; the workers of a sweep whose process is
-terminated die with it.
+to the same message, with no worker left running (and tests/test_sweep.py kills a sweep's
+process alone and sees its workers die with it).
 """
 
 from __future__ import annotations
@@ -192,57 +192,3 @@ def test_a_refusal_on_a_pool_is_the_one_built_here_and_no_worker_is_left(tmp_pat
     assert "world.stations=[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]" in messages[0]
     assert "\n" not in messages[0]
     assert _children_gone()
-
-
-SLOW = """
-    name = "slow"
-    base = "fig3.6"
-    set = ["simulation.duration=2000", "sensing.noise.own_position=0.01"]
-    seeds = 12
-    chunk_size = 2
-
-    [vary]
-    "law.gains" = { values = [[10, 6, 8, 10, 12], [6, 6, 6, 6, 6]] }
-"""
-
-
-@pytest.mark.slow
-def test_the_workers_of_a_terminated_sweep_die_with_it(tmp_path):
-    import contextlib
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-    from pathlib import Path
-
-    path = tmp_path / "slow.toml"
-    path.write_text(textwrap.dedent(SLOW))
-    exe = Path(sys.executable).with_name("formationkit")
-    proc = subprocess.Popen(
-        [str(exe), "sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "2"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    workers = []
-    try:
-        deadline = time.monotonic() + 120
-        while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-            workers = [
-                p
-                for p in psutil.Process(proc.pid).children()
-                if "resource_tracker" not in " ".join(p.cmdline())
-            ]
-        assert len(workers) == 2, "the workers never started: the test proved nothing"
-        os.kill(proc.pid, signal.SIGTERM)  # the parent alone, as `kill PID` does
-        proc.wait()
-        _, alive = psutil.wait_procs(workers, timeout=10)
-        assert not alive, [p.pid for p in alive]
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        for p in workers:  # were the test to fail, it leaves nothing running either
-            with contextlib.suppress(psutil.NoSuchProcess):
-                p.kill()
