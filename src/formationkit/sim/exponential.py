@@ -208,10 +208,10 @@ def controlled_step(loop, t, state, noise, dt: float, rtol: float, atol: float, 
     a batch pays for its few hard runs, not for every run at the pace of the hardest. Not
     reverse-mode differentiable (a while loop).
     """
+    if halvings == 0:  # nothing to split: the step as it is, without its estimate
+        return etd_step(loop, t, state, noise, dt)
     new, third = etd_step_embedded(loop, t, state, noise, dt)
     error = error_norm(new, third, state, rtol, atol)
-    if halvings == 0:
-        return new
     dynamic, static = eqx.partition(loop, eqx.is_array)
 
     def sub_step(dynamic, t, noise, carry):
