@@ -27,8 +27,11 @@ $(STAMP): pyproject.toml | $(BIN)/python
 reproduce: $(STAMP)
 	$(BIN)/formationkit reproduce --out $(RESULTS)
 
+# Two test workers on two cores: one OpenBLAS thread each (its spinning threads otherwise
+# contend with the other worker's: the 1000-agent rigidity SVD took 26 s beside it, 8.5 s alone
+# on one thread).
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -n 2 --dist worksteal -q --durations=40
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -n 2 --dist worksteal -q --durations=40
 
 # tests/test_browser.py opens results pages in headless chromium: Debian's browser and driver
 # (a browser downloaded by a test tool cannot be used here).

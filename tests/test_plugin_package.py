@@ -1,9 +1,14 @@
 """A user's law through every command: from a file (``--plugin``) and as an installed package.
 
-``examples/plugin`` is a minimal package whose entry point registers the distance-gradient
-law. It is installed into a temporary virtual environment (which sees formationkit and its
-dependencies through a ``.pth`` file, nothing downloaded), and its law is run there through
-``run``, ``sweep``, ``show``, ``animate``, ``report`` and ``compare`` without ``--plugin``.
+From a file: the own-law tutorial runs as written (``run``, ``show``, ``animate``, ``report``,
+``compare`` and a ``sweep`` on two workers, each with ``--plugin``), and what its commands
+wrote is checked here.
+
+``examples/plugin`` is a minimal package whose entry point registers the same law. It is
+installed into a temporary virtual environment (which sees formationkit and its dependencies
+through a ``.pth`` file, nothing downloaded), and its law is run there through ``run``,
+``sweep`` (in worker processes), ``show`` and ``compare`` without ``--plugin``. (``animate``
+and ``report`` find a law by its name in the same registry as ``show``.)
 """
 
 from __future__ import annotations
@@ -49,41 +54,37 @@ def _final_shape_errors(summary: Path) -> dict[float, float]:
 
 
 def test_plugin_file_through_run_sweep_show_animate_report_compare(tmp_path, monkeypatch, capsys):
+    """The own-law tutorial (docs/tutorials/own-law.md), every block as written, and what its
+    commands wrote: the same law file through every command with ``--plugin``."""
     from tests.test_cli import cli
+    from tests.test_tutorials import ROOT as DOCS_ROOT
+    from tests.test_tutorials import run_tutorial
 
-    for name in ("hexagon.toml", "hexagon-gains.toml"):
-        shutil.copy(PLUGIN / name, tmp_path / name)
-    py, law = sys.executable, str(LAW_FILE)
-    _ok(_cli(py, "run", "hexagon.toml", "--plugin", law, "--out", "runs/hexagon", cwd=tmp_path))
+    monkeypatch.chdir(tmp_path)
+    # without --plugin, refused: in this process, which has loaded no plugin file yet
+    shutil.copy(PLUGIN / "hexagon.toml", tmp_path / "hexagon.toml")
+    code, _, stderr = cli(monkeypatch, capsys, "run", "hexagon.toml", "--out", "runs/x")
+    assert code == 2 and "Traceback" not in stderr
+    assert "law.name: unknown law 'distance_gradient'" in stderr
+    assert not (tmp_path / "runs").exists()
+    printed = run_tutorial(DOCS_ROOT / "docs" / "tutorials" / "own-law.md", tmp_path)
+    assert (tmp_path / "law.py").read_text() == LAW_FILE.read_text()
     assert {p.name for p in (tmp_path / "runs" / "hexagon").iterdir()} == {
         "result.nc",
         "paths.png",
         "distance_error.png",
     }
-    # without --plugin, refused: in this process, which has loaded no plugin file
-    monkeypatch.chdir(tmp_path)
-    code, _, stderr = cli(monkeypatch, capsys, "run", "hexagon.toml", "--out", "runs/x")
-    assert code == 2 and "Traceback" not in stderr
-    assert "law.name: unknown law 'distance_gradient'" in stderr
-    out = _ok(_cli(py, "show", "runs/hexagon", "--plugin", law, cwd=tmp_path))
-    assert "squared_error" in out and "m^2" in out
-    sweep = ["sweep", "hexagon-gains.toml", "--plugin", law, "--out", "sw", "--workers", "2"]
-    _ok(_cli(py, *sweep, cwd=tmp_path))
-    errors = _final_shape_errors(tmp_path / "sw" / "summary.csv")
+    shown = next(out for line, out in printed.items() if line.startswith("formationkit show"))
+    assert "squared_error" in shown and "m^2" in shown
+    errors = _final_shape_errors(tmp_path / "gains" / "summary.csv")
     assert sorted(errors) == [0.25, 0.5, 1.0, 2.0, 4.0]
     # a larger gain settles faster: the final shape error falls with k
     values = [errors[k] for k in sorted(errors)]
     assert all(a > b for a, b in zip(values, values[1:], strict=False)), values
-    anim = ["animate", "runs/hexagon/result.nc", "--plugin", law, "--out", "hex.gif"]
-    _ok(_cli(py, *anim, "--frames", "8", cwd=tmp_path))
-    assert (tmp_path / "hex.gif").stat().st_size > 1000
-    _ok(_cli(py, "report", "runs", "--plugin", law, cwd=tmp_path))
+    assert (tmp_path / "hexagon.gif").stat().st_size > 1000
     assert "hexagon" in (tmp_path / "runs" / "index.html").read_text()
-    compare = ["compare", "--plugin", law, "--law", "distance_gradient", "--law", "regulation"]
-    out = _ok(
-        _cli(py, *compare, "--duration", "10", "--transient", "5", "--out", "cmp", cwd=tmp_path)
-    )
-    assert "| distance_gradient | single_integrator |" in out and "| regulation |" in out
+    compared = next(out for line, out in printed.items() if "compare" in line.split()[:2])
+    assert "| distance_gradient | single_integrator |" in compared and "| regulation |" in compared
 
 
 def _temporary_venv(tmp_path: Path) -> str:
@@ -121,9 +122,6 @@ def test_installed_plugin_package_is_found_by_its_entry_point(tmp_path):
     _ok(_cli(python, "sweep", "hexagon-gains.toml", "--out", "sw", "--workers", "2", cwd=tmp_path))
     assert len(_final_shape_errors(tmp_path / "sw" / "summary.csv")) == 5
     assert "squared_error" in _ok(_cli(python, "show", "runs/hexagon", cwd=tmp_path))
-    anim = ["animate", "runs/hexagon/result.nc", "--out", "hex.gif", "--frames", "8"]
-    _ok(_cli(python, *anim, cwd=tmp_path))
-    _ok(_cli(python, "report", "runs", cwd=tmp_path))
     out = _ok(
         _cli(
             python,

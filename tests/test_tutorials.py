@@ -5,6 +5,7 @@ written into a fresh folder, with ``--8<-- "path"`` lines replaced by that file 
 repository (as the docs site includes it). A ``python`` block without a title runs in one
 namespace per tutorial; each line of a ``sh`` block runs as a command, ``formationkit``
 being this environment's, and must exit 0. Blocks of other languages are shown only.
+``own-law`` runs in tests/test_plugin_package.py, which checks what its commands write.
 """
 
 from __future__ import annotations
@@ -39,16 +40,16 @@ def test_snippets_name_files_of_the_repository():
             assert (ROOT / name).is_file(), (path.name, name)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("path", TUTORIALS, ids=[p.stem for p in TUTORIALS])
-def test_tutorial_runs(path, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
+def run_tutorial(path: Path, folder: Path) -> dict[str, str]:
+    """Run every block of the tutorial ``path`` in ``folder`` (the working directory), in
+    order; the standard output of each ``sh`` line, by line. Each command must exit 0
+    without a traceback."""
     namespace: dict = {"__name__": f"tutorial_{path.stem}"}
     formationkit = [sys.executable, "-m", "formationkit.cli"]
-    ran = 0
+    ran, printed = 0, {}
     for k, (lang, title, body) in enumerate(blocks(path.read_text())):
         if title is not None:
-            (tmp_path / title).write_text(body)
+            (folder / title).write_text(body)
         elif lang == "python":
             exec(compile(body, f"{path.name} block {k + 1}", "exec"), namespace)
             ran += 1
@@ -60,9 +61,26 @@ def test_tutorial_runs(path, tmp_path, monkeypatch):
                 if args[0] == "formationkit":
                     args = formationkit + args[1:]
                 done = subprocess.run(
-                    args, cwd=tmp_path, capture_output=True, text=True, env=dict(os.environ)
+                    args, cwd=folder, capture_output=True, text=True, env=dict(os.environ)
                 )
                 assert done.returncode == 0, f"{path.name}: {line}\n{done.stderr[-1500:]}"
                 assert "Traceback" not in done.stderr, line
+                printed[line] = done.stdout
                 ran += 1
     assert ran >= 3, f"{path.name} has too few runnable blocks"
+    return printed
+
+
+CHECKED_ELSEWHERE = {"own-law": "tests/test_plugin_package.py"}
+"""Tutorials run by a test that also checks what their commands write (by stem)."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "path",
+    [p for p in TUTORIALS if p.stem not in CHECKED_ELSEWHERE],
+    ids=[p.stem for p in TUTORIALS if p.stem not in CHECKED_ELSEWHERE],
+)
+def test_tutorial_runs(path, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    run_tutorial(path, tmp_path)
