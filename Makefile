@@ -16,12 +16,14 @@ RESULTS ?= results
 
 all: test
 
+# The venv keeps pip (tests/test_plugin_package.py installs a package with it); uv installs
+# the project and its extras: the same versions as pip resolves, in ~8 s instead of ~76 s here.
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet --upgrade pip uv
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[test,dev,docs,quad]"
+	$(BIN)/uv pip install --quiet --python $(BIN)/python -e ".[test,dev,docs,quad]"
 	touch $(STAMP)
 
 reproduce: $(STAMP)
@@ -50,7 +52,7 @@ docs: $(STAMP)
 	$(BIN)/mkdocs build --strict --site-dir site
 
 bench: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e ".[bench]"
+	$(BIN)/uv pip install --quiet --python $(BIN)/python -e ".[bench]"
 	$(BIN)/python benchmarks/engine_benchmark.py
 
 lint: $(STAMP)

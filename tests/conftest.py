@@ -31,12 +31,12 @@ def _one_compilation_cache() -> None:
         return
     run = os.environ.get("PYTEST_XDIST_TESTRUNUID") or f"pid{os.getpid()}"
     os.environ[CACHE] = str(Path(tempfile.gettempdir()) / f"formationkit-tests-xla-{run}")
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     os.environ["FORMATIONKIT_TESTS_OWN_CACHE"] = "1"
     if "jax" in sys.modules:
         jax = sys.modules["jax"]
         jax.config.update("jax_compilation_cache_dir", os.environ[CACHE])
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 _one_compilation_cache()
