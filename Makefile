@@ -23,7 +23,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip uv
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/uv pip install --quiet --python $(BIN)/python -e ".[test,dev,docs,quad]"
+	$(BIN)/uv pip install --quiet --compile-bytecode --python $(BIN)/python -e ".[test,dev,docs,quad]"
 	touch $(STAMP)
 
 reproduce: $(STAMP)
@@ -52,7 +52,7 @@ docs: $(STAMP)
 	$(BIN)/mkdocs build --strict --site-dir site
 
 bench: $(STAMP)
-	$(BIN)/uv pip install --quiet --python $(BIN)/python -e ".[bench]"
+	$(BIN)/uv pip install --quiet --compile-bytecode --python $(BIN)/python -e ".[bench]"
 	$(BIN)/python benchmarks/engine_benchmark.py
 
 lint: $(STAMP)
