@@ -15,6 +15,7 @@ import pytest
 from formationkit.errors import FormationError
 from formationkit.sim import RK4, Exponential, simulate
 from formationkit.sim.exponential import (
+    _phis_of_steps,
     _split_rejected,
     etd_step,
     etd_step_embedded,
@@ -43,6 +44,30 @@ def test_phi_functions_against_the_series(z):
     values = phi_functions(jnp.asarray(z))
     for k, value in enumerate(values):
         assert float(value) == pytest.approx(_phi_exact(z, k), rel=1e-12, abs=1e-300), (k, z)
+
+
+def test_phi_functions_to_rounding_on_a_grid():
+    """Within 2 ulp-sized relative errors (1e-15) of the 80-digit values on both sides of the
+    switch at |z| = 1, from the series' range down to where exp underflows the differences."""
+    grid = np.concatenate([-np.logspace(-10, 0, 41), np.linspace(-6.0, 0.99, 300)])
+    values = phi_functions(jnp.asarray(grid))
+    for k, value in enumerate(values):
+        exact = np.array([_phi_exact(float(z), k) for z in grid])
+        worst = float(np.max(np.abs(np.asarray(value) - exact) / np.abs(exact)))
+        assert worst < 1e-15, (k, worst)
+
+
+def test_the_four_phi_sets_of_a_step_are_the_four_calls():
+    """``_phis_of_steps`` (one call on -h lam / 2, -h lam, -h kappa / 2, -h kappa side by side)
+    gives each set as its own call does, in its own shape, to the bit."""
+    lam = jnp.asarray([[0.3, 2.0], [40.0, 1e-3], [5.0, 0.7]])
+    kappa, h = jnp.asarray(1.5), 0.25
+    got = _phis_of_steps(h, lam, kappa)
+    wanted = [phi_functions(z) for z in (-0.5 * h * lam, -h * lam, -0.5 * h * kappa, -h * kappa)]
+    for g, w in zip(got, wanted, strict=True):
+        for a, b in zip(g, w, strict=True):
+            assert a.shape == b.shape
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_the_step_relaxes_exactly_where_rk4_blows_up():

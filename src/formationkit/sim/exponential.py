@@ -27,6 +27,7 @@ transient and the first meetings of the bound (5.15), which the linear part does
 
 from __future__ import annotations
 
+from itertools import accumulate
 from math import factorial
 
 import equinox as eqx
@@ -55,17 +56,37 @@ class LinearPart(eqx.Module):
 
 def phi_functions(z, order: int = 3):
     """``[phi_0(z), ..., phi_order(z)]`` elementwise: ``phi_0 = exp``,
-    ``phi_{k+1}(z) = (phi_k(z) - 1/k!) / z`` (Taylor series for |z| < 1)."""
+    ``phi_{k+1}(z) = (phi_k(z) - 1/k!) / z``.
+
+    For |z| < 1, ``phi_order`` is its Taylor series ``sum_j z^j / (j + order)!`` in Horner form
+    and the lower ones follow down from it by ``phi_k = 1/k! + z phi_{k+1}``, which multiplies
+    the error by |z| < 1; elsewhere the recurrence above runs up from ``exp(z)``."""
     small = jnp.abs(z) < 1.0
     zs = jnp.where(small, z, 0.0)
     zb = jnp.where(small, 1.0, z)
+    series = jnp.full_like(zs, 1.0 / factorial(order + _TERMS - 1))
+    for j in reversed(range(_TERMS - 1)):
+        series = series * zs + 1.0 / factorial(order + j)
+    taylor = [series]
+    for k in reversed(range(order)):
+        taylor.insert(0, zs * taylor[0] + 1.0 / factorial(k))
     out, big = [], jnp.exp(zb)
     for k in range(order + 1):
-        series = sum(zs**j / factorial(j + k) for j in range(_TERMS))
         if k > 0:
             big = (big - 1.0 / factorial(k - 1)) / zb
-        out.append(jnp.where(small, series, big))
+        out.append(jnp.where(small, taylor[k], big))
     return out
+
+
+def _phis_of_steps(h, lam, kappa):
+    """:func:`phi_functions` of ``-h lam / 2``, ``-h lam``, ``-h kappa / 2`` and ``-h kappa``
+    (each a list by order), from one call on the four side by side: one set of elementwise
+    operations to trace and compile instead of four."""
+    parts = [jnp.asarray(p) for p in (-0.5 * h * lam, -h * lam, -0.5 * h * kappa, -h * kappa)]
+    flat = jnp.concatenate([jnp.ravel(p) for p in parts])
+    ends = list(accumulate(p.size for p in parts))[:-1]
+    by_order = [jnp.split(phi, ends) for phi in phi_functions(flat)]
+    return [[phi[i].reshape(p.shape) for phi in by_order] for i, p in enumerate(parts)]
 
 
 class _Weight(eqx.Module):
@@ -147,8 +168,7 @@ def _etd(loop, t, state, noise, h, embedded: bool):
             }
         return out_x, out_z
 
-    half_A, full_A = phi_functions(-0.5 * h * lam), phi_functions(-h * lam)
-    half_k, full_k = phi_functions(-0.5 * h * kappa), phi_functions(-h * kappa)
+    half_A, full_A, half_k, full_k = _phis_of_steps(h, lam, kappa)
     E2 = _coefficient(1.0, half_A, half_k, ((1.0, 0),))
     E = _coefficient(1.0, full_A, full_k, ((1.0, 0),))
     half = _coefficient(0.5, half_A, half_k, ((0.5, 1),))  # (h/2) phi_1(h L / 2)
