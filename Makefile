@@ -17,7 +17,8 @@ RESULTS ?= results
 all: test
 
 # The venv keeps pip (tests/test_plugin_package.py installs a package with it); uv installs
-# the project and its extras: the same versions as pip resolves, in ~8 s instead of ~76 s here.
+# the project and its extras, the same versions as pip resolves, bytecode compiled (the
+# environment may forbid writing it at import): the whole venv in ~52 s here, ~80 s with pip.
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip uv
