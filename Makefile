@@ -31,8 +31,8 @@ reproduce: $(STAMP)
 	$(BIN)/formationkit reproduce --out $(RESULTS)
 
 # Two test workers on two cores: one OpenBLAS thread each (its spinning threads otherwise
-# contend with the other worker's: the 1000-agent rigidity SVD took 26 s beside it, 8.5 s alone
-# on one thread).
+# contend with the other worker's: the 1000-agent rigidity test took 26 s beside it, 12 s now;
+# its SVD alone takes 6 s on two threads, 8.5 s on one).
 test: $(STAMP) browser
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -n 2 --dist worksteal -q --durations=40
 

@@ -57,7 +57,6 @@ def test_plugin_file_through_run_sweep_show_animate_report_compare(tmp_path, mon
     """The own-law tutorial (docs/tutorials/own-law.md), every block as written, and what its
     commands wrote: the same law file through every command with ``--plugin``."""
     from tests.test_cli import cli
-    from tests.test_tutorials import ROOT as DOCS_ROOT
     from tests.test_tutorials import run_tutorial
 
     monkeypatch.chdir(tmp_path)
@@ -67,7 +66,7 @@ def test_plugin_file_through_run_sweep_show_animate_report_compare(tmp_path, mon
     assert code == 2 and "Traceback" not in stderr
     assert "law.name: unknown law 'distance_gradient'" in stderr
     assert not (tmp_path / "runs").exists()
-    printed = run_tutorial(DOCS_ROOT / "docs" / "tutorials" / "own-law.md", tmp_path)
+    printed = run_tutorial(ROOT / "docs" / "tutorials" / "own-law.md", tmp_path)
     assert (tmp_path / "law.py").read_text() == LAW_FILE.read_text()
     assert {p.name for p in (tmp_path / "runs" / "hexagon").iterdir()} == {
         "result.nc",

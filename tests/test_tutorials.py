@@ -71,16 +71,13 @@ def run_tutorial(path: Path, folder: Path) -> dict[str, str]:
     return printed
 
 
-CHECKED_ELSEWHERE = {"own-law": "tests/test_plugin_package.py"}
-"""Tutorials run by a test that also checks what their commands write (by stem)."""
+RUN_HERE = [p for p in TUTORIALS if p.stem != "own-law"]
+"""The tutorials but own-law, which tests/test_plugin_package.py runs and checks what its
+commands write."""
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "path",
-    [p for p in TUTORIALS if p.stem not in CHECKED_ELSEWHERE],
-    ids=[p.stem for p in TUTORIALS if p.stem not in CHECKED_ELSEWHERE],
-)
+@pytest.mark.parametrize("path", RUN_HERE, ids=[p.stem for p in RUN_HERE])
 def test_tutorial_runs(path, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     run_tutorial(path, tmp_path)

@@ -67,9 +67,10 @@ def phi_functions(z, order: int = 3):
     series = jnp.full_like(zs, 1.0 / factorial(order + _TERMS - 1))
     for j in reversed(range(_TERMS - 1)):
         series = series * zs + 1.0 / factorial(order + j)
-    taylor = [series]
+    taylor = [series]  # phi_order, then down to phi_0
     for k in reversed(range(order)):
-        taylor.insert(0, zs * taylor[0] + 1.0 / factorial(k))
+        taylor.append(zs * taylor[-1] + 1.0 / factorial(k))
+    taylor.reverse()
     out, big = [], jnp.exp(zb)
     for k in range(order + 1):
         if k > 0:
