@@ -48,8 +48,8 @@ class Stations(eqx.Module):
             raise FormationError(
                 f"station_velocity: expected {p.shape[1]} finite components, got {velocity!r}"
             )
-        self.positions = jnp.asarray(p)
-        self.velocity = jnp.asarray(v)
+        self.positions = p
+        self.velocity = v
 
     @property
     def count(self) -> int:

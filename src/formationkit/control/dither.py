@@ -92,8 +92,8 @@ class DitherMatrix(eqx.Module):
             if not math.isfinite(r) or r <= 0:
                 raise FormationError(f"must be > 0, got {rho!r}", field="law.rho")
         self.dim = int(dim)
-        self.h = jnp.asarray(hs)
-        self.rho = jnp.asarray(r)
+        self.h = np.asarray(hs, dtype=float)
+        self.rho = np.asarray(r)
 
     @property
     def period(self):

@@ -137,10 +137,12 @@ def check_stations(stations, field: str = "stations") -> np.ndarray:
         )
     if not np.all(np.isfinite(p)):
         raise FormationError("every coordinate must be finite", field=field)
-    for i in range(n_st):
-        for j in range(i + 1, n_st):
-            if np.allclose(p[i], p[j], rtol=0, atol=1e-12 * max(1.0, np.abs(p).max())):
-                raise FormationError(f"stations {i + 1} and {j + 1} are at one point", field=field)
+    atol = 1e-12 * max(1.0, float(np.abs(p).max()))
+    together = np.all(np.abs(p[:, None, :] - p[None, :, :]) <= atol, axis=-1)
+    pairs = np.argwhere(np.triu(together, k=1))  # (i, j), i < j, in row-major order
+    if pairs.size:
+        i, j = pairs[0]
+        raise FormationError(f"stations {i + 1} and {j + 1} are at one point", field=field)
     centred = p - p.mean(axis=0)
     singular = np.linalg.svd(centred, compute_uv=False)
     if singular[-1] <= DEGENERATE_TOL * singular[0]:

@@ -203,17 +203,17 @@ class StationKeepingLaw(Law):
             )
         p_hat0 = params.p_hat_A0
         if p_hat0 is not None:
-            p_hat0 = jnp.asarray(_per_vehicle(p_hat0, n_vehicles, (dim,), "law.p_hat_A0"))
+            p_hat0 = _per_vehicle(p_hat0, n_vehicles, (dim,), "law.p_hat_A0")
         sigma0 = _per_vehicle(params.sigma_a0, n_vehicles, (dim,), "law.sigma_a0")
         self.n_agents = n_vehicles
         self.localiser = localiser
-        self.d_star = jnp.asarray(d_star)
-        self.kappa = jnp.asarray(float(params.kappa))
+        self.d_star = d_star
+        self.kappa = np.asarray(float(params.kappa))
         self.H = DitherMatrix(dim, params.h, params.rho, checked=True)
         self.f = DitherGain(params.dither, checked=True)
-        self.theta_hat0 = jnp.asarray(theta0)
+        self.theta_hat0 = np.asarray(theta0, dtype=float)
         self.p_hat_A0 = p_hat0
-        self.sigma_a0 = jnp.asarray(sigma0)
+        self.sigma_a0 = sigma0
         self.true_targets = true_targets
 
     @property
@@ -357,4 +357,4 @@ class StationKeepingLaw(Law):
         n_vehicles = np.asarray(problem.initial.positions).shape[0]
         stations = check_stations(np.asarray(world.positions), field="world.stations")
         d_star, targets = distances_and_targets(params, stations, n_vehicles)
-        return cls(params, d_star, StationTargets(jnp.asarray(targets), world.velocity))
+        return cls(params, d_star, StationTargets(np.asarray(targets, dtype=float), world.velocity))

@@ -296,13 +296,13 @@ def positive_scalar(name: str, value) -> jnp.ndarray:
 
 def as_agents(value, n_agents: int, dim: int, name: str):
     """``value`` as a finite float ``(n_agents, dim)`` array; FormationError naming ``name``."""
-    arr = jnp.asarray(value, dtype=jnp.float64)
+    arr = np.asarray(value, dtype=float)  # on the host: a state is built, not traced
     if arr.shape != (n_agents, dim):
         raise FormationError(
             f"{name}: expected shape ({n_agents}, {dim}) for {n_agents} agents in {dim}D, "
             f"got {tuple(arr.shape)}"
         )
-    if not bool(jnp.all(jnp.isfinite(arr))):
+    if not np.all(np.isfinite(arr)):
         raise FormationError(f"every entry must be finite, got {arr.tolist()}", field=name)
     return arr
 

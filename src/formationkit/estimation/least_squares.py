@@ -122,12 +122,12 @@ class LeastSquares(eqx.Module):
             )
         top = np.asarray(settings.rho_max, dtype=float)
         beta = np.asarray(settings.forgetting, dtype=float)
-        self.mu = jnp.asarray(np.asarray(settings.mu, dtype=float))
-        self.P0 = jnp.asarray(np.asarray(settings.P0, dtype=float))
+        self.mu = np.asarray(settings.mu, dtype=float)
+        self.P0 = np.asarray(settings.P0, dtype=float)
         self.projection = projection
         self.reset_to = settings.reset_to
-        self.forgetting = jnp.asarray(beta)
-        self.rho_max = jnp.asarray(top)
+        self.forgetting = beta
+        self.rho_max = top
         self.normalised = bool(settings.normalised)
         self.weighted_projection = bool(settings.weighted_projection)
         self.layout = settings.layout

@@ -89,7 +89,7 @@ class RangeLocaliser(eqx.Module):
         projection = BallSet(np.zeros(dim), settings.R, checked=True)
         self.estimator = LeastSquares(projection, settings=settings.least_squares())
         self.filt = LowPassFilter(1, settings.alpha, checked=True)
-        self.eps_A = jnp.asarray(float(settings.eps_A))
+        self.eps_A = np.asarray(float(settings.eps_A))
         self.dim = int(dim)
         self.n_stations = int(n_stations)
         self.parametrisation = settings.parametrisation

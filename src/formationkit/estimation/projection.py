@@ -74,8 +74,8 @@ class BoxSet(eqx.Module):
                 f"must be <= box.upper, entry {k}: {lo.flat[k]} > {hi.flat[k]}",
                 field="box.lower",
             )
-        self.lower = jnp.asarray(lo)
-        self.upper = jnp.asarray(hi)
+        self.lower = np.asarray(lo, dtype=float)
+        self.upper = np.asarray(hi, dtype=float)
 
     def _tol(self, bound):
         return EDGE_RTOL * jnp.where(jnp.isfinite(bound), jnp.abs(bound), 0.0)
@@ -123,8 +123,8 @@ class BallSet(eqx.Module):
             c = _finite_array("ball.centre", centre, ndim_min=1)
             if not np.all(np.isfinite(r)) or np.any(r <= 0):
                 raise FormationError(f"must be finite and > 0, got {radius!r}", field="ball.radius")
-        self.centre = jnp.asarray(c)
-        self.radius = jnp.asarray(r)
+        self.centre = c
+        self.radius = r
 
     def g(self, theta):
         """Convex boundary function ``||theta - centre|| - radius``."""

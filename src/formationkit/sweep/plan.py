@@ -20,6 +20,7 @@ same order, the same groups and the same chunks.
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -117,9 +118,19 @@ def _seeds(sweep: SweepFile, scenario, source: str) -> list[int]:
     return list(sweep.seeds)
 
 
-@eqx.filter_jit
-def _compiled_initial_state(loop, x0):
-    return loop.initial_state(x0)
+@functools.lru_cache(maxsize=64)
+def _initial_state_of_arrays(treedef, is_array: tuple, static: tuple):
+    """``arrays -> loop.initial_state(x0)`` of a ``(loop, x0)`` whose flattened leaves are
+    ``arrays`` where ``is_array``, ``static`` elsewhere (both in leaf order), compiled; one
+    function per structure in a process, so a structure compiles once whatever the slices."""
+
+    def initial_state(arrays):
+        arrays, statics = iter(arrays), iter(static)
+        leaves = [next(arrays) if a else next(statics) for a in is_array]
+        loop, x0 = jax.tree_util.tree_unflatten(treedef, leaves)
+        return loop.initial_state(x0)
+
+    return jax.jit(initial_state)
 
 
 class InitialStates:
@@ -131,24 +142,28 @@ class InitialStates:
     structure's second build compiles it and every later one reuses it; a structure
     seen once (a sweep of a static setting) runs op by op, as a single run does. The two
     agree to the bit on the built-in laws (tests/test_sweep_builds.py); one is made per slice of
-    :data:`BUILD_SLICE` points, so a point's state does not depend on what built it.
+    :data:`BUILD_SLICE` points, so a point's state does not depend on what built it. The
+    compiled call takes the array leaves as a flat list (a ``jax.jit`` of them, keyed by the
+    structure here): 0.12 ms a call on fig5.4's loop, against 0.19 ms for ``eqx.filter_jit``.
     """
 
     def __init__(self):
         self.seen: set = set()
 
     def __call__(self, loop, x0):
-        static = eqx.filter((loop, x0), eqx.is_array, inverse=True)
-        leaves, treedef = jax.tree_util.tree_flatten(static)
-        key = (treedef, tuple(leaves))  # kept whole: a treedef's hash leaves out static fields
+        leaves, treedef = jax.tree_util.tree_flatten((loop, x0))
+        is_array = tuple(eqx.is_array(x) for x in leaves)
+        static = tuple(x for x, a in zip(leaves, is_array, strict=True) if not a)
+        key = (treedef, is_array, static)  # a treedef's hash leaves out static fields: kept whole
         try:
             hash(key)
-        except TypeError:  # an unhashable static leaf: filter_jit could not key it either
+        except TypeError:  # an unhashable static leaf: a jit could not key it either
             return loop.initial_state(x0)
         if key not in self.seen:
             self.seen.add(key)
             return loop.initial_state(x0)
-        return _compiled_initial_state(loop, x0)
+        compiled = _initial_state_of_arrays(*key)
+        return compiled([x for x, a in zip(leaves, is_array, strict=True) if a])
 
 
 def _build_point(
