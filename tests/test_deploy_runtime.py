@@ -461,8 +461,8 @@ def test_a_signalled_world_ends_its_agents(sig):
     run_id = uuid.uuid4().hex[:12]
     world = start_world(run_id)
     world.send_signal(sig)
-    try:
-        assert world.wait(5.0) == 130
+    try:  # the world's end takes ~2 s (stop_timeout + 2 KILL_GRACE); 15 s leaves room for load
+        assert world.wait(15.0) == 130
     finally:
         world.kill()
         world.wait(5)
