@@ -133,6 +133,26 @@ def _rate_ratio(fast: int, slow: int, field: str) -> int:
     return fast // slow
 
 
+def rotvec_quaternion(rotvec):
+    """The unit quaternion ``(x, y, z, w)`` of rotation vectors ``rotvec`` ``(..., 3)``: what
+    ``Rotation.from_rotvec`` gives, with derivatives of every mode finite at a zero rotation.
+
+    ``from_rotvec`` takes ``|rotvec|`` by a square root whose derivative at 0 is 0/0. crazyflow
+    zeroes angular rates below the smallest normal number before it, which keeps reverse mode
+    finite but gives a derivative of 0 in the rate at a rate of exactly 0 (a vehicle at hover),
+    where the true one is ``h/2``, and forward mode (``jax.jvp``, ``jacfwd``) still NaN. Here
+    the square root only sees angles above 1e-3 rad; below, ``sin(a/2)/a`` and ``cos(a/2)`` are
+    their series in ``a^2`` (``from_rotvec``'s own for the first), exact to rounding there, so
+    no rate is zeroed and both modes give the true derivative.
+    """
+    angle2 = jnp.sum(rotvec * rotvec, axis=-1, keepdims=True)
+    small = angle2 <= 1e-6  # angle <= 1e-3, from_rotvec's switch
+    angle = jnp.sqrt(jnp.where(small, 1.0, angle2))
+    scale = jnp.where(small, 0.5 - angle2 / 48 + angle2 * angle2 / 3840, jnp.sin(angle / 2) / angle)
+    real = jnp.where(small, 1 - angle2 / 8 + angle2 * angle2 / 384, jnp.cos(angle / 2))
+    return jnp.concatenate([scale * rotvec, real], axis=-1)
+
+
 class Crazyflie(Plant):
     """Crazyflie quadrotors flown by their onboard controller (the module docstring).
 
@@ -262,7 +282,10 @@ class Crazyflie(Plant):
         and :data:`ONBOARD`): crazyflow's ``Sim.step`` pipeline for ``Control.state``.
 
         The state controller runs on every ``physics_rate / state_rate``-th step only
-        (``lax.cond``: a single run skips it on the others, a vmapped batch selects)."""
+        (``lax.cond``: a single run skips it on the others, a vmapped batch selects). The
+        attitude turns by :func:`rotvec_quaternion` of ``w h``, where crazyflow zeroes rates
+        below the smallest normal number and calls ``from_rotvec``: the same to rounding, with
+        the true derivative at a rate of zero."""
         cf = crazyflow()
         due = jnp.mod(k, self.physics_rate // self.state_rate) == 0
         s = jax.lax.cond(due, lambda s, sp: self.state_control(s, sp), lambda s, _: s, s, setpoint)
@@ -282,9 +305,9 @@ class Crazyflie(Plant):
             s["p"], s["q"], s["v"], s["w"], rotor_command, s["r"], None, None, **self.physics
         )
         h = 1.0 / self.physics_rate
-        w = jnp.where(jnp.abs(s["w"]) < jnp.finfo(s["w"].dtype).smallest_normal, 0.0, s["w"])
         rotation = jax.scipy.spatial.transform.Rotation
-        q = (rotation.from_quat(s["q"]) * rotation.from_rotvec(w * h)).as_quat()
+        turn = rotation.from_quat(rotvec_quaternion(s["w"] * h))
+        q = (rotation.from_quat(s["q"]) * turn).as_quat()
         p = s["p"] + velocity * h
         v = s["v"] + acceleration * h
         below = p[:, 2] < -0.001  # crazyflow's floor: nothing passes below z = -1 mm
