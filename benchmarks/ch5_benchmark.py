@@ -116,14 +116,16 @@ def _plan(runs: int, sets: list[str]):
 
 def _picked_tasks(picked: list[int], sets: list[str]):
     """``(tasks, stations)`` of the sweep's runs ``picked``: their points drawn as the plan
-    draws them (one point a run: the sweep has one seed), built one by one (not all 10^4),
-    in chunks of :data:`CHUNK`."""
+    draws them (one point a run: the sweep has one seed), built as the plan builds them
+    (:func:`formationkit.sweep.plan.build_points`, the start included) for those runs only
+    (not all 10^4), in chunks of :data:`CHUNK`."""
     from formationkit.scenarios import resolve
     from formationkit.scenarios.build import build
-    from formationkit.scenarios.schema import apply_overrides, parse_toml, set_field, validate
+    from formationkit.scenarios.schema import apply_overrides, parse_toml, validate
     from formationkit.sweep import load_sweep
     from formationkit.sweep.execute import ChunkTask
-    from formationkit.sweep.points import base_value, plain, points
+    from formationkit.sweep.plan import build_points
+    from formationkit.sweep.points import base_value, points
 
     with tempfile.TemporaryDirectory() as folder:
         path = _sweep_file(folder, sets, max(picked) + 1, CHUNK)
@@ -134,12 +136,7 @@ def _picked_tasks(picked: list[int], sets: list[str]):
     base = build(scenario, source)
     bases = {key: base_value(key, data, scenario, base) for key in sweep.vary}
     drawn = points(sweep, bases, str(path))
-    builds = []
-    for run in picked:
-        one = data
-        for key in sweep.vary:
-            one = set_field(one, key, plain(drawn[run][key]), source)
-        builds.append(build(validate(one, source), source))
+    builds = build_points([drawn[r] for r in picked], list(sweep.vary), data, source, str(path))
     tasks = []
     for first in range(0, len(picked), CHUNK):
         part = builds[first : first + CHUNK]
