@@ -117,14 +117,14 @@ def _plan(runs: int, sets: list[str]):
 def _picked_tasks(picked: list[int], sets: list[str]):
     """``(tasks, stations)`` of the sweep's runs ``picked``: their points drawn as the plan
     draws them (one point a run: the sweep has one seed), built as the plan builds them
-    (:func:`formationkit.sweep.plan.build_points`, the start included) for those runs only
+    (:func:`formationkit.sweep.builds.build_points`, the start included) for those runs only
     (not all 10^4), in chunks of :data:`CHUNK`."""
     from formationkit.scenarios import resolve
     from formationkit.scenarios.build import build
     from formationkit.scenarios.schema import apply_overrides, parse_toml, validate
     from formationkit.sweep import load_sweep
+    from formationkit.sweep.builds import build_points
     from formationkit.sweep.execute import ChunkTask
-    from formationkit.sweep.plan import build_points
     from formationkit.sweep.points import base_value, points
 
     with tempfile.TemporaryDirectory() as folder:

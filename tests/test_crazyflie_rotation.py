@@ -1,4 +1,4 @@
-"""The crazyflie plant's attitude update, :func:`formationkit.dynamics.crazyflie.rotvec_quaternion`:
+"""The crazyflie plant's attitude update, :func:`formationkit.dynamics.rotations.rotvec_quaternion`:
 jax's ``Rotation.from_rotvec`` to rounding, with forward-mode derivatives finite at a zero rotation
 (where ``from_rotvec``'s are NaN), so ``jax.jvp`` and ``jacfwd`` through the plant agree with
 reverse mode and with finite differences."""
@@ -14,7 +14,8 @@ pytest.importorskip("crazyflow")
 
 import jax.scipy.spatial.transform  # noqa: E402  (the lazy loader does not load it)
 
-from formationkit.dynamics.crazyflie import Crazyflie, rotvec_quaternion  # noqa: E402
+from formationkit.dynamics.crazyflie import Crazyflie  # noqa: E402
+from formationkit.dynamics.rotations import rotvec_quaternion  # noqa: E402
 
 Rotation = jax.scipy.spatial.transform.Rotation
 

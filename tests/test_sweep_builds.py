@@ -2,7 +2,7 @@
 
 A sweep builds one scenario per distinct point (10^4 for the chapter-5 Monte Carlo), so the
 plan computes each law's initial state compiled once per loop structure
-(:class:`formationkit.sweep.plan.InitialStates`) and builds slices of points on the
+(:class:`formationkit.sweep.builds.InitialStates`) and builds slices of points on the
 sweep's workers. Neither may change a number: the compiled state is held to the op-by-op
 one bit for bit, the plan built on a pool to the plan built in one process, and a refusal
 to the same message, with no worker left running (and tests/test_sweep.py kills a sweep's
@@ -27,6 +27,7 @@ from formationkit.errors import ScenarioError
 from formationkit.scenarios import resolve
 from formationkit.scenarios.build import build
 from formationkit.scenarios.schema import load_scenario, parse_toml, validate
+from formationkit.sweep import builds as builds_module
 from formationkit.sweep import make_plan, parse_sweep, run_sweep
 from formationkit.sweep import plan as plan_module
 from formationkit.sweep.execute import numpy_leaves
@@ -48,7 +49,7 @@ def _equal_trees(a, b) -> bool:
 def test_the_compiled_initial_state_equals_the_op_by_op_one_to_the_bit(name):
     built = _built(name)
     loop, x0 = built.loop, built.state0[0]
-    states = plan_module.InitialStates()
+    states = builds_module.InitialStates()
     first = states(loop, x0)  # a structure seen once: op by op
     compiled = states(loop, x0)  # seen before: compiled
     assert len(states.seen) == 1
@@ -58,7 +59,7 @@ def test_the_compiled_initial_state_equals_the_op_by_op_one_to_the_bit(name):
 
 def test_a_new_static_setting_is_a_new_structure():
     built = _built("fig5.4")
-    states = plan_module.InitialStates()
+    states = builds_module.InitialStates()
     states(built.loop, built.state0[0])
     states(_built("fig5.4").loop, built.state0[0])  # equal statics: the same structure
     assert len(states.seen) == 1

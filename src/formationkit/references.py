@@ -12,7 +12,6 @@ Tree nodes: ``("num", value)``, ``("var", i)``, ``("neg", a)``, ``("bin", op, a,
 from __future__ import annotations
 
 import ast
-import functools
 import math
 from collections.abc import Sequence
 
@@ -207,13 +206,6 @@ def parse_expression(
     variables = tuple(variables)
     if not isinstance(text, str):
         raise ScenarioError(f"expected an expression string, got {text!r}", field=field)
-    return _parsed(text, field, variables)
-
-
-@functools.lru_cache(maxsize=1024)
-def _parsed(text: str, field: str | None, variables: tuple[str, ...]) -> Expression:
-    """:func:`parse_expression` of a string, once per text (a sweep builds one law thousands
-    of times; an :class:`Expression` is immutable, so the builds share it)."""
     source = text.strip()
     if not source:
         raise ScenarioError("empty expression", field=field)

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -160,9 +161,7 @@ class DitherGain(eqx.Module):
     def __init__(
         self, text: str = DEFAULT_GAIN, field: str = "law.dither", *, checked: bool = False
     ):
-        from formationkit.references import parse_expression
-
-        expr = parse_expression(text, field=field, variables=("x",))
+        expr = _gain_expression(text, field)
         if not checked:
             why = _gain_breaks_assumption_5_4_1(text, expr)
             if why:
@@ -172,6 +171,23 @@ class DitherGain(eqx.Module):
 
     def __call__(self, x):
         return self.expression(x)
+
+
+def _gain_expression(text, field: str):
+    """``f`` parsed from ``text`` (:func:`formationkit.references.parse_expression` of ``x``),
+    once per text: a sweep builds one law thousands of times, and an expression is immutable."""
+    from formationkit.references import parse_expression
+
+    if not isinstance(text, str):  # refused by the parser, uncached
+        return parse_expression(text, field=field, variables=("x",))
+    return _parsed_gain(text, field)
+
+
+@functools.lru_cache(maxsize=256)
+def _parsed_gain(text: str, field: str):
+    from formationkit.references import parse_expression
+
+    return parse_expression(text, field=field, variables=("x",))
 
 
 _CHECKED_GAINS: dict[str, str | None] = {}
