@@ -204,8 +204,10 @@ def test_the_composed_loop_is_the_hand_built_one():
     loop, state = composed()
     hand, hand_state = build(["0.1", "0.2", "0.2"])
     assert loop.law.order == 2 and loop.tracked_agents == (1, 2, 3)
-    a = simulate(loop, state, 1.0, 0.002, save_dt=0.1).to_dataset()
-    b = simulate(hand, hand_state, 1.0, 0.002, save_dt=0.1).to_dataset()
+    # over the 10 s of the certainty-equivalence test above: the hand-built loop's program is
+    # its (the parameters are inputs), so only the composed loop compiles here
+    a = simulate(loop, state, 10.0, 0.002, save_dt=0.1).to_dataset()
+    b = simulate(hand, hand_state, 10.0, 0.002, save_dt=0.1).to_dataset()
     for name in ("position", "velocity", "theta_hat", "tracking_error", "prediction_error"):
         np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
 

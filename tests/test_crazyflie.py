@@ -235,8 +235,12 @@ def test_a_step_that_is_not_whole_physics_steps_is_refused():
 
 
 def test_runs_batch_and_differentiate_through_the_physics():
-    """A vmapped batch of two gain sets equals the two runs; d(cost)/d(gain) equals central
-    differences (the cost: integrated squared distance error over 1 s)."""
+    """A vmapped batch of gain sets equals the runs of each set; d(cost)/d(gain) equals
+    central differences (the cost: integrated squared distance error over 1 s).
+
+    One program is compiled for the gradient and one for the batch: the runs the batch must
+    equal are the gradient's own forward runs (``has_aux``), and the central differences
+    are the costs of two of the batch's rows."""
     import equinox as eqx
 
     from formationkit.sim import simulate_batch, simulate_records
@@ -246,24 +250,27 @@ def test_runs_batch_and_differentiate_through_the_physics():
 
     def cost(scale):
         loop = eqx.tree_at(lambda c: c.law.gains, b.loop, b.loop.law.gains * scale)
-        return jnp.sum(simulate_records(loop, b.state0, **run)["distance_error"] ** 2)
+        rec = simulate_records(loop, b.state0, **run)
+        return jnp.sum(rec["distance_error"] ** 2), rec
 
-    g = jax.grad(cost)(1.0)
+    value_and_grad = jax.value_and_grad(cost, has_aux=True)
     h = 1e-5
-    fd = (cost(1.0 + h) - cost(1.0 - h)) / (2 * h)
-    assert abs(g - fd) <= 1e-6 * abs(fd) and abs(fd) > 0
-
-    gains = jnp.stack([b.loop.law.gains, 0.5 * b.loop.law.gains])
+    scales = (1.0, 0.5, 1.0 + h, 1.0 - h)
+    gains = jnp.stack([b.loop.law.gains * scale for scale in scales])
     loop = eqx.tree_at(lambda c: c.law.gains, b.loop, gains)
     none = jax.tree_util.tree_map(lambda _: None, b.loop)
     axes = eqx.tree_at(lambda c: c.law.gains, none, 0, is_leaf=lambda x: x is None)
-    states = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), b.state0)
+    states = jax.tree_util.tree_map(lambda a: jnp.stack([a] * len(scales)), b.state0)
     kwargs = {k: v for k, v in b.run_kwargs.items() if k != "seed"}
     batch = simulate_batch(loop, states, loop_axes=axes, **kwargs)
-    for i, scale in enumerate((1.0, 0.5)):
-        one = eqx.tree_at(lambda c: c.law.gains, b.loop, b.loop.law.gains * scale)
-        rec = simulate_records(one, b.state0, **run)
-        np.testing.assert_allclose(batch["position"][i], rec["position"], atol=1e-12)
+
+    (_, rec), g = value_and_grad(1.0)
+    np.testing.assert_allclose(batch["position"][0], rec["position"], atol=1e-12)
+    (_, rec), _ = value_and_grad(0.5)
+    np.testing.assert_allclose(batch["position"][1], rec["position"], atol=1e-12)
+    plus, minus = (jnp.sum(batch["distance_error"][i] ** 2) for i in (2, 3))
+    fd = (plus - minus) / (2 * h)
+    assert abs(g - fd) <= 1e-6 * abs(fd) and abs(fd) > 0
 
 
 def _refused_run(tmp_path, prelude: str, env=None):

@@ -394,8 +394,9 @@ def test_lemma_5_3_1_at_every_step():
 
 
 def test_the_projection_keeps_the_estimates_in_a_small_ball():
-    """R = 5 < norm(e_1) = 7.2: the estimates of e_1 press on the sphere and never leave it."""
-    b, tr = run("fig5.4", "simulation.duration=5", "simulation.save_dt=0.001", "law.R=5")
+    """R = 5 < norm(e_1) = 7.2: the estimates of e_1 press on the sphere and never leave it.
+    (Over the 6 s of the test above, R an input of its program: the two share one compile.)"""
+    b, tr = run("fig5.4", "simulation.duration=6", "simulation.save_dt=0.001", "law.R=5")
     rows = np.concatenate([tr["e_hat"], tr["p_hat_N"][:, :, None]], axis=2)
     norms = np.linalg.norm(rows, axis=-1)
     assert norms.max() <= 5 * (1 + 1e-9)
