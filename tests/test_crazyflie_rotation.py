@@ -1,5 +1,5 @@
 """The crazyflie plant's attitude update, :func:`formationkit.dynamics.rotations.rotvec_quaternion`:
-jax's ``Rotation.from_rotvec`` to rounding, with forward-mode derivatives finite at a zero rotation
+jax's ``Rotation.from_rotvec`` to the bit, with forward-mode derivatives finite at a zero rotation
 (where ``from_rotvec``'s are NaN), so ``jax.jvp`` and ``jacfwd`` through the plant agree with
 reverse mode and with finite differences."""
 
@@ -15,18 +15,27 @@ pytest.importorskip("crazyflow")
 import jax.scipy.spatial.transform  # noqa: E402  (the lazy loader does not load it)
 
 from formationkit.dynamics.crazyflie import Crazyflie  # noqa: E402
-from formationkit.dynamics.rotations import rotvec_quaternion  # noqa: E402
+from formationkit.dynamics.rotations import rotvec_quaternion, zeroed_tiny  # noqa: E402
 
 Rotation = jax.scipy.spatial.transform.Rotation
 
 
 @pytest.mark.parametrize("scale", [0.0, 1e-12, 1e-5, 9.9e-4, 1.01e-3, 0.3, 3.0])
-def test_equals_from_rotvec_to_rounding(scale):
-    """Either side of the series' switch at 1e-3 rad, and far from it."""
+def test_equals_from_rotvec_to_the_bit(scale):
+    """Either side of the series' switch at 1e-3 rad, and far from it; both compiled."""
     rotvec = np.random.default_rng(7).normal(size=(200, 3)) * scale
-    ours = np.asarray(rotvec_quaternion(rotvec))
-    np.testing.assert_allclose(ours, Rotation.from_rotvec(rotvec).as_quat(), rtol=0, atol=4e-16)
-    np.testing.assert_allclose(np.linalg.norm(ours, axis=-1), 1.0, rtol=0, atol=4e-16)
+    ours = np.asarray(jax.jit(rotvec_quaternion)(rotvec))
+    theirs = np.asarray(jax.jit(lambda r: Rotation.from_rotvec(r).as_quat())(rotvec))
+    np.testing.assert_array_equal(ours, theirs)
+
+
+def test_tiny_rates_are_zeroed_with_their_derivative_kept():
+    """crazyflow's zeroing of rates below the smallest normal number, as values; the
+    derivative is the identity's, where ``jnp.where`` gives 0 on the zeroed entries."""
+    rate = jnp.asarray([1e-310, -3e-320, 0.0, 3e-308, -0.4])
+    np.testing.assert_array_equal(np.asarray(zeroed_tiny(rate)), [0.0, 0.0, 0.0, 3e-308, -0.4])
+    _, tangent = jax.jvp(zeroed_tiny, (rate,), (jnp.arange(1.0, 6.0),))
+    np.testing.assert_array_equal(np.asarray(tangent), np.arange(1.0, 6.0))
 
 
 def test_forward_derivative_at_zero_is_the_half_rotation_vector():

@@ -39,7 +39,7 @@ import numpy as np
 
 from formationkit.dynamics.crazyflie_params import CrazyflieParams
 from formationkit.dynamics.plant import Input, Plant, as_agents, check_size
-from formationkit.dynamics.rotations import rotvec_quaternion
+from formationkit.dynamics.rotations import rotvec_quaternion, zeroed_tiny
 from formationkit.errors import FormationError
 from formationkit.variables import Variable
 
@@ -264,9 +264,10 @@ class Crazyflie(Plant):
 
         The state controller runs on every ``physics_rate / state_rate``-th step only
         (``lax.cond``: a single run skips it on the others, a vmapped batch selects). The
-        attitude turns by :func:`rotvec_quaternion` of ``w h``, where crazyflow zeroes rates
-        below the smallest normal number and calls ``from_rotvec``: the same to rounding, with
-        the true derivative at a rate of zero."""
+        attitude turns as crazyflow's does (rates below the smallest normal number zeroed,
+        ``from_rotvec`` of ``w h``), by :func:`~formationkit.dynamics.rotations.zeroed_tiny` and
+        :func:`~formationkit.dynamics.rotations.rotvec_quaternion`: the same values, with the
+        true derivative at a rate of zero."""
         cf = crazyflow()
         due = jnp.mod(k, self.physics_rate // self.state_rate) == 0
         s = jax.lax.cond(due, lambda s, sp: self.state_control(s, sp), lambda s, _: s, s, setpoint)
@@ -287,7 +288,7 @@ class Crazyflie(Plant):
         )
         h = 1.0 / self.physics_rate
         rotation = jax.scipy.spatial.transform.Rotation
-        turn = rotation.from_quat(rotvec_quaternion(s["w"] * h))
+        turn = rotation.from_quat(rotvec_quaternion(zeroed_tiny(s["w"]) * h))
         q = (rotation.from_quat(s["q"]) * turn).as_quat()
         p = s["p"] + velocity * h
         v = s["v"] + acceleration * h

@@ -3,24 +3,37 @@ stay true at a zero rotation."""
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 
 
+@functools.partial(jnp.vectorize, signature="(n)->(m)")
 def rotvec_quaternion(rotvec):
-    """The unit quaternion ``(x, y, z, w)`` of rotation vectors ``rotvec`` ``(..., 3)``: what
-    ``Rotation.from_rotvec`` gives, with derivatives of every mode finite at a zero rotation.
+    """The unit quaternion ``(x, y, z, w)`` of rotation vectors ``rotvec`` ``(..., 3)``:
+    ``Rotation.from_rotvec``'s, with its operations (so the same values), and derivatives of
+    either mode true at a zero rotation.
 
-    ``from_rotvec`` takes ``|rotvec|`` by a square root whose derivative at 0 is 0/0. crazyflow
-    zeroes angular rates below the smallest normal number before it, which keeps reverse mode
-    finite but gives a derivative of 0 in the rate at a rate of exactly 0 (a vehicle at hover),
-    where the true one is ``h/2``, and forward mode (``jax.jvp``, ``jacfwd``) still NaN. Here
-    the square root only sees angles above 1e-3 rad; below, ``sin(a/2)/a`` and ``cos(a/2)`` are
-    their series in ``a^2`` (``from_rotvec``'s own for the first), exact to rounding there, so
-    no rate is zeroed and both modes give the true derivative.
+    ``from_rotvec`` takes the angle ``sqrt(rotvec . rotvec)``, whose derivative at 0 is 0/0,
+    and divides by it in the branch it does not select below 1e-3 rad: forward mode
+    (``jax.jvp``, ``jacfwd``) gave NaN at a zero rotation. Here the square root and the
+    division see 1 where the angle is exactly 0 (the angle is then 0, and its derivative 0), so
+    the derivative there is ``[I/2; 0]``, and elsewhere the same as ``from_rotvec``'s.
     """
-    angle2 = jnp.sum(rotvec * rotvec, axis=-1, keepdims=True)
-    small = angle2 <= 1e-6  # angle <= 1e-3, from_rotvec's switch
-    angle = jnp.sqrt(jnp.where(small, 1.0, angle2))
-    scale = jnp.where(small, 0.5 - angle2 / 48 + angle2 * angle2 / 3840, jnp.sin(angle / 2) / angle)
-    real = jnp.where(small, 1 - angle2 / 8 + angle2 * angle2 / 384, jnp.cos(angle / 2))
-    return jnp.concatenate([scale * rotvec, real], axis=-1)
+    angle2 = jnp.dot(rotvec, rotvec)
+    turns = angle2 > 0
+    angle = jnp.where(turns, jnp.sqrt(jnp.where(turns, angle2, 1.0)), 0.0)
+    square = angle * angle
+    small = 0.5 - square / 48 + square * square / 3840
+    large = jnp.sin(angle / 2) / jnp.where(turns, angle, 1.0)
+    scale = jnp.where(angle <= 1e-3, small, large)
+    return jnp.hstack([scale * rotvec, jnp.cos(angle / 2)])
+
+
+def zeroed_tiny(value):
+    """``value`` with entries below the smallest normal number set to 0, as crazyflow does to
+    its angular rates, with the derivative of ``value`` itself (a zeroed entry's derivative is
+    not cut to 0, as ``jnp.where`` would cut it)."""
+    tiny = jnp.abs(value) < jnp.finfo(value.dtype).smallest_normal
+    return value + jax.lax.stop_gradient(jnp.where(tiny, 0.0, value) - value)
