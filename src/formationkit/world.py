@@ -48,8 +48,8 @@ class Stations(eqx.Module):
             raise FormationError(
                 f"station_velocity: expected {p.shape[1]} finite components, got {velocity!r}"
             )
-        self.positions = p
-        self.velocity = v
+        self.positions = p.copy()  # the caller's array is not aliased
+        self.velocity = v.copy()
 
     @property
     def count(self) -> int:

@@ -93,7 +93,7 @@ class DitherMatrix(eqx.Module):
             if not math.isfinite(r) or r <= 0:
                 raise FormationError(f"must be > 0, got {rho!r}", field="law.rho")
         self.dim = int(dim)
-        self.h = np.asarray(hs, dtype=float)
+        self.h = np.array(hs, dtype=float)
         self.rho = np.asarray(r)
 
     @property

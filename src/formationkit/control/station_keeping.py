@@ -203,17 +203,17 @@ class StationKeepingLaw(Law):
             )
         p_hat0 = params.p_hat_A0
         if p_hat0 is not None:
-            p_hat0 = _per_vehicle(p_hat0, n_vehicles, (dim,), "law.p_hat_A0")
+            p_hat0 = _per_vehicle(p_hat0, n_vehicles, (dim,), "law.p_hat_A0").copy()
         sigma0 = _per_vehicle(params.sigma_a0, n_vehicles, (dim,), "law.sigma_a0")
         self.n_agents = n_vehicles
         self.localiser = localiser
-        self.d_star = d_star
+        self.d_star = d_star.copy()  # the caller's arrays are not aliased
         self.kappa = np.asarray(float(params.kappa))
         self.H = DitherMatrix(dim, params.h, params.rho, checked=True)
         self.f = DitherGain(params.dither, checked=True)
-        self.theta_hat0 = np.asarray(theta0, dtype=float)
+        self.theta_hat0 = np.array(theta0, dtype=float)
         self.p_hat_A0 = p_hat0
-        self.sigma_a0 = sigma0
+        self.sigma_a0 = sigma0.copy()
         self.true_targets = true_targets
 
     @property

@@ -296,7 +296,7 @@ def positive_scalar(name: str, value) -> jnp.ndarray:
 
 def as_agents(value, n_agents: int, dim: int, name: str):
     """``value`` as a finite float ``(n_agents, dim)`` array; FormationError naming ``name``."""
-    arr = np.asarray(value, dtype=float)  # on the host: a state is built, not traced
+    arr = np.array(value, dtype=float)  # a copy on the host: a state is built, not traced
     if arr.shape != (n_agents, dim):
         raise FormationError(
             f"{name}: expected shape ({n_agents}, {dim}) for {n_agents} agents in {dim}D, "

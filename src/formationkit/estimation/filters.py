@@ -61,7 +61,7 @@ class LowPassFilter(eqx.Module):
                 field="filter.bandwidth",
             )
         self.order = int(order)
-        self.bandwidth = lam
+        self.bandwidth = lam.copy()
 
     def init(self, w0=None, shape=()):
         """Initial state: at rest on ``w0`` (every section equal to ``w0``), or zeros of ``shape``.

@@ -122,12 +122,12 @@ class LeastSquares(eqx.Module):
             )
         top = np.asarray(settings.rho_max, dtype=float)
         beta = np.asarray(settings.forgetting, dtype=float)
-        self.mu = np.asarray(settings.mu, dtype=float)
-        self.P0 = np.asarray(settings.P0, dtype=float)
+        self.mu = np.array(settings.mu, dtype=float)
+        self.P0 = np.array(settings.P0, dtype=float)
         self.projection = projection
         self.reset_to = settings.reset_to
-        self.forgetting = beta
-        self.rho_max = top
+        self.forgetting = beta.copy()
+        self.rho_max = top.copy()
         self.normalised = bool(settings.normalised)
         self.weighted_projection = bool(settings.weighted_projection)
         self.layout = settings.layout

@@ -74,8 +74,8 @@ class BoxSet(eqx.Module):
                 f"must be <= box.upper, entry {k}: {lo.flat[k]} > {hi.flat[k]}",
                 field="box.lower",
             )
-        self.lower = np.asarray(lo, dtype=float)
-        self.upper = np.asarray(hi, dtype=float)
+        self.lower = np.array(lo, dtype=float)  # copies: the caller's arrays are not aliased
+        self.upper = np.array(hi, dtype=float)
 
     def _tol(self, bound):
         return EDGE_RTOL * jnp.where(jnp.isfinite(bound), jnp.abs(bound), 0.0)
@@ -123,8 +123,8 @@ class BallSet(eqx.Module):
             c = _finite_array("ball.centre", centre, ndim_min=1)
             if not np.all(np.isfinite(r)) or np.any(r <= 0):
                 raise FormationError(f"must be finite and > 0, got {radius!r}", field="ball.radius")
-        self.centre = c
-        self.radius = r
+        self.centre = c.copy()  # the caller's arrays are not aliased
+        self.radius = r.copy()
 
     def g(self, theta):
         """Convex boundary function ``||theta - centre|| - radius``."""
