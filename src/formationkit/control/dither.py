@@ -161,7 +161,8 @@ class DitherGain(eqx.Module):
     def __init__(
         self, text: str = DEFAULT_GAIN, field: str = "law.dither", *, checked: bool = False
     ):
-        expr = _gain_expression(text, field)
+        parse = _gain_expression if isinstance(text, str) else _gain_expression.__wrapped__
+        expr = parse(text, field)
         if not checked:
             why = _gain_breaks_assumption_5_4_1(text, expr)
             if why:
@@ -173,18 +174,11 @@ class DitherGain(eqx.Module):
         return self.expression(x)
 
 
-def _gain_expression(text, field: str):
-    """``f`` parsed from ``text`` (:func:`formationkit.references.parse_expression` of ``x``),
-    once per text: a sweep builds one law thousands of times, and an expression is immutable."""
-    from formationkit.references import parse_expression
-
-    if not isinstance(text, str):  # refused by the parser, uncached
-        return parse_expression(text, field=field, variables=("x",))
-    return _parsed_gain(text, field)
-
-
 @functools.lru_cache(maxsize=256)
-def _parsed_gain(text: str, field: str):
+def _gain_expression(text: str, field: str):
+    """``f`` parsed from ``text`` (:func:`formationkit.references.parse_expression` of ``x``),
+    once per text: a sweep builds one law thousands of times, and an expression is immutable.
+    A text that is not a string goes to the parser uncached (``__wrapped__``), which refuses it."""
     from formationkit.references import parse_expression
 
     return parse_expression(text, field=field, variables=("x",))
