@@ -14,12 +14,11 @@ import pytest
 
 from formationkit.errors import FormationError
 from formationkit.sim import RK4, Exponential, simulate
+from formationkit.sim.etd_weights import phi_functions, weights_of_step
 from formationkit.sim.exponential import (
-    _phis_of_steps,
     _split_rejected,
     etd_step,
     etd_step_embedded,
-    phi_functions,
     sub_steps,
 )
 from formationkit.sim.scan import fixed_step
@@ -57,17 +56,28 @@ def test_phi_functions_to_rounding_on_a_grid():
         assert worst < 1e-15, (k, worst)
 
 
-def test_the_four_phi_sets_of_a_step_are_the_four_calls():
-    """``_phis_of_steps`` (one call on -h lam / 2, -h lam, -h kappa / 2, -h kappa side by side)
-    gives each set as its own call does, in its own shape, to the bit."""
+def test_the_weights_of_a_step_are_cox_and_matthews():
+    """``weights_of_step`` (one call of the phi-functions on -h lam / 2, -h lam, -h kappa / 2 and
+    -h kappa side by side, one matrix product) gives each weight of the ETDRK4 step, written
+    out here from the phi-functions of each part, in its own shape, to rounding."""
     lam = jnp.asarray([[0.3, 2.0], [40.0, 1e-3], [5.0, 0.7]])
     kappa, h = jnp.asarray(1.5), 0.25
-    got = _phis_of_steps(h, lam, kappa)
-    wanted = [phi_functions(z) for z in (-0.5 * h * lam, -h * lam, -0.5 * h * kappa, -h * kappa)]
-    for g, w in zip(got, wanted, strict=True):
-        for a, b in zip(g, w, strict=True):
-            assert a.shape == b.shape
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    got = weights_of_step(h, lam, kappa)
+    for on, half, whole in (("on_A", -0.5 * h * lam, -h * lam), ("on_kappa", -0.5 * h * kappa,
+                                                                  -h * kappa)):  # fmt: skip
+        p0, p1, _, _ = phi_functions(half)
+        q0, q1, q2, q3 = phi_functions(whole)
+        wanted = {
+            "E2": p0, "half": 0.5 * p1, "whole": p1, "minus_half": -0.5 * p1, "E": q0,
+            "b1": q1 - 3 * q2 + 4 * q3, "b23": 2 * q2 - 4 * q3, "b4": -q2 + 4 * q3,
+        }  # fmt: skip
+        for name, value in wanted.items():
+            a = getattr(got[name], on)
+            assert a.shape == value.shape, name
+            np.testing.assert_allclose(np.asarray(a), np.asarray(value), rtol=1e-15, atol=1e-16)
+    scalars = {k: v.scalar for k, v in got.items()}
+    assert scalars == {"E2": 1.0, "half": 0.5, "whole": 1.0, "minus_half": -0.5, "E": 1.0,
+                       "b1": 1 / 6, "b23": 1 / 3, "b4": 1 / 6}  # fmt: skip
 
 
 def test_the_step_relaxes_exactly_where_rk4_blows_up():

@@ -27,18 +27,13 @@ transient and the first meetings of the bound (5.15), which the linear part does
 
 from __future__ import annotations
 
-from itertools import accumulate
-from math import factorial
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from formationkit.errors import FormationError
 from formationkit.linalg import symmetric_eigh
-
-_TERMS = 18
-"""Taylor terms of the phi-functions for |z| < 1 (remainder below 1e-16)."""
+from formationkit.sim.etd_weights import Weight, weights_of_step
 
 
 class LinearPart(eqx.Module):
@@ -52,58 +47,6 @@ class LinearPart(eqx.Module):
     leaf: str = eqx.field(static=True)
     A: jax.Array
     follow: jax.Array
-
-
-def phi_functions(z, order: int = 3):
-    """``[phi_0(z), ..., phi_order(z)]`` elementwise: ``phi_0 = exp``,
-    ``phi_{k+1}(z) = (phi_k(z) - 1/k!) / z``.
-
-    For |z| < 1, ``phi_order`` is its Taylor series ``sum_j z^j / (j + order)!`` in Horner form
-    and the lower ones follow down from it by ``phi_k = 1/k! + z phi_{k+1}``, which multiplies
-    the error by |z| < 1; elsewhere the recurrence above runs up from ``exp(z)``."""
-    small = jnp.abs(z) < 1.0
-    zs = jnp.where(small, z, 0.0)
-    zb = jnp.where(small, 1.0, z)
-    series = jnp.full_like(zs, 1.0 / factorial(order + _TERMS - 1))
-    for j in reversed(range(_TERMS - 1)):
-        series = series * zs + 1.0 / factorial(order + j)
-    taylor = [series]  # phi_order, then down to phi_0
-    for k in reversed(range(order)):
-        taylor.append(zs * taylor[-1] + 1.0 / factorial(k))
-    taylor.reverse()
-    out, big = [], jnp.exp(zb)
-    for k in range(order + 1):
-        if k > 0:
-            big = (big - 1.0 / factorial(k - 1)) / zb
-        out.append(jnp.where(small, taylor[k], big))
-    return out
-
-
-def _phis_of_steps(h, lam, kappa):
-    """:func:`phi_functions` of ``-h lam / 2``, ``-h lam``, ``-h kappa / 2`` and ``-h kappa``
-    (each a list by order), from one call on the four side by side: one set of elementwise
-    operations to trace and compile instead of four."""
-    parts = [jnp.asarray(p) for p in (-0.5 * h * lam, -h * lam, -0.5 * h * kappa, -h * kappa)]
-    flat = jnp.concatenate([jnp.ravel(p) for p in parts])
-    ends = list(accumulate(p.size for p in parts))[:-1]
-    by_order = [jnp.split(phi, ends) for phi in phi_functions(flat)]
-    return [[phi[i].reshape(p.shape) for phi in by_order] for i, p in enumerate(parts)]
-
-
-class _Weight(eqx.Module):
-    """One coefficient of an ETD combination: a scalar for the leaves outside the linear
-    part, its value on the eigenvalues of A ``(V, n)`` and on the follow rate kappa."""
-
-    scalar: float
-    on_A: jax.Array
-    on_kappa: jax.Array
-
-
-def _coefficient(scalar: float, phis_A, phis_k, combo) -> _Weight:
-    """``sum c_k phi_k`` of ``combo`` ``((c_k, k), ...)`` on A and kappa, ``scalar`` elsewhere."""
-    on_A = sum(c * phis_A[k] for c, k in combo)
-    on_k = sum(c * phis_k[k] for c, k in combo)
-    return _Weight(scalar, on_A, on_k)
 
 
 def etd_step(loop, t, state, noise, h):
@@ -144,7 +87,7 @@ def _etd(loop, t, state, noise, h, embedded: bool):
             dx = {**dx, follows: dx[follows] + kappa * (p - w) + Aw}
         return dx, dz
 
-    def linear(weight: _Weight, vx, vz):  # weight(hL) on the linear leaves of (vx, vz)
+    def linear(weight: Weight, vx, vz):  # weight(hL) on the linear leaves of (vx, vz)
         w = on_A(weight.on_A, vz[leaf])
         new_z = {**vz, leaf: w}
         if follows is None:
@@ -169,15 +112,9 @@ def _etd(loop, t, state, noise, h, embedded: bool):
             }
         return out_x, out_z
 
-    half_A, full_A, half_k, full_k = _phis_of_steps(h, lam, kappa)
-    E2 = _coefficient(1.0, half_A, half_k, ((1.0, 0),))
-    E = _coefficient(1.0, full_A, full_k, ((1.0, 0),))
-    half = _coefficient(0.5, half_A, half_k, ((0.5, 1),))  # (h/2) phi_1(h L / 2)
-    whole = _coefficient(1.0, half_A, half_k, ((1.0, 1),))
-    minus_half = _coefficient(-0.5, half_A, half_k, ((-0.5, 1),))
-    b1 = _coefficient(1 / 6, full_A, full_k, ((1.0, 1), (-3.0, 2), (4.0, 3)))
-    b23 = _coefficient(1 / 3, full_A, full_k, ((2.0, 2), (-4.0, 3)))
-    b4 = _coefficient(1 / 6, full_A, full_k, ((-1.0, 2), (4.0, 3)))
+    weights = weights_of_step(h, lam, kappa)
+    E2, E, half, whole = (weights[k] for k in ("E2", "E", "half", "whole"))
+    minus_half, b1, b23, b4 = (weights[k] for k in ("minus_half", "b1", "b23", "b4"))
 
     n1 = rest(t, state)
     a = combine(E2, state, [(half, n1)])
