@@ -2,14 +2,15 @@
 method, in one process.
 
     python benchmarks/ch5_benchmark.py [--runs 250 | --pick RUN ...] [--settings NAME ...]
-        [--old-once] [--skip-monte-carlo] [--skip-scenarios] [--before REV] [--load NOTE]
-        [--out FILE]
+        [--old-once] [--reference-dt 0.002] [--skip-monte-carlo] [--skip-scenarios]
+        [--before REV] [--load NOTE] [--out FILE]
 
 * Monte Carlo: the first ``--runs`` runs of ``examples/sweeps/ch5-monte-carlo.toml`` (the
   sweep's own points: the sample mode draws them in order), or the runs ``--pick`` names
   (say the ones a setting blew up), through the sweep machinery (``make_plan``,
-  ``make_task``, ``run_chunk``: vmapped chunks of the sweep's 250 runs), once with the old
-  method (RK4, dt = 0.002) and once with each exponential setting; each is called once to
+  ``make_task``, ``run_chunk``: vmapped chunks of the sweep's 250 runs), once with the
+  reference (RK4 at ``--reference-dt``, default 0.002, the sweep's earlier method) and once
+  with each exponential setting; each is called once to
   compile, then timed. Agreement: the fraction of runs of layout quality >= 0.2 within 0.05
   / 0.1 / 0.2 m at t = 200 s, the 10 / 50 / 90 % settling-time quantiles, and, paired with
   RK4 run by run, the runs whose verdict at 0.05 m differs, the largest gap in the final
@@ -39,7 +40,6 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 SWEEP = ROOT / "examples" / "sweeps" / "ch5-monte-carlo.toml"
-OLD = ["simulation.method=rk4", "simulation.dt=0.002"]
 
 
 def exponential(
@@ -82,6 +82,11 @@ SETTINGS = {
     "controlled-dt0.25": exponential(0.25, 5.0, 0.01, 20.0, tolerance=1e-5),
     "sweep": [s for s in tomllib.loads(SWEEP.read_text())["set"] if "save_dt" not in s],
 }
+for _until in ("0.5", "1"):  # the sweep's setting with a shorter RK4 start
+    SETTINGS[f"sweep-fine-{_until}s"] = [
+        f"simulation.fine_until={_until}" if s.startswith("simulation.fine_until=") else s
+        for s in SETTINGS["sweep"]
+    ]
 """The exponential settings measured (``--settings`` picks some by name); ``sweep`` is the
 setting of examples/sweeps/ch5-monte-carlo.toml."""
 CHOSEN = "sweep"
@@ -305,6 +310,9 @@ def main(argv=None) -> None:
         action="store_true",
         help="time RK4 on its only call, compile included (large --runs)",
     )
+    parser.add_argument(
+        "--reference-dt", default="0.002", help="RK4's step for the Monte Carlo's reference"
+    )
     parser.add_argument("--load", default="", help="a note on the machine's load")
     parser.add_argument("--out", type=Path, default=HERE / "results-ch5.md")
     args = parser.parse_args(argv)
@@ -329,9 +337,10 @@ def main(argv=None) -> None:
                   "0.05 m differs | largest gap in the final error (m) | runs > 0.01 m apart "
                   "| blew up |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-        old = monte_carlo(runs, OLD, warm=not args.old_once)
+        reference = ["simulation.method=rk4", f"simulation.dt={args.reference_dt}"]
+        old = monte_carlo(runs, reference, warm=not args.old_once)
         once = " (one call, compile included)" if args.old_once else ""
-        results = {f"RK4 dt 0.002 (old){once}": old}
+        results = {f"RK4 dt {args.reference_dt} (reference){once}": old}
         for name in args.settings:
             results[label(SETTINGS[name])] = monte_carlo(runs, SETTINGS[name])
         for key, r in results.items():
