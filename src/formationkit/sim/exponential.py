@@ -225,6 +225,7 @@ def _split_rejected(sub_step, halvings: int):
     and go through :data:`REFINE_LANES` slots: each pass takes one sub-step in every busy
     slot, writes the runs that reached ``t + dt`` into ``new`` and gives their slots to the
     next in the queue, so the passes number about the rejected runs' sub-steps over the slots.
+    A batch step that no run rejects skips the queue and the slots altogether.
     """
 
     def first(error):
@@ -251,8 +252,10 @@ def _split_rejected(sub_step, halvings: int):
         axes = jax.tree_util.tree_map(lambda b: 0 if b else None, flags)
         step = jax.vmap(sub_step, in_axes=(*axes, 0))
         lanes = min(REFINE_LANES, size)
-        count = jnp.sum(~(error <= 1.0), dtype=jnp.int32)
-        queue = jnp.argsort(error <= 1.0, stable=True).astype(jnp.int32)  # rejected first
+        rejected = ~(error <= 1.0)
+        count = jnp.sum(rejected, dtype=jnp.int32)
+        # the rejected runs in order, then zeros (only the first `count` are read)
+        queue = jnp.nonzero(rejected, size=size, fill_value=0)[0].astype(jnp.int32)
 
         def rows_of(tree, batched, rows):
             return jax.tree_util.tree_map(lambda x, b: x[rows] if b else x, tree, batched)
@@ -281,10 +284,15 @@ def _split_rejected(sub_step, halvings: int):
             out = jax.tree_util.tree_map(lambda o, r: o.at[target].set(r, mode="drop"), out, s)
             return head, jnp.where(ended, -1, slot), k, i, s, out
 
-        idle = jnp.full((lanes,), -1, jnp.int32)
-        zeros = jnp.zeros((lanes,), jnp.int32)
-        start = (jnp.int32(0), idle, zeros, zeros, rows_of(state, every, zeros), new)
-        out = jax.lax.while_loop(busy, one_pass, start)[-1]
+        def split(new):
+            idle = jnp.full((lanes,), -1, jnp.int32)
+            zeros = jnp.zeros((lanes,), jnp.int32)
+            start = (jnp.int32(0), idle, zeros, zeros, rows_of(state, every, zeros), new)
+            return jax.lax.while_loop(busy, one_pass, start)[-1]
+
+        # a step no run rejects costs its estimate alone: the batch's count is one scalar,
+        # so this is a branch, not a select of both sides
+        out = jax.lax.cond(count > 0, split, lambda new: new, new)
         return out, ones
 
     return finish
