@@ -15,41 +15,20 @@ def symmetric_eigh(P):
     """``(eigenvalues ascending (..., n), eigenvectors as columns (..., n, n))`` of symmetric P.
 
     Only the symmetric part of ``P`` is used. For n = 2: ``lambda = m -+ r`` with
-    ``m = (a + c) / 2``, ``r = hypot((a - c) / 2, b)``; the top eigenvector is
-    ``(cos theta, sin theta)`` at ``theta = atan2(2b, a - c) / 2``, found from
-    ``cos 2 theta = (a - c) / 2r`` and ``sin 2 theta = b / r`` by the half-angle formulas
-    (:func:`_half_angle`) rather than by ``atan2``, ``cos`` and ``sin``, which cost several
-    times as much in a compiled step. Differentiable everywhere, also at ``P = c I``.
+    ``m = (a + c) / 2``, ``r = hypot((a - c) / 2, b)``, the top eigenvector at the
+    angle ``atan2(2b, a - c) / 2``; differentiable everywhere, also at ``P = c I``.
     """
     P = 0.5 * (P + jnp.swapaxes(P, -1, -2))
     if P.shape[-1] != 2:
         return jnp.linalg.eigh(P)
     a, b, c = P[..., 0, 0], P[..., 0, 1], P[..., 1, 1]
     m, r = 0.5 * (a + c), _hypot(0.5 * (a - c), b)
-    flat = r == 0  # a multiple of I: any basis; theta = 0, with a finite gradient
-    safe = jnp.where(flat, 1.0, r)
-    cos, sin = _half_angle(
-        jnp.where(flat, 1.0, 0.5 * (a - c) / safe), jnp.where(flat, 0.0, b / safe)
-    )
+    x, y = a - c, 2 * b
+    flat = (x == 0) & (y == 0)  # a multiple of I: any basis; keep atan2 and its gradient finite
+    angle = 0.5 * jnp.arctan2(jnp.where(flat, 0.0, y), jnp.where(flat, 1.0, x))
+    cos, sin = jnp.cos(angle), jnp.sin(angle)
     vecs = jnp.stack([jnp.stack([-sin, cos], -1), jnp.stack([cos, sin], -1)], -1)
     return jnp.stack([m - r, m + r], -1), vecs
-
-
-def _half_angle(cos2, sin2):
-    """``(cos theta, sin theta)`` for ``theta`` in ``(-pi/2, pi/2]`` of ``(cos 2 theta,
-    sin 2 theta)`` on the unit circle (``theta = atan2(sin2, cos2) / 2``).
-
-    The larger of the two comes from its square root (``cos^2 theta = (1 + cos 2 theta) / 2``,
-    ``sin^2 theta = (1 - cos 2 theta) / 2``, at least 1/2 where taken), the other from
-    ``sin 2 theta = 2 sin theta cos theta``: no cancellation, and no square root of 0 whose
-    derivative would turn the branch not taken into NaN.
-    """
-    wide = cos2 < 0  # |theta| > pi/4: sin theta is the larger
-    root = jnp.sqrt(0.5 * (1.0 + jnp.where(wide, -cos2, cos2)))
-    sign = jnp.where(jnp.signbit(sin2), -1.0, 1.0)  # atan2's sign of a zero sin2
-    big = jnp.where(wide, sign * root, root)
-    other = sin2 / (2.0 * big)
-    return jnp.where(wide, other, big), jnp.where(wide, big, other)
 
 
 def symmetric_eigvalsh(P):
