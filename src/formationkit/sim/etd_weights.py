@@ -55,10 +55,11 @@ _COMBINATIONS = (
 )
 """The weights of an ETDRK4 step as combinations of the phi-functions (:func:`weights_of_step`)."""
 
-_COMBINATION_MATRIX = np.zeros((4, len(_COMBINATIONS)))
-for _j, (*_, _combo) in enumerate(_COMBINATIONS):
-    for _c, _k in _combo:
-        _COMBINATION_MATRIX[_k, _j] = _c
+_COMBINATION_MATRIX = np.array(
+    [[dict((k, c) for c, k in combo).get(order, 0.0) for *_, combo in _COMBINATIONS]
+     for order in range(4)]
+)  # fmt: skip
+"""``(orders, combinations)``: the c_k of each of :data:`_COMBINATIONS` by the order k."""
 
 
 class Weight(eqx.Module):
