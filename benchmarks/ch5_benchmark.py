@@ -3,7 +3,7 @@ method, in one process.
 
     python benchmarks/ch5_benchmark.py [--runs 250 | --pick RUN ...] [--settings NAME ...]
         [--old-once] [--reference-dt 0.002] [--skip-monte-carlo] [--skip-scenarios]
-        [--before REV] [--load NOTE] [--out FILE]
+        [--before REV] [--repeats 3] [--rounds 2] [--load NOTE] [--out FILE]
 
 * Monte Carlo: the first ``--runs`` runs of ``examples/sweeps/ch5-monte-carlo.toml`` (the
   sweep's own points: the sample mode draws them in order), or the runs ``--pick`` names
@@ -18,9 +18,11 @@ method, in one process.
   at this many runs and at 10^4. The settings are :data:`SETTINGS`.
 * ``ch5-3d`` and ``ch5-five-vehicles``: the shipped adaptive method against the exponential
   method (the setting :data:`CHOSEN`) over 200 s, on the first call (compile included) and
-  a second, and both against the adaptive reference at rtol 1e-10 over the first 20 s;
-  with ``--before REV``, first the shipped method at git revision ``REV`` too (a child
-  process on a worktree of it), the speed-ups relative to it.
+  the fastest of ``--repeats`` calls after it, and both against the adaptive reference at
+  rtol 1e-10 over the first 20 s; with ``--before REV``, first the shipped method at git
+  revision ``REV`` too (a child process on a worktree of it), the speed-ups relative to it,
+  the two alternated ``--rounds`` times (this machine's speed changes from one process to
+  the next).
 
 Writes the Markdown table to ``benchmarks/results-ch5.md`` (or ``--out``), with the machine.
 """
@@ -220,25 +222,25 @@ def _built(name: str, *overrides: str):
     return build(load_scenario(text, source, list(overrides)), source)
 
 
-def timed_method(name: str, *overrides: str) -> tuple[float, float, dict]:
-    """``(first, second, traces)`` of scenario ``name`` (with ``overrides``) over its 200 s:
-    the seconds of its first call in this process (its compile included) and of a second,
-    and its :data:`GAP_NAMES` over the first 20 s, every 0.5 s."""
+def timed_method(name: str, *overrides: str, repeats: int = 1) -> tuple[float, float, dict]:
+    """``(first, fastest, traces)`` of scenario ``name`` (with ``overrides``) over its 200 s:
+    the seconds of its first call in this process (its compile included) and the fastest of
+    ``repeats`` calls after it, and its :data:`GAP_NAMES` over the first 20 s, every 0.5 s."""
     from formationkit.sim import simulate
 
     b = _built(name, *overrides)
     kwargs = {**b.run_kwargs}
     kwargs.pop("seed")
     seconds = []
-    for _ in range(2):
+    for _ in range(1 + repeats):
         start = time.perf_counter()
         simulate(b.loop, b.state0, **kwargs)
         seconds.append(time.perf_counter() - start)
     run = simulate(b.loop, b.state0, **{**kwargs, "t1": 20.0, "save_dt": 0.5})
-    return seconds[0], seconds[1], {k: np.asarray(run[k]) for k in GAP_NAMES}
+    return seconds[0], min(seconds[1:]), {k: np.asarray(run[k]) for k in GAP_NAMES}
 
 
-def timed_before(name: str, revision: str) -> tuple[float, float, dict]:
+def timed_before(name: str, revision: str, repeats: int = 1) -> tuple[float, float, dict]:
     """:func:`timed_method` of the shipped method at git ``revision``: this script in a child
     process on a worktree of that revision (its ``src`` first on the path), removed after."""
     import json
@@ -253,7 +255,8 @@ def timed_before(name: str, revision: str) -> tuple[float, float, dict]:
             env = {**os.environ, "PYTHONPATH": str(tree / "src")}
             out = Path(folder) / "traces.npz"
             child = subprocess.run(
-                [sys.executable, __file__, "--time-shipped", name, str(out)],
+                [sys.executable, __file__, "--time-shipped", name, str(out),
+                 "--repeats", str(repeats)],
                 env=env, check=True, capture_output=True, text=True,
             )  # fmt: skip
             first, second = json.loads(child.stdout.strip().splitlines()[-1])
@@ -264,20 +267,27 @@ def timed_before(name: str, revision: str) -> tuple[float, float, dict]:
                            check=True)  # fmt: skip
 
 
-def scenario_rows(name: str, before: str | None = None) -> list[str]:
+def scenario_rows(name: str, before: str | None = None, repeats: int = 1, rounds: int = 1):
     """The shipped adaptive method (and, with ``before``, the shipped method at that git
     revision, run first, in a child process) and the chosen exponential setting on
     ``name``: seconds over the scenario's 200 s, on the first call (compile included) and
-    on a second, and the largest gap to the rtol-1e-10 reference over 20 s (computed after
-    the timings, by this tree's adaptive method)."""
+    the fastest of ``repeats`` calls after it, the before and the shipped method alternated
+    ``rounds`` times (the fastest over the rounds; the first call of the first round), and
+    the largest gap to the rtol-1e-10 reference over 20 s (computed after the timings, by
+    this tree's adaptive method)."""
     from formationkit.sim import Adaptive, simulate
 
     methods = {}
-    if before:
-        methods[f"adaptive at {before} (before)"] = timed_before(name, before)
-    methods["adaptive (shipped)"] = timed_method(name)
+    for _ in range(rounds):
+        timed = {}
+        if before:
+            timed[f"adaptive at {before} (before)"] = timed_before(name, before, repeats)
+        timed["adaptive (shipped)"] = timed_method(name, repeats=repeats)
+        for key, (first, fastest, traces) in timed.items():
+            earlier = methods.get(key, (first, fastest, traces))
+            methods[key] = (earlier[0], min(earlier[1], fastest), traces)
     chosen = [*SETTINGS[CHOSEN], "simulation.save_dt=0.5"]
-    methods[label(SETTINGS[CHOSEN])] = timed_method(name, *chosen)
+    methods[label(SETTINGS[CHOSEN])] = timed_method(name, *chosen, repeats=repeats)
     short = _built(name, "simulation.duration=20")
     tight = simulate(short.loop, short.state0, 20.0, 1e-4, save_dt=0.5,
                      solver=Adaptive(rtol=1e-10, atol=1e-12))  # fmt: skip
@@ -306,6 +316,12 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--time-shipped", nargs=2, metavar=("NAME", "NPZ"), help=argparse.SUPPRESS)
     parser.add_argument(
+        "--repeats", type=int, default=3, help="scenarios: the fastest of this many calls"
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=2, help="scenarios: before and shipped alternated"
+    )
+    parser.add_argument(
         "--old-once",
         action="store_true",
         help="time RK4 on its only call, compile included (large --runs)",
@@ -320,7 +336,7 @@ def main(argv=None) -> None:
         import json
 
         name, npz = args.time_shipped
-        first, second, traces = timed_method(name)
+        first, second, traces = timed_method(name, repeats=args.repeats)
         np.savez(npz, **traces)
         print(json.dumps([first, second]))
         return
@@ -363,7 +379,7 @@ def main(argv=None) -> None:
                   "| gap |",
                   "|---|---|---|---|---|---|"]  # fmt: skip
         for name in ("ch5-3d", "ch5-five-vehicles"):
-            rows = scenario_rows(name, args.before)
+            rows = scenario_rows(name, args.before, args.repeats, args.rounds)
             lines += rows
             print("\n".join(rows), flush=True)
     args.out.write_text("\n".join(lines) + "\n")
