@@ -10,7 +10,11 @@ records, to 1e-10 (:data:`TOLERANCE`).
 The chapter-5 records were written again at that commit under jax 0.10.1 when the project
 left jax 0.10.2 (a CPU miscompilation): the two XLAs round the least-squares estimator's
 sums differently, which its stiff transient amplifies to 2e-7; every other record was equal
-to 1e-12 under both.
+to 1e-12 under both. The eight planar chapter-5 records solved by RK4 (fig5.4 to fig5.14,
+ch5-case5-sd, ch5-case6-sd) were written at that commit again when formationkit began to set
+XLA:CPU's small-loop threshold on import (``formationkit.SMALL_LOOP_BYTES``): compiling the
+loop whole orders some of the estimator's sums differently, which moved those records by up
+to 2.2e-9 (fig5.14's lambda_min(P)); every other record stayed within 1e-10.
 
 The built-ins solved by the adaptive method (``ch5-3d``, ``ch5-five-vehicles``) are held to
 :data:`ADAPTIVE_TOLERANCE` instead: their records were written by diffrax solves restarted at
