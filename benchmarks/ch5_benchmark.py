@@ -252,7 +252,11 @@ def timed_before(name: str, revision: str, repeats: int = 1) -> tuple[float, flo
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(tree),
                         revision], check=True)  # fmt: skip
         try:
+            from formationkit import SMALL_LOOP_FLAG
+
             env = {**os.environ, "PYTHONPATH": str(tree / "src")}
+            # the XLA option this process's formationkit added: the revision's import decides
+            env["XLA_FLAGS"] = env.get("XLA_FLAGS", "").replace(SMALL_LOOP_FLAG, "").strip()
             out = Path(folder) / "traces.npz"
             child = subprocess.run(
                 [sys.executable, __file__, "--time-shipped", name, str(out),

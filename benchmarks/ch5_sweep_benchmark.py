@@ -40,8 +40,12 @@ MIN_QUALITY = 0.2
 
 def timed_sweep(tree: Path, out: Path, cache: Path, src_first: bool) -> float:
     """Seconds of ``formationkit sweep`` of ``tree``'s sweep file into ``out``."""
+    from formationkit import SMALL_LOOP_FLAG
+
     env = {**os.environ, "FORMATIONKIT_COMPILATION_CACHE": str(cache)}
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    # the XLA option this process's formationkit added: each commit's own import decides it
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "").replace(SMALL_LOOP_FLAG, "").strip()
     if src_first:
         env["PYTHONPATH"] = str(tree / "src")
     exe = Path(sys.executable).with_name("formationkit")

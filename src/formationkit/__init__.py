@@ -38,15 +38,13 @@ if "scipy" not in sys.modules:
 SMALL_LOOP_BYTES = 1_000_000_000
 """XLA:CPU's ``xla_cpu_small_while_loop_byte_threshold`` set on import: every loop whose body
 XLA can compile whole is compiled whole (a loop with a LAPACK call, for one, cannot)."""
+SMALL_LOOP_FLAG = (
+    f"--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}"
+)
+"""What importing formationkit adds to ``XLA_FLAGS`` (a benchmark of an older commit's child
+process takes it out, so that the commit runs as it shipped)."""
 if "xla_backend_extra_options" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = " ".join(
-        part
-        for part in (
-            os.environ.get("XLA_FLAGS", ""),
-            f"--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold={SMALL_LOOP_BYTES}",
-        )
-        if part
-    )
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SMALL_LOOP_FLAG}".strip()
 
 from formationkit.errors import (  # noqa: E402
     FormationError,
