@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+import formationkit  # noqa: F401  (its XLA options are set before machine() starts jax's backend)
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
