@@ -10,7 +10,10 @@ other from the solver's Butcher tableau (``y_i = y_0 + sum_j a_ij k_j``,
 ``k_i = h f(t_0 + c_i h, y_i)``), and returns what diffrax's ``step`` returns: the same
 values up to the order of the sums (measured on ``ch5-five-vehicles``, whose sliding bound
 (5.15) amplifies rounding: 3e-4 m in position over 200 s, within the 1e-3 m the adaptive
-method is held to against its rtol-1e-10 reference) in about two thirds of the time.
+method is held to against its rtol-1e-10 reference). Measured before formationkit raised
+XLA's small-loop threshold (:data:`formationkit.SMALL_LOOP_BYTES`), with the programs loaded
+from the compilation cache: 2.41 -> 1.59 s a five-vehicle run; freshly compiled, diffrax's
+loop ran 1.20 s against 1.63 s (benchmarks/results-ch5.md).
 
 :func:`writes_out` says which solvers it takes: diffrax's explicit Runge-Kutta solvers of one
 Butcher tableau (``Tsit5``, ``Dopri5``, ``Dopri8``, ``Bosh3``, ``Heun``, ...). Implicit ones
