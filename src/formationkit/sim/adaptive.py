@@ -24,7 +24,6 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from formationkit.errors import SimulationError
-from formationkit.sim.explicit_rk import explicit_step, writes_out
 from formationkit.sim.scan import first_bad, leaf_names
 
 MAX_JUMPS = 100_000
@@ -263,9 +262,7 @@ def _adaptive_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
     and the law's ``jump`` applied: the next step starts from the jumped state, the solver
     re-evaluating its first stage. The save times an accepted step reaches are filled
     from its dense output. There is no restart of a solve at each event: a run with
-    thousands of them (the bound (5.15) sliding) costs its steps and root finds only. An
-    explicit Runge-Kutta solver's step has its stages written out
-    (:func:`formationkit.sim.explicit_rk.explicit_step`), not diffrax's loop over them.
+    thousands of them (the bound (5.15) sliding) costs its steps and root finds only.
     """
     flat0, unravel = ravel_pytree(state0)
     term = diffrax.ODETerm(lambda t, y, args: ravel_pytree(loop.rate(t, unravel(y), key))[0])
@@ -312,14 +309,9 @@ def _adaptive_core(loop, state0, key, ts, dt0, rtol, atol, dtmin, solver):
 
         return jax.lax.while_loop(due, save, (saves, done))
 
-    def solver_step(t0, t1, y, solver_state, made_jump):
-        if writes_out(solver):
-            return explicit_step(solver, term, t0, t1, y, solver_state, made_jump)
-        return solver.step(term, t0, t1, y, None, solver_state, made_jump)
-
     def step(c: _Carry) -> _Carry:
-        y1, y_error, dense, solver_state, solver_code = solver_step(
-            c.t, c.t_next, c.y, c.solver_state, c.made_jump
+        y1, y_error, dense, solver_state, solver_code = solver.step(
+            term, c.t, c.t_next, c.y, None, c.solver_state, c.made_jump
         )
         y_error = jnp.where(jnp.isnan(y_error), jnp.inf, y_error)
         keep, t_start, t_next, _, controller_state, controller_code = controller.adapt_step_size(
