@@ -14,8 +14,8 @@ computation). XLA:CPU runs a program as a sequence of kernels ("thunks"), a loop
 kernel at a time per step, except for a loop whose body moves fewer bytes than that threshold
 (1024 by default), which it compiles whole into one kernel. A formationkit run is a loop of
 many small steps, for which the kernel-by-kernel dispatch is most of the time; compiled whole,
-fig5.8's 2e5 RK4 steps take 0.19 s, not 3.3 s, and ch5-five-vehicles' adaptive run 0.33 s, not
-1.6 s (benchmarks/results-ch5.md). Results change by rounding (the order of some sums; the
+fig5.8's 2e5 RK4 steps take 0.19 s, not 3.3 s, and ch5-five-vehicles' adaptive run 0.27 s
+(benchmarks/results-ch5.md). Results change by rounding (the order of some sums; the
 chapter-5 records of tests/test_builtin_results.py moved by up to 2.2e-9).
 ``XLA_FLAGS`` that already set ``xla_backend_extra_options`` are left as they are, and a
 process whose JAX computed before formationkit was imported keeps XLA's default.
